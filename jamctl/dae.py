@@ -18,18 +18,15 @@ Variables (one integration segment, scaled time ``sigma`` in [0, 1], ``t_hat = t
   ``I = u^(1/beta)`` is evaluated with a guarded power (value and derivative 0 for u <= 0): no
   Jacobian is infinite or NaN at the jamming point ``u = 0`` (casadi issues 2856/2984), and past
   it (u < 0, beta > 1 reaches it in finite time) the rate is 0, not NaN;
-* parameters ``P = [T, |tau_0|, |tau_1|, s, flow_1..N, rg_1..N, mu_s, mu_1, H_over_d, alpha,
-  coupling]``: the traction magnitude is linear over the segment, its sign ``s`` fixed;
-  ``flow_i`` in {0, 1} marks flowing cells. A jammed cell (``flow_i = 0``) has ``u_i = 0``,
+* parameters ``P = [T, |tau_0|, |tau_1|, s, flow_1..N, lambda_1..N, psi_1..N, eta_1..N, mu_s,
+  mu_1, H_over_d, alpha, coupling]``: the traction magnitude is linear over the segment, its
+  sign ``s`` fixed; ``flow_i`` in {0, 1} marks flowing cells; the shape factors of Eq. (5) are
+  evaluated once per cell from its r_g (``param_vector``), not at every residual evaluation
+  (they were ~40 % of its cost). A jammed cell (``flow_i = 0``) has ``u_i = 0``,
   frozen orientation and no orientational flux through its faces (a rigid block).
 """
 from __future__ import annotations
 
-import atexit
-import ctypes
-import os
-import sys
-from contextlib import contextmanager
 from dataclasses import dataclass
 from functools import lru_cache
 
@@ -71,20 +68,23 @@ class LayerDAE:
     def param_vector(self, T, tau0, tau1, s, flow, rg, mu_s, mu_1, H_over_d, alpha, coupling):
         """Assemble P (see module docstring)."""
         N = self.cells
+        shape = model.shape_functions(ca.DM(np.broadcast_to(np.asarray(rg, float), N)))
         return np.concatenate([
-            [T, tau0, tau1, s], np.broadcast_to(flow, N), np.broadcast_to(rg, N),
+            [T, tau0, tau1, s], np.broadcast_to(flow, N),
+            *(np.array(f, float).ravel() for f in shape),
             [mu_s, mu_1, H_over_d, alpha, 1.0 if coupling else 0.0],
         ]).astype(float)
 
 
-def cell_equations(a, p, u, tau_abs, s, flow, rg, mu_s, mu_1, H_over_d, coupling, reduction,
+def cell_equations(a, p, u, tau_abs, s, flow, shape, mu_s, mu_1, H_over_d, coupling, reduction,
                    beta):
     """Local physics of one cell: rate omega, orientation rate (no diffusion), algebraic residuals.
 
+    ``shape = (lambda, psi, eta)``, the Eq. (5) factors of the cell's r_g.
     Eq. (2) local part scaled by the rate, Eq. (6) ``p mu (1 - eta A_p) = |tau_b|`` and the normal
     condition ``p [1 + (2/3) eta mu s A_xy] = sigma_n`` (MODEL.md).
     """
-    lam, psi, eta = model.shape_functions(rg)
+    lam, psi, eta = shape
     I = inertia_from_excess(u, beta)
     mu = mu_s + mu_1 * u                                 # mu(I) = mu_s + mu_1 I^beta
     omega = flow * H_over_d * I * ca.sqrt(p)           # d gamma / d t_hat, >= 0
@@ -105,17 +105,19 @@ def layer_dae(cells: int, reduction: str, beta: float) -> LayerDAE:
     N, n = cells, model.state_size(reduction)
     x = ca.SX.sym("x", N * n)
     z = ca.SX.sym("z", 2 * N)
-    P = ca.SX.sym("P", 4 + 2 * N + N_GLOBAL)
+    P = ca.SX.sym("P", 4 + 4 * N + N_GLOBAL)
     T, tau0, tau1, s = P[0], P[1], P[2], P[3]
-    flow, rg = P[4:4 + N], P[4 + N:4 + 2 * N]
-    mu_s, mu_1, H_over_d, alpha, coupling = (P[4 + 2 * N + k] for k in range(N_GLOBAL))
+    flow = P[4:4 + N]
+    lam, psi, eta = (P[4 + k * N:4 + (k + 1) * N] for k in (1, 2, 3))
+    mu_s, mu_1, H_over_d, alpha, coupling = (P[4 + 4 * N + k] for k in range(N_GLOBAL))
     sigma = ca.SX.sym("sigma")   # scaled time: traction is linear in it
     tau_abs = tau0 + (tau1 - tau0) * sigma
 
     omegas, adots, algs = [], [], []
     a = [x[i * n:(i + 1) * n] for i in range(N)]
     for i in range(N):
-        om, ad, al = cell_equations(a[i], z[2 * i], z[2 * i + 1], tau_abs, s, flow[i], rg[i],
+        om, ad, al = cell_equations(a[i], z[2 * i], z[2 * i + 1], tau_abs, s, flow[i],
+                                    (lam[i], psi[i], eta[i]),
                                     mu_s, mu_1, H_over_d, coupling, reduction, beta)
         omegas.append(om)
         adots.append(ad)
@@ -143,51 +145,25 @@ def layer_dae(cells: int, reduction: str, beta: float) -> LayerDAE:
                     residual=residual)
 
 
-#: Layers with more cells than this use MUMPS; smaller ones CSparse (same answers, less overhead).
-MUMPS_FROM_CELLS = 8
-os.environ.setdefault("GFORTRAN_UNBUFFERED_PRECONNECTED", "y")
-_EXIT_HOOK: list = []
-
-
-@contextmanager
-def _stdout_silenced():
-    """Silence file descriptor 1 (MUMPS prints a banner on every instance it destroys)."""
-    sys.stdout.flush()
-    libc = ctypes.CDLL(None)
-    saved, devnull = os.dup(1), os.open(os.devnull, os.O_WRONLY)
-    os.dup2(devnull, 1)
-    try:
-        yield
-    finally:
-        libc.fflush(None)
-        os.dup2(saved, 1)
-        os.close(saved)
-        os.close(devnull)
-
-
-def _silence_at_exit() -> None:
-    """Integrators destroyed at interpreter exit would print MUMPS banners on stdout."""
-    sys.stdout.flush()
-    devnull = os.open(os.devnull, os.O_WRONLY)
-    os.dup2(devnull, 1)
+#: Layers with more cells than this use CasADi's sparse QR; smaller ones CSparse's LU.
+QR_FROM_CELLS = 8
 
 
 class SegmentIntegrator:
     """IDAS over one scaled segment sigma in [0, 1]; call like the CasADi integrator.
 
-    The Newton systems are solved by MUMPS (sparse LU with a fill-reducing ordering) for layers.
-    With the natural ordering [x; z] CSparse's LU fills in the orientation/pressure coupling and
-    the cost per step grows ~N^2.8 (measured: 5.2 s against 0.05 s per segment at N = 256).
+    The Newton systems of layers are solved by CasADi's sparse QR (``linear_solver = "qr"``),
+    whose column ordering (AMD) keeps the factors banded. CSparse's LU on the natural ordering
+    [x; z] fills in the orientation/pressure coupling (cost ~N^2.8: 0.20 s against 0.010 s per
+    segment at N = 64); MUMPS avoids the fill but costs 3x more than QR at N = 64 to 1024
+    (measured: 0.031 / 0.010 s at N = 64, 1.08 / 0.38 s at N = 1024).
     """
 
     def __init__(self, cells: int, reduction: str, beta: float, reltol: float, abstol: float,
                  grid: int = 1):
         L = layer_dae(cells, reduction, beta)
         self.grid = grid
-        self.linear_solver = "mumps" if cells > MUMPS_FROM_CELLS else "csparse"
-        if self.linear_solver == "mumps" and not _EXIT_HOOK:
-            atexit.register(_silence_at_exit)
-            _EXIT_HOOK.append(True)
+        self.linear_solver = "qr" if cells > QR_FROM_CELLS else "csparse"
         # calc_ic off: the algebraic start (p, u) comes from the exact closed form of each cell
         # (the algebraic equations are local), so it is consistent; IDACalcIC's line search
         # fails near jamming for beta > 1, where d(alg)/du -> 0
@@ -198,10 +174,7 @@ class SegmentIntegrator:
         self.F = ca.integrator("layer_segment", "idas", L.dae, 0.0, tout, opts)
 
     def __call__(self, **kw):
-        if self.linear_solver != "mumps":
-            return self.F(**kw)
-        with _stdout_silenced():
-            return self.F(**kw)
+        return self.F(**kw)
 
     def stats(self) -> dict:
         return self.F.stats()

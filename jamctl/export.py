@@ -86,7 +86,10 @@ def dae_functions(cells: int, reduction: str, beta: float):
     t = ca.SX.sym("t")
     tau = ca.SX.sym("tau_b", 2)                        # [|tau_b|/sigma_n, s]
     prm = ca.SX.sym("params", 2 * cells + dae.N_GLOBAL)  # flow_i, rg_i, mu_s, mu_1, H/d, alpha, c
-    subs = ca.vertcat(1.0, tau[0], tau[0], tau[1], prm)  # T = 1: d/dt_hat, constant traction
+    flow, rg = prm[:cells], prm[cells:2 * cells]
+    shape = model.shape_functions(rg)                 # the DAE takes Eq. (5) factors per cell
+    subs = ca.vertcat(1.0, tau[0], tau[0], tau[1], flow, *shape,  # T = 1: d/dt_hat,
+                      prm[2 * cells:])                               # constant traction
     F = ca.vertcat(L.dae["ode"], L.dae["alg"], L.dae["quad"])
     F = ca.substitute(F, ca.vertcat(P, L.dae["t"]), ca.vertcat(subs, 0.0))
     ins, names = [x, z, t, tau, prm], ["x", "z", "t", "tau_b", "params"]

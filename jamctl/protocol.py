@@ -213,7 +213,8 @@ def _cell(prob: Problem):
     a = ca.SX.sym("a", 3)
     z = ca.SX.sym("z", 2)
     tau = ca.SX.sym("tau")
-    om, adot, alg = dae.cell_equations(a, z[0], z[1], tau, prob.s, 1.0, prob.rg, prob.mu_s,
+    om, adot, alg = dae.cell_equations(a, z[0], z[1], tau, prob.s, 1.0,
+                                       model.shape_functions(prob.rg), prob.mu_s,
                                        prob.mu_1, prob.H_over_d, 1.0 if prob.coupling else 0.0,
                                        "planar", prob.beta)
     tcr = model.critical_shear(a, prob.s, prob.rg, prob.mu_s, 1.0 if prob.coupling else 0.0,

@@ -190,29 +190,60 @@ def segment_integrator(cells: int, reduction: str, beta: float, reltol: float,
 # --------------------------------------------------------------------------------------------
 # closed forms for one cell (initial guesses, thresholds, test oracles)
 # --------------------------------------------------------------------------------------------
-def closed_form_cell(a, tau_abs, s, rg, mu_s, mu_1, beta, H_over_d, coupling, reduction):
-    """``(p, u, omega)`` of a flowing cell, or ``(p_cr, 0, 0)`` if ``|tau_b| <= tau_cr``.
+@lru_cache(maxsize=None)
+def _closed_form_function(reduction: str, beta: float) -> ca.Function:
+    """One cell's closed form as a CasADi Function (mapped over cells by ``closed_form_cells``).
+
+    Inputs ``a, |tau_b|, s, rg, mu_s, mu_1, H_over_d, coupling``; outputs the flowing ``p``,
+    ``u``, ``omega`` (0 if ``u <= 0``), ``p_cr`` and the largest traction with a positive
+    pressure, ``c/k`` (inf when ``k <= 0``).
+    """
+    a = ca.SX.sym("a", model.state_size(reduction))
+    tau, s, rg, mu_s, mu_1, Hd, cpl = (ca.SX.sym(n) for n in
+                                       ("tau", "s", "rg", "mu_s", "mu_1", "Hd", "cpl"))
+    _, _, eta = model.shape_functions(rg)
+    A_xy = model.shear_alignment(a, reduction)
+    p = model.flowing_pressure(tau, a, s, rg, cpl, reduction)
+    u = model.flowing_excess_friction(tau, p, a, rg, mu_s, mu_1)
+    omega = Hd * inertia_from_excess(u, beta) * ca.sqrt(ca.fmax(p, 0.0))
+    k = (2.0 / 3.0) * eta * s * A_xy * cpl
+    tau_max = ca.if_else(k > 0, (1.0 - eta * model.shear_ordering(a)) / ca.if_else(k > 0, k, 1.0),
+                         ca.inf)
+    p_cr = model.critical_pressure(mu_s, eta, s, A_xy, cpl)
+    return ca.Function("closed_form_cell", [a, tau, s, rg, mu_s, mu_1, Hd, cpl],
+                       [p, u, omega, p_cr, tau_max])
+
+
+def closed_form_cells(a, tau_abs, s, rg, mu_s, mu_1, beta, H_over_d, coupling, reduction):
+    """``(p, u, omega)`` arrays of N cells ``a`` (shape (N, n)) at tractions ``tau_abs`` (scalar
+    or one per cell): flowing values, or
+    ``(p_cr, 0, 0)`` where ``|tau_b| <= tau_cr``.
 
     From ``p mu c = |tau_b|``, ``p (1 + k mu) = 1`` (``c = 1 - eta A_p``,
     ``k = coupling (2/3) eta s A_xy``): ``p = 1 - k |tau_b|/c``, ``mu = |tau_b|/(c p)``.
+    Raises :class:`~jamctl.strain.SolverError` if no positive pressure exists.
     """
-    a = np.asarray(a, float)
-    cpl = 1.0 if coupling else 0.0
-    p = float(model.flowing_pressure(tau_abs, a, s, rg, cpl, reduction))
-    if p <= 0:
-        _, _, eta = model.shape_functions(rg)
-        c = 1.0 - eta * (a[0] + a[1])
-        k = (2.0 / 3.0) * eta * s * float(model.shear_alignment(a, reduction)) * cpl
+    a = np.atleast_2d(np.asarray(a, float))
+    N = a.shape[0]
+    F = _closed_form_function(reduction, float(beta))
+    tau = np.broadcast_to(np.asarray(tau_abs, float), N)
+    out = F.map(N)(a.T, tau, s, np.broadcast_to(np.asarray(rg, float), N), mu_s, mu_1,
+                   H_over_d, 1.0 if coupling else 0.0)
+    p, u, omega, p_cr, tau_max = (np.array(o, float).ravel() for o in out)
+    if np.any(p <= 0):
+        i = int(np.argmax(p <= 0))
         from .strain import SolverError
         raise SolverError(
             f"no positive pressure satisfies sigma_yy = -sigma_n at |tau_b|/sigma_n = "
-            f"{tau_abs:.4g} with normal_stress_coupling (needs |tau_b| < (1 - eta A_p)/"
-            f"((2/3) eta s A_xy) = {c / k:.4g} sigma_n); lower the traction or set "
+            f"{tau[i]:.4g} with normal_stress_coupling (needs |tau_b| < (1 - eta A_p)/"
+            f"((2/3) eta s A_xy) = {tau_max[i]:.4g} sigma_n); lower the traction or set "
             "normal_stress_coupling = false")
-    u = float(model.flowing_excess_friction(tau_abs, p, a, rg, mu_s, mu_1))
-    if u <= 0:
-        _, _, eta = model.shape_functions(rg)
-        return float(model.critical_pressure(mu_s, eta, s, model.shear_alignment(a, reduction),
-                                             cpl)), 0.0, 0.0
-    I = u ** (1.0 / beta)
-    return p, u, H_over_d * I * np.sqrt(p)
+    jammed = u <= 0
+    return np.where(jammed, p_cr, p), np.where(jammed, 0.0, u), np.where(jammed, 0.0, omega)
+
+
+def closed_form_cell(a, tau_abs, s, rg, mu_s, mu_1, beta, H_over_d, coupling, reduction):
+    """:func:`closed_form_cells` for one cell: floats ``(p, u, omega)``."""
+    p, u, omega = closed_form_cells(a, tau_abs, s, rg, mu_s, mu_1, beta, H_over_d, coupling,
+                                    reduction)
+    return float(p[0]), float(u[0]), float(omega[0])

@@ -85,16 +85,16 @@ class Simulator:
     def _cells(self, x):
         return x[:-1].reshape(self.S.cells, self.n)
 
-    def _closed(self, a, tau_abs, s, rg):
+    def _closed(self, x, tau_abs, s):
+        """Closed-form ``(p, u, omega)`` arrays of all cells at traction(s) ``tau_abs``."""
         S = self.S
-        return daemod.closed_form_cell(a, tau_abs, s, rg, S.mu_s, S.mu_1, S.beta, S.H_over_d,
-                                       S.coupling, S.reduction)
+        return daemod.closed_form_cells(self._cells(x), tau_abs, s, S.rg, S.mu_s, S.mu_1, S.beta,
+                                        S.H_over_d, S.coupling, S.reduction)
 
     def _z_guess(self, x, tau_abs, s, flow):
-        z = np.zeros(2 * self.S.cells)
-        for i, a in enumerate(self._cells(x)):
-            p, u, _ = self._closed(a, tau_abs if flow[i] else 0.0, s, self.S.rg[i])
-            z[2 * i], z[2 * i + 1] = p, u
+        p, u, _ = self._closed(x, np.where(flow > 0, tau_abs, 0.0), s)  # jammed: u = 0, p at rest
+        z = np.empty(2 * self.S.cells)
+        z[0::2], z[1::2] = p, u
         return z
 
     def _would_flow(self, x, tau_abs, s, flow=None):
@@ -104,19 +104,22 @@ class Simulator:
         thr = np.full(self.S.cells, self.threshold)
         if flow is not None:
             thr[flow == 0] *= 1 + UNJAM_MARGIN
-        return np.array([self._closed(a, tau_abs, s, self.S.rg[i])[2] > thr[i]
-                         for i, a in enumerate(self._cells(x))], dtype=float)
+        return (self._closed(x, tau_abs, s)[2] > thr).astype(float)
 
     def _unjam_traction(self, a, s, rg):
         """Traction magnitude at which a frozen cell's rate would reach the unjam threshold."""
+        S = self.S
         thr = self.threshold * (1 + UNJAM_MARGIN)
+
+        def rate(tau):
+            return daemod.closed_form_cell(a, tau, s, rg, S.mu_s, S.mu_1, S.beta, S.H_over_d,
+                                           S.coupling, S.reduction)[2]
         lo, hi = 0.0, 1.0
-        while self._closed(a, hi, s, rg)[2] <= thr:
+        while rate(hi) <= thr:
             hi *= 2.0
             if hi > 1e8:
                 return np.inf
-        return brentq(lambda tau: self._closed(a, tau, s, rg)[2] - thr, lo, hi,
-                      xtol=1e-14, rtol=1e-13)
+        return brentq(lambda tau: rate(tau) - thr, lo, hi, xtol=1e-14, rtol=1e-13)
 
     # ---- one IDAS step ----------------------------------------------------------------------
     def _inputs(self, x, seg: Segment, s, flow, ta, tb):
@@ -280,8 +283,7 @@ class Simulator:
     def _record(self, tr, t, level, x, s, flow, omega=None):
         if omega is None:
             S = self.S
-            omega = np.array([self._closed(a, abs(level) * S.tau_scale, s, S.rg[i])[2]
-                              if flow[i] else 0.0 for i, a in enumerate(self._cells(x))])
+            omega = self._closed(x, abs(level) * S.tau_scale, s)[2]
         tr.t.append(t)
         tr.level.append(level)
         tr.x.append(x.copy())

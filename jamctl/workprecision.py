@@ -81,9 +81,9 @@ def _fig4_setup(reltol, cells=1, model="homogeneous", output_dt=1.0):
     return scene, build_setup(scene, choice, -1.1)
 
 
-def _sim_fig4(reltol, t_end, cells=1, model="homogeneous", output_dt=1.0):
+def _sim_fig4(setup, t_end):
+    """Simulate the 1.1 case of Fig. 4 and summarise it (t_jam, gamma_jam, recovery, ...)."""
     from .results import case_summary, derived
-    scene, setup = _fig4_setup(reltol, cells, model, output_dt)
     sch = Schedule.reversals(1.1, [0.0, 900.0] if t_end > 900 else [0.0], t_end)
     tr = Simulator(setup).run(sch)
     d = derived(setup, tr, sch)
@@ -109,10 +109,11 @@ def _scipy_jam(method, rtol, setup):
 def homogeneous_study(quick: bool, repeats: int, log) -> list[list]:
     rows = []
     t_end = 2500.0
-    ref = _sim_fig4(1e-12, t_end)
+    ref = _sim_fig4(_fig4_setup(1e-12)[1], t_end)
     for rt in ([1e-4, 1e-7, 1e-10] if quick else [1e-3, 1e-4, 1e-5, 1e-6, 1e-7, 1e-8, 1e-9,
                                                    1e-10, 1e-11]):
-        s, t = timed(lambda: _sim_fig4(rt, t_end), repeats)
+        setup = _fig4_setup(rt)[1]          # the problem: untimed, as for SciPy below
+        s, t = timed(lambda: _sim_fig4(setup, t_end), repeats)
         for q in ("t_jam", "gamma_jam", "t_recover"):
             err = abs(s[q] - ref[q]) if s[q] is not None and ref[q] is not None else np.nan
             rows.append(["homogeneous", "idas", rt, q, s[q], err, t])
@@ -132,7 +133,8 @@ def homogeneous_study(quick: bool, repeats: int, log) -> list[list]:
     # matters here, as for solve_ivp without t_eval)
     for odt, name in ((1.0, "idas-first-segment"), (20.0, "idas-first-segment-dt20")):
         for rt in ([1e-4, 1e-7, 1e-10] if quick else [1e-4, 1e-6, 1e-8, 1e-10]):
-            s, t = timed(lambda: _sim_fig4(rt, 899.0, output_dt=odt), repeats)
+            setup = _fig4_setup(rt, output_dt=odt)[1]
+            s, t = timed(lambda: _sim_fig4(setup, 899.0), repeats)
             rows.append(["homogeneous", name, rt, "t_jam", s["t_jam"],
                          abs(s["t_jam"] - ref["t_jam"]), t])
     return rows
@@ -151,24 +153,23 @@ def _layer_setup(cells, reltol):
     return build_setup(scene, choose(scene), -1.3)
 
 
-def _layer_idas(cells, reltol):
-    setup = _layer_setup(cells, reltol)
+def _layer_idas(setup):
+    """jamctl's whole simulation of the band scene to T_LAYER (strain, cell orientations)."""
     tr = Simulator(setup).run(Schedule.reversals(1.3, [0.0], T_LAYER))
     x = np.asarray(tr.x[-1])
-    a = x[:-1].reshape(cells, 3)
-    return x[-1], a
+    return x[-1], x[:-1].reshape(setup.cells, 3)
 
 
-def _layer_scipy(cells, method, rtol):
-    setup = _layer_setup(cells, 1e-8)
-    L = LayerODE(cells, setup.rg, 1.3 * setup.tau_scale, 1.0, setup.mu_s, setup.mu_1,
+def _layer_scipy(setup, method, rtol):
+    """The same problem (same cells, r_g and initial A) with ``solve_ivp`` on baselines.LayerODE."""
+    L = LayerODE(setup.cells, setup.rg, 1.3 * setup.tau_scale, 1.0, setup.mu_s, setup.mu_1,
                  setup.beta, setup.H_over_d, setup.alpha, setup.coupling)
     kw = {"jac_sparsity": L.jac_sparsity()} if method == "BDF" else {}
     sol = solve_ivp(L, (0, T_LAYER), setup.a0.ravel(), method=method, rtol=rtol,
                     atol=rtol * 1e-2, t_eval=[T_LAYER], **kw)
     if not sol.success:
         raise RuntimeError(f"solve_ivp {method}: {sol.message}")
-    return sol.y[:, -1].reshape(cells, 3)
+    return sol.y[:, -1].reshape(setup.cells, 3)
 
 
 def layered_study(quick: bool, repeats: int, log) -> tuple[list[list], dict]:
@@ -176,8 +177,9 @@ def layered_study(quick: bool, repeats: int, log) -> tuple[list[list], dict]:
     Ns = [8, 16, 32, 64, 128] if quick else [8, 16, 32, 64, 128, 256, 512, 1024]
     vals, times = {}, {}
     for N in Ns:
-        _layer_idas(N, 1e-10)    # warm-up: symbolic build and integrator construction untimed
-        (g, a), t = timed(lambda: _layer_idas(N, 1e-10), 1 if N >= 512 else repeats)
+        setup = _layer_setup(N, 1e-10)   # the problem, shared by all methods: untimed
+        _layer_idas(setup)    # warm-up: symbolic build and integrator construction untimed
+        (g, a), t = timed(lambda: _layer_idas(setup), 1 if N >= 512 else repeats)
         vals[N], times[N] = (g, float(np.mean(a[:, 0] + a[:, 1]))), t
         log(f"layered idas N={N}: gamma {g:.10f}, {t:.3f} s")
     for k, N in enumerate(Ns[:-1]):
@@ -195,16 +197,19 @@ def layered_study(quick: bool, repeats: int, log) -> tuple[list[list], dict]:
                          "build and integrator construction excluded)")
     # tolerance sweep and SciPy baselines at fixed N (error: same N, tight IDAS reference)
     for N in ([64] if quick else [64, 256]):
-        g_ref, a_ref = _layer_idas(N, 1e-12)
-        for rt in ([1e-4, 1e-6, 1e-8] if quick else [1e-4, 1e-5, 1e-6, 1e-7, 1e-8, 1e-9]):
-            _layer_idas(N, rt)   # warm-up (integrator per tolerance)
-        for rt in ([1e-4, 1e-6, 1e-8] if quick else [1e-4, 1e-5, 1e-6, 1e-7, 1e-8, 1e-9]):
-            (g, a), t = timed(lambda: _layer_idas(N, rt), repeats)
+        g_ref, a_ref = _layer_idas(_layer_setup(N, 1e-12))
+        tols = [1e-4, 1e-6, 1e-8] if quick else [1e-4, 1e-5, 1e-6, 1e-7, 1e-8, 1e-9]
+        setups = {rt: _layer_setup(N, rt) for rt in tols}
+        for rt in tols:
+            _layer_idas(setups[rt])   # warm-up (integrator per tolerance)
+        for rt in tols:
+            (g, a), t = timed(lambda: _layer_idas(setups[rt]), repeats)
             rows.append(["layered-tol", f"idas-N{N}", rt, "A_field", 0.0,
                          float(np.max(np.abs(a - a_ref))), t])
         for method in ("BDF", "LSODA"):
             for rt in ([1e-4, 1e-6] if quick else [1e-4, 1e-5, 1e-6, 1e-7, 1e-8]):
-                a, t = timed(lambda: _layer_scipy(N, method, rt), 1 if N >= 256 else repeats)
+                a, t = timed(lambda: _layer_scipy(setups[tols[0]], method, rt),
+                             1 if N >= 256 and method == "LSODA" else repeats)
                 rows.append(["layered-tol", f"scipy-{method}-N{N}", rt, "A_field", 0.0,
                              float(np.max(np.abs(a - a_ref))), t])
                 log(f"layered scipy {method} N={N} {rt:g}: err {rows[-1][5]:.1e}, {t:.2f} s")
@@ -236,7 +241,8 @@ def model_level_study(repeats: int, log) -> list[list]:
     g, t = timed(lambda: _gamma_jam_strain(setup, 1e-12), repeats)
     rows.append(["model-level", "strain-ODE", 1e-12, "gamma_jam", g, abs(g - ref), t])
     for cells, model in ((1, "homogeneous"), (8, "layered")):
-        s, t = timed(lambda: _sim_fig4(1e-10, 899.0, cells, model), repeats)
+        setup = _fig4_setup(1e-10, cells, model)[1]
+        s, t = timed(lambda: _sim_fig4(setup, 899.0), repeats)
         rows.append(["model-level", f"{model}-DAE-N{cells}", 1e-10, "gamma_jam",
                      s["gamma_jam"], abs(s["gamma_jam"] - ref), t])
     for r in rows:
@@ -306,7 +312,7 @@ def preset_study(quick: bool, repeats: int, log) -> list[list]:
         sc.cases[0].schedule = Schedule.reversals(1.3, [0.0], T_LAYER)
         return simulate_scene(sc, quiet=True)[1][0][3]["gamma"][-1]
 
-    ref4 = _sim_fig4(1e-12, 3000.0)
+    ref4 = _sim_fig4(_fig4_setup(1e-12)[1], 3000.0)
     refb = band_run("precise", cells=256 if quick else 1024, reltol=1e-11)
     refc = Reversal(0.6, tol=1e-14).critical((1.1,))
     for acc, pre in PRESETS.items():

@@ -21,7 +21,7 @@ Variables (one integration segment, scaled time ``sigma`` in [0, 1], ``t_hat = t
 * parameters ``P = [T, |tau_0|, |tau_1|, s, flow_1..N, lambda_1..N, psi_1..N, eta_1..N, mu_s,
   mu_1, H_over_d, alpha, coupling]``: the traction magnitude is linear over the segment, its
   sign ``s`` fixed; ``flow_i`` in {0, 1} marks flowing cells; the shape factors of Eq. (5) are
-  evaluated once per cell from its r_g (``param_vector``), not at every residual evaluation
+  evaluated once per cell from its r_g (``LayerDAE.constants``), not at every residual evaluation
   (they were ~40 % of its cost). A jammed cell (``flow_i = 0``) has ``u_i = 0``,
   frozen orientation and no orientational flux through its faces (a rigid block).
 """
@@ -65,15 +65,19 @@ class LayerDAE:
     def nz(self) -> int:
         return self.dae["z"].numel()
 
-    def param_vector(self, T, tau0, tau1, s, flow, rg, mu_s, mu_1, H_over_d, alpha, coupling):
-        """Assemble P (see module docstring)."""
-        N = self.cells
-        shape = model.shape_functions(ca.DM(np.broadcast_to(np.asarray(rg, float), N)))
-        return np.concatenate([
-            [T, tau0, tau1, s], np.broadcast_to(flow, N),
-            *(np.array(f, float).ravel() for f in shape),
-            [mu_s, mu_1, H_over_d, alpha, 1.0 if coupling else 0.0],
-        ]).astype(float)
+    def constants(self, rg, mu_s, mu_1, H_over_d, alpha, coupling) -> np.ndarray:
+        """The part of P fixed for a layer: Eq. (5) factors per cell and the global parameters."""
+        shape = model.shape_functions(ca.DM(np.broadcast_to(np.asarray(rg, float), self.cells)))
+        return np.concatenate([*(np.array(f, float).ravel() for f in shape),
+                               [mu_s, mu_1, H_over_d, alpha, 1.0 if coupling else 0.0]])
+
+    def param_vector(self, T, tau0, tau1, s, flow, rg=None, mu_s=None, mu_1=None, H_over_d=None,
+                     alpha=None, coupling=None, constants=None) -> np.ndarray:
+        """Assemble P (see module docstring); pass ``constants`` (from :meth:`constants`) instead
+        of ``rg ... coupling`` to skip re-evaluating them."""
+        if constants is None:
+            constants = self.constants(rg, mu_s, mu_1, H_over_d, alpha, coupling)
+        return np.concatenate([[T, tau0, tau1, s], np.broadcast_to(flow, self.cells), constants])
 
 
 def cell_equations(a, p, u, tau_abs, s, flow, shape, mu_s, mu_1, H_over_d, coupling, reduction,
@@ -191,13 +195,15 @@ def segment_integrator(cells: int, reduction: str, beta: float, reltol: float,
 # closed forms for one cell (initial guesses, thresholds, test oracles)
 # --------------------------------------------------------------------------------------------
 @lru_cache(maxsize=None)
-def _closed_form_function(reduction: str, beta: float) -> ca.Function:
-    """One cell's closed form as a CasADi Function (mapped over cells by ``closed_form_cells``).
+def _closed_form_function(reduction: str, beta: float, cells: int = 1) -> ca.Function:
+    """One cell's closed form as a CasADi Function, mapped over ``cells`` cells.
 
     Inputs ``a, |tau_b|, s, rg, mu_s, mu_1, H_over_d, coupling``; outputs the flowing ``p``,
     ``u``, ``omega`` (0 if ``u <= 0``), ``p_cr`` and the largest traction with a positive
     pressure, ``c/k`` (inf when ``k <= 0``).
     """
+    if cells > 1:
+        return _closed_form_function(reduction, beta).map(cells)
     a = ca.SX.sym("a", model.state_size(reduction))
     tau, s, rg, mu_s, mu_1, Hd, cpl = (ca.SX.sym(n) for n in
                                        ("tau", "s", "rg", "mu_s", "mu_1", "Hd", "cpl"))
@@ -225,9 +231,9 @@ def closed_form_cells(a, tau_abs, s, rg, mu_s, mu_1, beta, H_over_d, coupling, r
     """
     a = np.atleast_2d(np.asarray(a, float))
     N = a.shape[0]
-    F = _closed_form_function(reduction, float(beta))
+    F = _closed_form_function(reduction, float(beta), N)
     tau = np.broadcast_to(np.asarray(tau_abs, float), N)
-    out = F.map(N)(a.T, tau, s, np.broadcast_to(np.asarray(rg, float), N), mu_s, mu_1,
+    out = F(a.T, tau, s, np.broadcast_to(np.asarray(rg, float), N), mu_s, mu_1,
                    H_over_d, 1.0 if coupling else 0.0)
     p, u, omega, p_cr, tau_max = (np.array(o, float).ravel() for o in out)
     if np.any(p <= 0):

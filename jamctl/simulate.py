@@ -78,6 +78,9 @@ class Simulator:
                                            setup.reltol, setup.abstol)
         self.G = daemod.segment_integrator(setup.cells, setup.reduction, setup.beta,
                                            setup.reltol, setup.abstol, CHUNK)
+        self.rates_chunk = self.L.rates.map(CHUNK)    # cell rates at every output of a chunk
+        self.constants = self.L.constants(setup.rg, setup.mu_s, setup.mu_1, setup.H_over_d,
+                                          setup.alpha, setup.coupling)
         self.n = model.state_size(setup.reduction)
         self.threshold = setup.jam_rate_fraction * setup.omega_ref
 
@@ -126,8 +129,7 @@ class Simulator:
         """IDAS parameters of the interval [ta, tb] (traction linear on it) and z start."""
         S = self.S
         tau_a, tau_b = abs(seg.level(ta)) * S.tau_scale, abs(seg.level(tb)) * S.tau_scale
-        P = self.L.param_vector(tb - ta, tau_a, tau_b, s, flow, S.rg, S.mu_s, S.mu_1,
-                                S.H_over_d, S.alpha, S.coupling)
+        P = self.L.param_vector(tb - ta, tau_a, tau_b, s, flow, constants=self.constants)
         return P, self._z_guess(x, tau_a, s, flow)
 
     def _step(self, x, seg: Segment, s, flow, ta, tb):
@@ -168,9 +170,10 @@ class Simulator:
                 if np.any((flow > 0) & (om <= self.threshold)):
                     break          # a cell reached the jamming criterion: the caller locates it
             return out
-        om = np.array(self.L.rates.map(CHUNK)(X, Z, P, 1.0))
+        om = np.array(self.rates_chunk(X, Z, P, 1.0)).T
         ts = ta + (tb - ta) * np.arange(1, CHUNK + 1) / CHUNK
-        return [(ts[k], np.r_[X[:, k], x[-1] + Q[k]], om[:, k]) for k in range(CHUNK)]
+        XQ = np.vstack([X, x[-1] + Q]).T
+        return list(zip(ts, XQ, om))
 
     def _robust_step(self, x, seg, s, flow, ta, tb):
         """Step ``ta -> tb``; on IDAS failure, retry with halved steps (reported if hopeless)."""
@@ -215,8 +218,9 @@ class Simulator:
                     self._record(tr, t, seg.level(t), x, s, flow, np.zeros(S.cells))
                     continue
                 outs = self._chunk(x, seg, s, flow, t, t_next)
-                k_jam = next((k for k, (_, _, om) in enumerate(outs)
-                              if np.any((flow > 0) & (om <= self.threshold))), None)
+                hit = np.any((np.array([om for _, _, om in outs]) <= self.threshold)
+                             & (flow > 0), axis=1)
+                k_jam = int(np.argmax(hit)) if hit.any() else None
                 for tk, xk, om in outs[:k_jam]:
                     self._record(tr, tk, seg.level(tk), xk, s, flow, om)
                 if k_jam is not None:

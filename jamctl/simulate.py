@@ -78,7 +78,7 @@ class Simulator:
                                            setup.reltol, setup.abstol)
         self.G = daemod.segment_integrator(setup.cells, setup.reduction, setup.beta,
                                            setup.reltol, setup.abstol, CHUNK)
-        self.rates_chunk = self.L.rates.map(CHUNK)    # cell rates at every output of a chunk
+        self.rates_chunk = daemod.mapped_rates(setup.cells, setup.reduction, setup.beta, CHUNK)
         self.constants = self.L.constants(setup.rg, setup.mu_s, setup.mu_1, setup.H_over_d,
                                           setup.alpha, setup.coupling)
         self.n = model.state_size(setup.reduction)

@@ -22,7 +22,7 @@ Variables (one integration segment, scaled time ``sigma`` in [0, 1], ``t_hat = t
   mu_1, H_over_d, alpha, coupling]``: the traction magnitude is linear over the segment, its
   sign ``s`` fixed; ``flow_i`` in {0, 1} marks flowing cells; the shape factors of Eq. (5) are
   evaluated once per cell from its r_g (``LayerDAE.constants``), not at every residual evaluation
-  (they were ~40 % of its cost). A jammed cell (``flow_i = 0``) has ``u_i = 0``,
+  (three transcendental functions per cell). A jammed cell (``flow_i = 0``) has ``u_i = 0``,
   frozen orientation and no orientational flux through its faces (a rigid block).
 """
 from __future__ import annotations
@@ -136,8 +136,8 @@ def layer_dae(cells: int, reduction: str, beta: float) -> LayerDAE:
         flux.append(kappa * w * (a[f + 1] - a[f]) / dy)
     flux.append(0 * a[0])
     ode = [T * (adots[i] + (flux[i + 1] - flux[i]) / dy) for i in range(N)]
-    # common subexpressions (each cell's rate and its products) evaluated once: ~15 % of the
-    # residual's instructions, ~20 % of its evaluation time at N = 256
+    # common subexpressions (each cell's rate and its products) evaluated once: 15 % fewer
+    # instructions in the residual (28929 -> 24579 at N = 256)
     ode, alg, quad = ca.cse([ca.vertcat(*ode), ca.vertcat(*algs),
                              T * s * ca.sum1(ca.vertcat(*omegas)) / N])
     # sigma enters only through the traction ramp: an explicit time variable
@@ -229,8 +229,7 @@ def _closed_form_function(reduction: str, beta: float, cells: int = 1) -> ca.Fun
 
 def closed_form_cells(a, tau_abs, s, rg, mu_s, mu_1, beta, H_over_d, coupling, reduction):
     """``(p, u, omega)`` arrays of N cells ``a`` (shape (N, n)) at tractions ``tau_abs`` (scalar
-    or one per cell): flowing values, or
-    ``(p_cr, 0, 0)`` where ``|tau_b| <= tau_cr``.
+    or one per cell): flowing values, or ``(p_cr, 0, 0)`` where ``|tau_b| <= tau_cr``.
 
     From ``p mu c = |tau_b|``, ``p (1 + k mu) = 1`` (``c = 1 - eta A_p``,
     ``k = coupling (2/3) eta s A_xy``): ``p = 1 - k |tau_b|/c``, ``mu = |tau_b|/(c p)``.
@@ -240,8 +239,8 @@ def closed_form_cells(a, tau_abs, s, rg, mu_s, mu_1, beta, H_over_d, coupling, r
     N = a.shape[0]
     F = _closed_form_function(reduction, float(beta), N)
     tau = np.broadcast_to(np.asarray(tau_abs, float), N)
-    out = F(a.T, tau, s, np.broadcast_to(np.asarray(rg, float), N), mu_s, mu_1,
-                   H_over_d, 1.0 if coupling else 0.0)
+    out = F(a.T, tau, s, np.broadcast_to(np.asarray(rg, float), N), mu_s, mu_1, H_over_d,
+            1.0 if coupling else 0.0)
     p, u, omega, p_cr, tau_max = (np.array(o, float).ravel() for o in out)
     if np.any(p <= 0):
         i = int(np.argmax(p <= 0))

@@ -287,7 +287,7 @@ class Simulator:
     def _record(self, tr, t, level, x, s, flow, omega=None):
         if omega is None:
             S = self.S
-            omega = self._closed(x, abs(level) * S.tau_scale, s)[2]
+            omega = self._closed(x, np.where(flow > 0, abs(level) * S.tau_scale, 0.0), s)[2]
         tr.t.append(t)
         tr.level.append(level)
         tr.x.append(x.copy())

@@ -109,20 +109,29 @@ class Simulator:
             thr[flow == 0] *= 1 + UNJAM_MARGIN
         return (self._closed(x, tau_abs, s)[2] > thr).astype(float)
 
-    def _unjam_traction(self, a, s, rg):
-        """Traction magnitude at which a frozen cell's rate would reach the unjam threshold."""
-        S = self.S
+    def _unjam_tractions(self, x, s, jammed):
+        """Traction magnitudes at which each ``jammed`` cell's rate would reach the unjam
+        threshold (inf for the other cells, and where none up to 1e8 does).
+
+        The rate grows with the traction, so the root is bracketed by doubling and found by
+        bisection on all jammed cells at once (64 halvings: the upper end of the bracket, within
+        ~1e-19 of the root relative to the bracket, with a rate above the threshold)."""
         thr = self.threshold * (1 + UNJAM_MARGIN)
 
-        def rate(tau):
-            return daemod.closed_form_cell(a, tau, s, rg, S.mu_s, S.mu_1, S.beta, S.H_over_d,
-                                           S.coupling, S.reduction)[2]
-        lo, hi = 0.0, 1.0
-        while rate(hi) <= thr:
-            hi *= 2.0
-            if hi > 1e8:
-                return np.inf
-        return brentq(lambda tau: rate(tau) - thr, lo, hi, xtol=1e-14, rtol=1e-13)
+        def above(tau):
+            return self._closed(x, np.where(jammed, tau, 0.0), s)[2] > thr
+        lo, hi = np.zeros(self.S.cells), np.ones(self.S.cells)
+        while True:
+            grow = jammed & ~above(hi) & (hi <= 1e8)
+            if not grow.any():
+                break
+            hi = np.where(grow, 2.0 * hi, hi)
+        reachable = jammed & (hi <= 1e8)
+        for _ in range(64):
+            mid = 0.5 * (lo + hi)
+            up = above(mid)
+            hi, lo = np.where(up, mid, hi), np.where(up, lo, mid)
+        return np.where(reachable, hi, np.inf)
 
     # ---- one IDAS step ----------------------------------------------------------------------
     def _inputs(self, x, seg: Segment, s, flow, ta, tb):
@@ -249,16 +258,11 @@ class Simulator:
         """Earliest time in (ta, tb] at which a ramp lets a jammed cell flow (None if none)."""
         if np.all(flow > 0) or abs(seg.v1) <= abs(seg.v0):
             return None
-        best = None
-        for i, a in enumerate(self._cells(x)):
-            if flow[i] > 0:
-                continue
-            lv = self._unjam_traction(a, s, self.S.rg[i]) / self.S.tau_scale
-            # |level(t)| = lv on the ramp
-            tt = seg.t0 + (seg.t1 - seg.t0) * (lv - abs(seg.v0)) / (abs(seg.v1) - abs(seg.v0))
-            if ta < tt <= tb and (best is None or tt < best):
-                best = tt
-        return best
+        lv = self._unjam_tractions(x, s, flow == 0) / self.S.tau_scale
+        # |level(t)| = lv on the ramp
+        tt = seg.t0 + (seg.t1 - seg.t0) * (lv - abs(seg.v0)) / (abs(seg.v1) - abs(seg.v0))
+        tt = tt[(ta < tt) & (tt <= tb)]
+        return float(tt.min()) if tt.size else None
 
     def _locate_jam(self, x, seg, s, flow, ta, tb):
         """First time in (ta, tb] at which a flowing cell's rate reaches the threshold."""

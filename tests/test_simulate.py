@@ -167,6 +167,38 @@ schedule = [[0, 1.1], [600, 1.1], [1000, 1.5], [1200, 1.5]]
     assert kinds == ["jam", "unjam"]
 
 
+def test_ramp_unjams_each_cell_at_its_closed_form_threshold():
+    """On a ramp, every jammed cell of a layer flows again exactly when its closed-form rate at
+    the ramp's traction reaches the unjam threshold (checked cell by cell with brentq)."""
+    from scipy.optimize import brentq
+    from jamctl.simulate import UNJAM_MARGIN
+    scene = load_scene(PROBLEMS / "layered_disordered_band.toml",
+                       [("cells", 12), ("output_dt", 5.0)])
+    setup = build_setup(scene, Choice("layered", "planar", "test"), -1.1)
+    ramp = (1000.0, 1400.0, 1.1, 1.5)
+    sch = Schedule(pre=-1.1, points=((0.0, 1.1), (ramp[0], ramp[2]), (ramp[1], ramp[3]),
+                                     (1500.0, 1.5)))
+    tr = Simulator(setup).run(sch)
+    X = np.asarray(tr.x)
+    unjams = [(t, cells) for t, kind, cells in tr.events if kind == "unjam" and t > ramp[0]]
+    assert unjams, tr.events
+    thr = setup.jam_rate_fraction * setup.omega_ref * (1 + UNJAM_MARGIN)
+    checked = 0
+    for t_event, cells in unjams:
+        k = tr.t.index(t_event)
+        for i in cells:
+            a = X[k, 3 * i:3 * i + 3]
+            rate = lambda lv: dae.closed_form_cell(
+                a, lv * setup.tau_scale, 1.0, setup.rg[i], setup.mu_s, setup.mu_1, setup.beta,
+                setup.H_over_d, setup.coupling, "planar")[2] - thr
+            lv = brentq(rate, 0.5, 10.0, xtol=1e-14)
+            t_expect = ramp[0] + (ramp[1] - ramp[0]) * (lv - ramp[2]) / (ramp[3] - ramp[2])
+            if ramp[0] < t_expect < ramp[1]:
+                assert abs(t_event - t_expect) < 1e-8 * t_expect, (i, t_event, t_expect)
+                checked += 1
+    assert checked >= 2, (checked, unjams)
+
+
 def test_immediate_jam_below_the_post_reversal_threshold():
     """Below tau_cr(0+) (the pressure jump, coupling on) the layer jams at the reversal."""
     scene = load_scene(PROBLEMS / "fig4_double_reversal.toml")

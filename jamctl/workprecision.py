@@ -199,7 +199,7 @@ def layered_study(quick: bool, repeats: int, log) -> tuple[list[list], dict]:
     for N in ([64] if quick else [64, 256]):
         g_ref, a_ref = _layer_idas(_layer_setup(N, 1e-12))
         tols = [1e-4, 1e-6, 1e-8] if quick else [1e-4, 1e-5, 1e-6, 1e-7, 1e-8, 1e-9]
-        setups = {rt: _layer_setup(N, rt) for rt in tols}
+        setups = {rt: _layer_setup(N, rt) for rt in tols}   # same cells, r_g, A0; own reltol
         for rt in tols:
             _layer_idas(setups[rt])   # warm-up (integrator per tolerance)
         for rt in tols:
@@ -208,7 +208,7 @@ def layered_study(quick: bool, repeats: int, log) -> tuple[list[list], dict]:
                          float(np.max(np.abs(a - a_ref))), t])
         for method in ("BDF", "LSODA"):
             for rt in ([1e-4, 1e-6] if quick else [1e-4, 1e-5, 1e-6, 1e-7, 1e-8]):
-                a, t = timed(lambda: _layer_scipy(setups[tols[0]], method, rt),
+                a, t = timed(lambda: _layer_scipy(setups[tols[0]], method, rt),  # rt is SciPy's
                              1 if N >= 256 and method == "LSODA" else repeats)
                 rows.append(["layered-tol", f"scipy-{method}-N{N}", rt, "A_field", 0.0,
                              float(np.max(np.abs(a - a_ref))), t])

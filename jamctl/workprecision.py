@@ -161,7 +161,7 @@ def _layer_idas(setup):
 
 
 def _layer_scipy(setup, method, rtol):
-    """The same problem (same cells, r_g and initial A) with ``solve_ivp`` on baselines.LayerODE."""
+    """The same problem (same cells, r_g, initial A) by ``solve_ivp`` on baselines.LayerODE."""
     L = LayerODE(setup.cells, setup.rg, 1.3 * setup.tau_scale, 1.0, setup.mu_s, setup.mu_1,
                  setup.beta, setup.H_over_d, setup.alpha, setup.coupling)
     kw = {"jac_sparsity": L.jac_sparsity()} if method == "BDF" else {}

@@ -1,40 +1,61 @@
 """The ``jamctl`` command."""
+
 from __future__ import annotations
 
 import argparse
 import sys
 
-from .scene import SceneError, load_scene, parse_override
-from .strain import SolverError
-from .sweep import ExecutorError
+from jamctl.io.scene import SceneError, load_scene, parse_override
+from jamctl.model.strain import SolverError
+from jamctl.solvers.sweep import ExecutorError
 
 
 def _parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(
-        prog="jamctl", description="Orientation-induced strain hardening, jamming and unjamming "
+        prog="jamctl",
+        description="Orientation-induced strain hardening, jamming and unjamming "
         "of axisymmetric grains (Amereh & Nadler). Scenes are TOML files (problems/); every "
         "key is described in README.md. Exit status: 2 bad input or infeasible problem, "
-        "3 solver failure, 4 a check or verification failed.")
+        "3 solver failure, 4 a check or verification failed.",
+    )
     sub = ap.add_subparsers(dest="cmd", required=True)
     r = sub.add_parser("run", help="run a scene file and write result files")
     r.add_argument("scene")
     r.add_argument("--out", required=True, help="output directory")
-    r.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                   help="override a parameter or solver setting (repeatable)")
+    r.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override a parameter or solver setting (repeatable)",
+    )
     r.add_argument("--model", choices=("auto", "homogeneous", "layered"), default=None)
     r.add_argument("--orientation", choices=("auto", "planar", "full"), default=None)
-    r.add_argument("--accuracy", choices=("fast", "default", "precise"), default=None,
-                   help="accuracy preset (same as --set accuracy=...)")
+    r.add_argument(
+        "--accuracy",
+        choices=("fast", "default", "precise"),
+        default=None,
+        help="accuracy preset (same as --set accuracy=...)",
+    )
     r.add_argument("--quiet", action="store_true")
 
     c = sub.add_parser("critical", help="tau_cr^max, tau_cr^min and gamma_cr for grain shapes")
     c.add_argument("--rg", required=True, help="aspect ratio(s), comma separated, in (-1, 1)")
     c.add_argument("--levels", default="", help="|tau_b|/tau_cr^s levels for gamma_cr")
-    c.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                   help="mu_s or normal_stress_coupling (other keys do not enter)")
+    c.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="mu_s or normal_stress_coupling (other keys do not enter)",
+    )
     c.add_argument("--tol", type=float, default=1e-12, help="relative tolerance (>= 1e-14)")
-    c.add_argument("--method", choices=("newton", "nlp"), default="newton",
-                   help="tau_cr^max by Newton on dtau_cr/dgamma or by IPOPT")
+    c.add_argument(
+        "--method",
+        choices=("newton", "nlp"),
+        default="newton",
+        help="tau_cr^max by Newton on dtau_cr/dgamma or by IPOPT",
+    )
     c.add_argument("--json", action="store_true", help="print a JSON list")
 
     p = sub.add_parser("phase-diagram", help="jam/flow phase diagrams (CSV + PNG)")
@@ -69,10 +90,14 @@ def _parser() -> argparse.ArgumentParser:
     e.add_argument("--model", choices=("auto", "homogeneous", "layered"), default=None)
     e.add_argument("--orientation", choices=("auto", "planar", "full"), default=None)
 
-    b = sub.add_parser("bench", help="work-precision study (default) or the critical-shear "
-                       "benchmark, against SciPy baselines (medians, ratios)")
-    b.add_argument("suite", nargs="?", choices=("work-precision", "critical"),
-                   default="work-precision")
+    b = sub.add_parser(
+        "bench",
+        help="work-precision study (default) or the critical-shear "
+        "benchmark, against SciPy baselines (medians, ratios)",
+    )
+    b.add_argument(
+        "suite", nargs="?", choices=("work-precision", "critical"), default="work-precision"
+    )
     b.add_argument("--quick", action="store_true", help="the short study (under two minutes)")
     b.add_argument("--shapes", type=int, default=200)
     b.add_argument("--repeats", type=int, default=3)
@@ -90,7 +115,8 @@ def _floats(text: str, what: str) -> list[float]:
 
 def _strain_settings(sets: list[str]) -> tuple[float, bool]:
     """mu_s and normal_stress_coupling from --set (validated like a scene)."""
-    from .scene import DEFAULT_PARAMETERS, validate_parameters
+    from jamctl.io.scene import DEFAULT_PARAMETERS, validate_parameters
+
     P = dict(DEFAULT_PARAMETERS)
     for key, value in map(parse_override, sets):
         if key not in P:
@@ -102,7 +128,9 @@ def _strain_settings(sets: list[str]) -> tuple[float, bool]:
 
 def _critical(args) -> None:
     import json
-    from .critical_job import critical_record
+
+    from jamctl.jobs.critical import critical_record
+
     rgs = _floats(args.rg, "--rg")
     levels = _floats(args.levels, "--levels")
     for r in rgs:
@@ -118,34 +146,43 @@ def _critical(args) -> None:
     print(f"{'rg':>7} {'tau_max':>9} {'g_max':>8} {'tau_min':>9} {'g_min':>8}  gamma_cr")
     for r in recs:
         f = lambda v: "    null" if v is None else f"{v:8.5f}"
-        gc = ", ".join(f"{k}: {'null' if v is None else f'{v:.5f}'}" for k, v in r["gamma_cr"].items())
-        print(f"{r['rg']:7.3f} {f(r['tau_cr_max_ratio'])} {f(r['gamma_at_max'])} "
-              f"{f(r['tau_cr_min_ratio'])} {f(r['gamma_at_min'])}  {gc}")
+        gc = ", ".join(
+            f"{k}: {'null' if v is None else f'{v:.5f}'}" for k, v in r["gamma_cr"].items()
+        )
+        print(
+            f"{r['rg']:7.3f} {f(r['tau_cr_max_ratio'])} {f(r['gamma_at_max'])} "
+            f"{f(r['tau_cr_min_ratio'])} {f(r['gamma_at_min'])}  {gc}"
+        )
 
 
 def _protocol(args) -> int:
-    from .output import staged_output
-    from .protocol import run_protocol
+    from jamctl.io.output import staged_output
+    from jamctl.solvers.protocol import run_protocol
+
     scene = load_scene(args.scene, [parse_override(s) for s in args.set])
     if scene.kind != "protocol":
-        raise SceneError(f"{args.scene}: kind: {scene.kind!r}; jamctl protocol needs "
-                         "kind = \"protocol\"")
+        raise SceneError(
+            f'{args.scene}: kind: {scene.kind!r}; jamctl protocol needs kind = "protocol"'
+        )
     with staged_output(args.out) as stage:
         res = run_protocol(scene, stage, args.method, args.quiet)
     if res["solver"]["status"] != "Solve_Succeeded":
         print(f"jamctl: solver failure: IPOPT {res['solver']['status']}", file=sys.stderr)
         return 3
     if not res["verified"]:
-        print(f"jamctl: the designed schedule FAILED verification (min margin "
-              f"{res['min_margin']:.4g}, jammed {res['jammed_in_verification']})",
-              file=sys.stderr)
+        print(
+            f"jamctl: the designed schedule FAILED verification (min margin "
+            f"{res['min_margin']:.4g}, jammed {res['jammed_in_verification']})",
+            file=sys.stderr,
+        )
         return 4
     return 0
 
 
 def _export(args) -> int:
-    from .export import FORMATS, run_export
-    from .output import staged_output
+    from jamctl.io.export import FORMATS, run_export
+    from jamctl.io.output import staged_output
+
     fmts = [f.strip() for f in args.format.split(",") if f.strip()]
     bad = [f for f in fmts if f not in FORMATS]
     if bad or not fmts:
@@ -156,21 +193,27 @@ def _export(args) -> int:
     print(f"jamctl: exported {len(man['functions'])} functions to {args.out}", file=sys.stderr)
     if args.check:
         c = man["check"]
-        print(f"  check: {'passed' if c['passed'] else 'FAILED'}: loaded {c['max_rel_diff_loaded']}"
-              f", compiled {c['max_rel_diff_compiled']}, vs finite differences "
-              f"{c['max_rel_diff_fd']:.1e}, non-finite {c['nonfinite']} "
-              f"({c['evaluations']} evaluations)", file=sys.stderr)
+        print(
+            f"  check: {'passed' if c['passed'] else 'FAILED'}: loaded {c['max_rel_diff_loaded']}"
+            f", compiled {c['max_rel_diff_compiled']}, vs finite differences "
+            f"{c['max_rel_diff_fd']:.1e}, non-finite {c['nonfinite']} "
+            f"({c['evaluations']} evaluations)",
+            file=sys.stderr,
+        )
         if not c["passed"]:
             return 4
     return 0
 
 
 def _bench(args) -> None:
-    from .benchmarks import bench_critical
-    from .output import staged_output, write_json
+    from jamctl.bench.critical import bench_critical
+    from jamctl.io.output import staged_output, write_json
+
     if args.suite == "work-precision":
         import json
-        from .workprecision import run_bench
+
+        from jamctl.bench.workprecision import run_bench
+
         with staged_output(args.out) as stage:
             res = run_bench(stage, args.quick, args.repeats, args.quiet)
         print(json.dumps(res, indent=1))
@@ -181,35 +224,53 @@ def _bench(args) -> None:
     with staged_output(args.out) as stage:
         write_json(stage / "bench_critical.json", res)
     m = res["median_s"]
-    print(f"critical, {args.shapes} shapes: jamctl {m['jamctl']:.3f} s, SciPy {m['scipy']:.3f} s "
-          f"(median of {args.repeats}); SciPy/jamctl = {res['speedup_scipy_over_jamctl']:.1f}")
+    print(
+        f"critical, {args.shapes} shapes: jamctl {m['jamctl']:.3f} s, SciPy {m['scipy']:.3f} s "
+        f"(median of {args.repeats}); SciPy/jamctl = {res['speedup_scipy_over_jamctl']:.1f}"
+    )
     for who in ("jamctl", "scipy"):
         e = res["error_vs_reference"][who]
-        print(f"  {who:6} max rel. error: " + ", ".join(
-            f"{q} {v['max_rel_error']:.1e}" for q, v in e.items()))
+        print(
+            f"  {who:6} max rel. error: "
+            + ", ".join(f"{q} {v['max_rel_error']:.1e}" for q, v in e.items())
+        )
 
 
 def _phase(args) -> None:
-    from .critical_job import phase_diagram
-    from .output import staged_output
-    from .phase import Settings
+    from jamctl.io.output import staged_output
+    from jamctl.jobs.critical import phase_diagram
+    from jamctl.solvers.phase import Settings
+
     mu_s, coupling = _strain_settings(args.set)
     if not (-1 < args.rg_min < args.rg_max < 1) or args.points < 2:
         raise SceneError("--rg-min/--rg-max/--points: need -1 < rg-min < rg-max < 1, points >= 2")
     if not (0 < args.level_min < args.level_max) or args.level_points < 2:
         raise SceneError("--level-min/--level-max: need 0 < level-min < level-max")
     with staged_output(args.out) as stage:
-        phase_diagram(stage, args.rg_min, args.rg_max, args.points, args.level_min,
-                      args.level_max, args.level_points, args.gamma0_max, args.gamma0_points,
-                      Settings(mu_s, coupling), args.executor, args.scheduler, args.workers,
-                      args.quiet)
+        phase_diagram(
+            stage,
+            args.rg_min,
+            args.rg_max,
+            args.points,
+            args.level_min,
+            args.level_max,
+            args.level_points,
+            args.gamma0_max,
+            args.gamma0_points,
+            Settings(mu_s, coupling),
+            args.executor,
+            args.scheduler,
+            args.workers,
+            args.quiet,
+        )
 
 
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     try:
         if args.cmd == "run":
-            from .run import run_scene
+            from jamctl.jobs.simulate import run_scene
+
             sets = [parse_override(s) for s in args.set]
             if args.accuracy:
                 sets.append(("accuracy", args.accuracy))

@@ -1,4 +1,5 @@
 """Shared helpers: scenes written to temporary files, runs cached per session."""
+
 from __future__ import annotations
 
 import functools
@@ -16,13 +17,15 @@ def write_scene(tmp_path):
         p = tmp_path / name
         p.write_text(text)
         return p
+
     return _write
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def run_bundled(name: str, overrides: tuple = ()):
     """Simulate a bundled scene once per test session: (choice, runs)."""
-    from jamctl.run import simulate_scene
-    from jamctl.scene import load_scene
+    from jamctl.io.scene import load_scene
+    from jamctl.jobs.simulate import simulate_scene
+
     scene = load_scene(PROBLEMS / f"{name}.toml", list(overrides))
     return simulate_scene(scene, quiet=True)

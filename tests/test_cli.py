@@ -1,13 +1,13 @@
 """The jamctl command: outputs of a run, and one-line errors for every bad-input class."""
+
 import json
 import subprocess
 import sys
 
 import pytest
-
 from conftest import PROBLEMS
 
-GOOD = '''
+GOOD = """
 description = "ok"
 [parameters]
 rg = 0.6
@@ -15,25 +15,56 @@ rg = 0.6
 levels = [1.3]
 reversal_times = [0.0]
 t_end = 100.0
-'''
+"""
 
 
 def jamctl(*args):
-    return subprocess.run([sys.executable, "-m", "jamctl.cli", *map(str, args)],
-                          capture_output=True, text=True, timeout=600)
+    return subprocess.run(
+        [sys.executable, "-m", "jamctl.cli", *map(str, args)],
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
 
 
 def test_run_writes_summary_csv_and_plots(tmp_path):
     out = tmp_path / "out"
-    r = jamctl("run", PROBLEMS / "fig4_double_reversal.toml", "--out", out, "--set", "rg=0.6",
-               "--set", "output_dt=10", "--quiet")
+    r = jamctl(
+        "run",
+        PROBLEMS / "fig4_double_reversal.toml",
+        "--out",
+        out,
+        "--set",
+        "rg=0.6",
+        "--set",
+        "output_dt=10",
+        "--quiet",
+    )
     assert r.returncode == 0, r.stderr
     summ = json.loads((out / "summary.json").read_text())
     assert summ["model"] == "homogeneous" and summ["cells"] == 1
-    assert set(summ["parameters"]) == {"rg", "mu_s", "mu_1", "beta", "H_over_d", "alpha",
-                                       "normal_stress_coupling", "cells"}
-    keys = {"label", "tau_b_ratio", "jammed", "t_jam", "gamma_jam", "t_unjam",
-            "steady_shear_rate", "min_shear_rate", "final_shear_rate", "wall_s"}
+    assert set(summ["parameters"]) == {
+        "rg",
+        "mu_s",
+        "mu_1",
+        "beta",
+        "H_over_d",
+        "alpha",
+        "normal_stress_coupling",
+        "cells",
+    }
+    keys = {
+        "label",
+        "tau_b_ratio",
+        "jammed",
+        "t_jam",
+        "gamma_jam",
+        "t_unjam",
+        "steady_shear_rate",
+        "min_shear_rate",
+        "final_shear_rate",
+        "wall_s",
+    }
     for c in summ["cases"]:
         assert keys <= set(c)
     assert [c["tau_b_ratio"] for c in summ["cases"]] == [1.1, 1.13]
@@ -45,8 +76,19 @@ def test_run_writes_summary_csv_and_plots(tmp_path):
 def test_set_overrides_and_model_forcing(tmp_path, write_scene):
     p = write_scene(GOOD)
     out = tmp_path / "o"
-    r = jamctl("run", p, "--out", out, "--model", "layered", "--set", "cells=4",
-               "--set", "normal_stress_coupling=false", "--quiet")
+    r = jamctl(
+        "run",
+        p,
+        "--out",
+        out,
+        "--model",
+        "layered",
+        "--set",
+        "cells=4",
+        "--set",
+        "normal_stress_coupling=false",
+        "--quiet",
+    )
     assert r.returncode == 0, r.stderr
     summ = json.loads((out / "summary.json").read_text())
     assert summ["model"] == "layered" and summ["cells"] == 4
@@ -61,12 +103,16 @@ BAD = [
     ("sigma_n <= 0", GOOD.replace("rg = 0.6", "rg = 0.6\nsigma_n = 0"), "parameters.sigma_n"),
     ("negative tolerance", GOOD + "[solver]\nreltol = -1e-6\n", "solver.reltol"),
     ("negative time", GOOD.replace("t_end = 100.0", "t_end = -5.0"), "loading.t_end"),
-    ("schedule out of order", '''
+    (
+        "schedule out of order",
+        """
 description = "x"
 [[cases]]
 pre = -1.2
 schedule = [[0, 1.2], [50, 1.2], [20, 1.3]]
-''', "cases[0].schedule"),
+""",
+        "cases[0].schedule",
+    ),
     ("no description", GOOD.replace('description = "ok"', ""), "description"),
     ("not TOML", "description = \n[[", "file"),
 ]

@@ -1,20 +1,20 @@
 """Critical shear in strain space: roots and NLP against a second method, limits, sweeps, CLI."""
+
 import json
 import subprocess
 import sys
 
 import numpy as np
 import pytest
+from conftest import PROBLEMS
 from scipy.integrate import solve_ivp
 from scipy.optimize import brentq
 
-from jamctl import strain
-from jamctl.benchmarks import _rate, _shape, _tau
-from jamctl.critical import Reversal
-from jamctl.phase import Settings, boundary_chunk, preshear_chunk
-from jamctl.sweep import ExecutorError, run_sweep
-
-from conftest import PROBLEMS
+from jamctl.bench.critical import _rate, _shape, _tau
+from jamctl.model import strain
+from jamctl.solvers.critical import Reversal
+from jamctl.solvers.phase import Settings, boundary_chunk, preshear_chunk
+from jamctl.solvers.sweep import ExecutorError, run_sweep
 
 
 def dense_reference(rg, levels, coupling=True, mu_s=0.38):
@@ -23,8 +23,15 @@ def dense_reference(rg, levels, coupling=True, mu_s=0.38):
     c = 1.0 if coupling else 0.0
     a_s = strain.steady_state(rg, -1.0)
     tau_s = _tau(a_s, -1.0, eta, mu_s, c)
-    sol = solve_ivp(lambda g, y: _rate(y, 1.0, lam, psi), (0, 12), a_s, method="DOP853",
-                    rtol=1e-13, atol=1e-15, dense_output=True)
+    sol = solve_ivp(
+        lambda g, y: _rate(y, 1.0, lam, psi),
+        (0, 12),
+        a_s,
+        method="DOP853",
+        rtol=1e-13,
+        atol=1e-15,
+        dense_output=True,
+    )
     f = lambda g: _tau(sol.sol(g), 1.0, eta, mu_s, c) / tau_s
     df = lambda g: (f(g + 1e-5) - f(g - 1e-5)) / 2e-5
     grid = np.linspace(1e-4, 12, 2401)
@@ -37,10 +44,13 @@ def dense_reference(rg, levels, coupling=True, mu_s=0.38):
     for lv in levels:
         idx = np.nonzero(v >= lv)[0]
         if len(idx) and idx[0] == 0:
-            gcr[lv] = 0.0          # the reversal's pressure jump already reaches the level
+            gcr[lv] = 0.0  # the reversal's pressure jump already reaches the level
             continue
-        gcr[lv] = None if not len(idx) else brentq(lambda g: f(g) - lv, grid[idx[0] - 1],
-                                                   grid[idx[0]], xtol=1e-14)
+        gcr[lv] = (
+            None
+            if not len(idx)
+            else brentq(lambda g: f(g) - lv, grid[idx[0] - 1], grid[idx[0]], xtol=1e-14)
+        )
     return {"gamma_at_max": g_max, "tau_cr_max_ratio": f(g_max), "gamma_cr": gcr}
 
 
@@ -52,7 +62,7 @@ def test_root_finder_and_nlp_against_dense_bracketing(rg, coupling):
     R = Reversal(rg, coupling=coupling)
     c = R.critical(levels)
     assert c["tau_cr_max_ratio"] == pytest.approx(ref["tau_cr_max_ratio"], rel=1e-11)
-    assert c["gamma_at_max"] == pytest.approx(ref["gamma_at_max"], rel=1e-7)   # FD-limited ref
+    assert c["gamma_at_max"] == pytest.approx(ref["gamma_at_max"], rel=1e-7)  # FD-limited ref
     for lv in levels:
         if ref["gamma_cr"][lv] is None:
             assert c["gamma_cr"][lv] is None
@@ -101,8 +111,7 @@ def test_small_and_extreme_shapes(rg, coupling):
 def test_oblate_steady_state_is_the_mirror_of_prolate():
     """lambda is odd in rg: oblate grains (normals) order along y where rods order along x."""
     a_p, a_o = strain.steady_state(0.5), strain.steady_state(-0.5)
-    assert a_o[1] == pytest.approx(a_p[0], rel=1e-10) and a_o[0] == pytest.approx(a_p[1],
-                                                                                   rel=1e-10)
+    assert a_o[1] == pytest.approx(a_p[0], rel=1e-10) and a_o[0] == pytest.approx(a_p[1], rel=1e-10)
     assert a_o[2] == pytest.approx(-a_p[2], rel=1e-10)
 
 
@@ -131,16 +140,24 @@ def test_executors_give_identical_results():
 def test_dask_local_cluster_on_loopback_matches_serial():
     distributed = pytest.importorskip("dask.distributed")
     serial = run_sweep(preshear_chunk, _items(), "serial", chunk=2, quiet=True)
-    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
-                                  host="127.0.0.1", dashboard_address=None) as cluster:
+    with distributed.LocalCluster(
+        n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1", dashboard_address=None
+    ) as cluster:
         assert cluster.scheduler_address.startswith("tcp://127.0.0.1:")
-        remote = run_sweep(preshear_chunk, _items(), "dask",
-                           scheduler=cluster.scheduler_address, chunk=2, quiet=True)
+        remote = run_sweep(
+            preshear_chunk,
+            _items(),
+            "dask",
+            scheduler=cluster.scheduler_address,
+            chunk=2,
+            quiet=True,
+        )
     assert remote == serial
 
 
 def test_dask_missing_is_a_clear_error(monkeypatch):
     import builtins
+
     real = builtins.__import__
 
     def fake(name, *a, **k):
@@ -154,8 +171,12 @@ def test_dask_missing_is_a_clear_error(monkeypatch):
 
 
 def jamctl(*args):
-    return subprocess.run([sys.executable, "-m", "jamctl.cli", *map(str, args)],
-                          capture_output=True, text=True, timeout=600)
+    return subprocess.run(
+        [sys.executable, "-m", "jamctl.cli", *map(str, args)],
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
 
 
 def test_cli_critical_json_contract():
@@ -164,8 +185,17 @@ def test_cli_critical_json_contract():
     recs = json.loads(r.stdout)
     assert [x["rg"] for x in recs] == [0.6, -0.3, 0.0]
     for x in recs:
-        assert {"rg", "tau_cr_max_ratio", "gamma_at_max", "tau_cr_min_ratio", "gamma_at_min",
-                "gamma_cr", "steady_A", "normal_stress_coupling", "mu_s"} <= set(x)
+        assert {
+            "rg",
+            "tau_cr_max_ratio",
+            "gamma_at_max",
+            "tau_cr_min_ratio",
+            "gamma_at_min",
+            "gamma_cr",
+            "steady_A",
+            "normal_stress_coupling",
+            "mu_s",
+        } <= set(x)
         assert set(x["gamma_cr"]) == {"1.1", "1.13"}
         A = np.array(x["steady_A"])
         assert A.shape == (3, 3) and abs(np.trace(A) - 1) < 1e-12
@@ -179,11 +209,27 @@ def test_cli_critical_json_contract():
 
 def test_phase_diagram_cli_and_figs_scene(tmp_path):
     out = tmp_path / "pd"
-    r = jamctl("phase-diagram", "--points", "6", "--level-points", "4", "--gamma0-points", "3",
-               "--out", out, "--quiet")
+    r = jamctl(
+        "phase-diagram",
+        "--points",
+        "6",
+        "--level-points",
+        "4",
+        "--gamma0-points",
+        "3",
+        "--out",
+        out,
+        "--quiet",
+    )
     assert r.returncode == 0, r.stderr
-    for f in ("phase_boundary.csv", "phase_map.csv", "preshear_threshold.csv",
-              "phase_diagram.png", "preshear_threshold.png", "phase_diagram.json"):
+    for f in (
+        "phase_boundary.csv",
+        "phase_map.csv",
+        "preshear_threshold.csv",
+        "phase_diagram.png",
+        "preshear_threshold.png",
+        "phase_diagram.json",
+    ):
         assert (out / f).exists(), f
     out2 = tmp_path / "fig23"
     r = jamctl("run", PROBLEMS / "fig2_fig3_critical_shear.toml", "--out", out2, "--quiet")

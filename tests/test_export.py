@@ -1,4 +1,5 @@
 """Export: saved/loaded identity, compiled C, exact Jacobians vs finite differences, manifest."""
+
 import json
 import shutil
 import subprocess
@@ -8,21 +9,34 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 import pytest
-
-from jamctl import model, strain
-
 from conftest import PROBLEMS
 
-EXAMPLE = Path(__file__).resolve().parents[1] / "jamctl" / "examples" / "call_tau_cr.c"
+from jamctl.model import equations as model
+from jamctl.model import strain
+
+EXAMPLE = Path(__file__).resolve().parents[1] / "jamctl" / "io" / "examples" / "call_tau_cr.c"
 
 
 @pytest.fixture(scope="module")
 def exported(tmp_path_factory):
     out = tmp_path_factory.mktemp("exp") / "export"
-    r = subprocess.run([sys.executable, "-m", "jamctl.cli", "export",
-                        str(PROBLEMS / "layered_disordered_band.toml"), "--out", str(out),
-                        "--check", "--set", "cells=6"], capture_output=True, text=True,
-                       timeout=600)
+    r = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "jamctl.cli",
+            "export",
+            str(PROBLEMS / "layered_disordered_band.toml"),
+            "--out",
+            str(out),
+            "--check",
+            "--set",
+            "cells=6",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
     assert r.returncode == 0, r.stderr
     return out, json.loads((out / "manifest.json").read_text())
 
@@ -43,12 +57,21 @@ def test_manifest_lists_every_function_and_file(exported):
     names = {f["name"] for f in man["functions"]}
     on_disk = {p.stem for p in out.glob("*.casadi")}
     assert names == on_disk
-    assert {"A_dot", "A_dot_jac", "stress", "stress_jac", "tau_cr", "tau_cr_jac", "dae_residual",
-            "dae_jac", "dA_dgamma", "dF_da"} <= names
+    assert {
+        "A_dot",
+        "A_dot_jac",
+        "stress",
+        "stress_jac",
+        "tau_cr",
+        "tau_cr_jac",
+        "dae_residual",
+        "dae_jac",
+        "dA_dgamma",
+        "dF_da",
+    } <= names
     assert set(man["files"]) == {p.name for p in out.iterdir()}
     assert man["casadi"] == ca.__version__ and man["cells"] == 6
-    assert man["parameter_order"]["stress.params"] == ["rg", "mu_s", "mu_1", "beta", "d",
-                                                       "rho_s"]
+    assert man["parameter_order"]["stress.params"] == ["rg", "mu_s", "mu_1", "beta", "d", "rho_s"]
 
 
 def test_loaded_functions_equal_in_process_model(exported):
@@ -56,8 +79,9 @@ def test_loaded_functions_equal_in_process_model(exported):
     F = ca.Function.load(str(out / "dA_dgamma.casadi"))
     fn = strain.strain_functions("planar")
     a = strain.steady_state(0.4)
-    assert np.array_equal(np.array(F(a, 1.0, [0.4, 0.38, 1.0])),
-                          np.array(fn.rate(a, 1.0, [0.4, 0.38, 1.0])))
+    assert np.array_equal(
+        np.array(F(a, 1.0, [0.4, 0.38, 1.0])), np.array(fn.rate(a, 1.0, [0.4, 0.38, 1.0]))
+    )
     T = ca.Function.load(str(out / "tau_cr.casadi"))
     A = np.array(model.to_matrix(a, "planar"))
     ref = strain.critical_shear(a, 1.0, 0.4, 0.38, True) * 1000.0
@@ -70,9 +94,20 @@ def test_c_program_calls_exported_code(exported, tmp_path):
     cc = shutil.which("cc") or shutil.which("gcc")
     exe = tmp_path / "call"
     assert (out / "call_tau_cr.c").read_text() == EXAMPLE.read_text()
-    subprocess.run([cc, str(out / "call_tau_cr.c"), str(out / "jamctl_model.c"), "-I", str(out),
-                    "-lm",
-                    "-o", str(exe)], check=True, capture_output=True)
+    subprocess.run(
+        [
+            cc,
+            str(out / "call_tau_cr.c"),
+            str(out / "jamctl_model.c"),
+            "-I",
+            str(out),
+            "-lm",
+            "-o",
+            str(exe),
+        ],
+        check=True,
+        capture_output=True,
+    )
     val = float(subprocess.run([str(exe)], capture_output=True, text=True, check=True).stdout)
     a = np.array([0.7, 0.12, 0.11])
     assert val == pytest.approx(strain.critical_shear(a, 1.0, 0.6, 0.38, True) * 1000, rel=1e-14)
@@ -80,11 +115,12 @@ def test_c_program_calls_exported_code(exported, tmp_path):
 
 @pytest.mark.parametrize("beta", [0.25, 0.5, 1.0, 2.0])
 def test_no_nan_in_exported_jacobians_at_jamming_and_rg_zero(beta):
-    from jamctl.export import dae_functions, local_functions
+    from jamctl.io.export import dae_functions, local_functions
+
     funcs = {e["f"].name(): e["f"] for e in local_functions() + dae_functions(3, "planar", beta)}
     A0 = np.eye(3) / 3
     for rg in (0.0, 0.6):
-        J = list(funcs["A_dot_jac"](A0, np.zeros((3, 3)), rg))      # jammed: L = 0
+        J = list(funcs["A_dot_jac"](A0, np.zeros((3, 3)), rg))  # jammed: L = 0
         J += list(funcs["stress_jac"](A0, np.zeros((3, 3)), 1.0, [rg, 0.38, 1.0, beta, 1e-3, 2500]))
         J += list(funcs["tau_cr_jac"](A0, 1.0, 1.0, [rg, 0.38, 1.0]))
         a = np.tile([1 / 3, 1 / 3, 0.0], 3)

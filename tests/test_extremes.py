@@ -1,18 +1,20 @@
 """Numerical stability at the extremes (issue 6): every case finishes, keeps tr A = 1 and A
 positive semi-definite, has no NaN or inf, and agrees with the reference where one exists; a case
 the method cannot handle fails loudly with a clear message. The larger matrix is marked slow."""
+
 import numpy as np
 import pytest
 
-from jamctl import model, strain
-from jamctl.critical import Reversal
-from jamctl.run import simulate_scene
-from jamctl.scene import load_scene
-from jamctl.strain import SolverError
+from jamctl.io.scene import load_scene
+from jamctl.jobs.simulate import simulate_scene
+from jamctl.model import equations as model
+from jamctl.model import strain
+from jamctl.model.strain import SolverError
+from jamctl.solvers.critical import Reversal
 
 
 def scene_text(rg=0.6, levels="[1.3]", times="[0.0]", t_end=300.0, extra=""):
-    return f'''
+    return f"""
 description = "extreme case"
 [parameters]
 rg = {rg}
@@ -21,16 +23,17 @@ rg = {rg}
 levels = {levels}
 reversal_times = {times}
 t_end = {t_end}
-'''
+"""
 
 
 def check_path(choice, runs):
-    for case, setup, tr, d, summ in runs:
+    for _case, setup, tr, d, _summ in runs:
         n = model.state_size(setup.reduction)
         X = np.asarray(tr.x)
         assert np.all(np.isfinite(X)) and np.all(np.isfinite(d["shear_rate"]))
-        A = np.array([np.array(model.to_matrix(v, setup.reduction))
-                      for v in X[:, :-1].reshape(-1, n)])
+        A = np.array(
+            [np.array(model.to_matrix(v, setup.reduction)) for v in X[:, :-1].reshape(-1, n)]
+        )
         assert np.max(np.abs(np.trace(A, axis1=1, axis2=2) - 1)) < 1e-9
         assert np.min(np.linalg.eigvalsh(A)) > -1e-9
     return runs
@@ -62,8 +65,9 @@ def test_traction_just_below_and_above_threshold(write_scene, side):
         assert g is not None and g < ex["gamma_at_max"]
     else:
         assert g is None
-    runs = simulate(write_scene, scene_text(levels=f"[{level!r}]", t_end=30000.0),
-                    [("output_dt", 10.0)])
+    runs = simulate(
+        write_scene, scene_text(levels=f"[{level!r}]", t_end=30000.0), [("output_dt", 10.0)]
+    )
     s = runs[0][4]
     # the rate at the bottleneck is ~1e-8 of steady: below the 1e-3 jamming criterion either way
     assert s["jammed"] and s["gamma_jam"] <= ex["gamma_at_max"] + 1e-6
@@ -75,8 +79,9 @@ def test_very_large_traction_fails_loudly_with_coupling(write_scene):
 
 
 def test_very_large_traction_without_coupling(write_scene):
-    runs = simulate(write_scene, scene_text(levels="[1000.0]", t_end=20.0),
-                    [("normal_stress_coupling", False)])
+    runs = simulate(
+        write_scene, scene_text(levels="[1000.0]", t_end=20.0), [("normal_stress_coupling", False)]
+    )
     assert not runs[0][4]["jammed"] and runs[0][4]["final_shear_rate"] > 1
 
 
@@ -87,10 +92,19 @@ def test_beta_range_jams_and_unjams(write_scene, beta):
     # beta = 0.25 gives gamma_dot ~ t^(-4/3), hence a looser criterion there
     t1 = 5000.0
     mu_1 = 0.038 / 1e-3**beta
-    runs = simulate(write_scene, scene_text(levels="[1.1]", times=f"[0.0, {t1}]", t_end=t1 + 200,
-                                            extra=f"beta = {beta}\nmu_1 = {mu_1}"),
-                    [("output_dt", 20.0 if beta < 0.5 else 5.0),
-                     ("jam_rate_fraction", 1e-2 if beta < 0.5 else 1e-3)])
+    runs = simulate(
+        write_scene,
+        scene_text(
+            levels="[1.1]",
+            times=f"[0.0, {t1}]",
+            t_end=t1 + 200,
+            extra=f"beta = {beta}\nmu_1 = {mu_1}",
+        ),
+        [
+            ("output_dt", 20.0 if beta < 0.5 else 5.0),
+            ("jam_rate_fraction", 1e-2 if beta < 0.5 else 1e-3),
+        ],
+    )
     s = runs[0][4]
     assert s["jammed"] and s["t_unjam"] == t1
     assert s["gamma_jam"] < s["gamma_cr"]
@@ -102,8 +116,9 @@ def test_large_strain_in_strain_space():
 
 
 def test_tight_tolerances(write_scene):
-    runs = simulate(write_scene, scene_text(levels="[1.1]", t_end=600.0),
-                    [("reltol", 1e-12), ("abstol", 1e-14)])
+    runs = simulate(
+        write_scene, scene_text(levels="[1.1]", t_end=600.0), [("reltol", 1e-12), ("abstol", 1e-14)]
+    )
     ref = Reversal(0.6).gamma_cr(1.1)
     assert runs[0][4]["gamma_jam"] < ref
     c = Reversal(0.6, tol=1e-14).critical((1.1,))
@@ -111,20 +126,22 @@ def test_tight_tolerances(write_scene):
 
 
 def test_perfectly_aligned_start(write_scene):
-    text = scene_text(t_end=200.0) + '[initial]\nstate = "tensor"\nA = [[1.0, 0.0, 0.0], ' \
-                                      '[0.0, 0.0, 0.0], [0.0, 0.0, 0.0]]\n'
+    text = (
+        scene_text(t_end=200.0) + '[initial]\nstate = "tensor"\nA = [[1.0, 0.0, 0.0], '
+        "[0.0, 0.0, 0.0], [0.0, 0.0, 0.0]]\n"
+    )
     runs = simulate(write_scene, text)
     assert runs[0][0] is not None
 
 
 def test_long_jammed_interval_and_zero_traction(write_scene):
-    text = '''
+    text = """
 description = "jam, hold long, zero traction, back"
 [[cases]]
 label = "hold"
 pre = -1.1
 schedule = [[0, 1.1], [100000, 1.1], [100000, 0.0], [100100, 0.0], [100100, -1.3], [100600, -1.3]]
-'''
+"""
     runs = simulate(write_scene, text)
     s = runs[0][4]
     kinds = [e["kind"] for e in s["events"]]
@@ -144,8 +161,11 @@ def test_many_cells(write_scene):
 @pytest.mark.parametrize("level", [1.05, 1.2, 2.0])
 @pytest.mark.parametrize("coupling", [True, False])
 def test_matrix_slow(write_scene, rg, level, coupling):
-    simulate(write_scene, scene_text(rg=rg, levels=f"[{level}]", times="[0.0, 1000.0]",
-                                     t_end=2000.0), [("normal_stress_coupling", coupling)])
+    simulate(
+        write_scene,
+        scene_text(rg=rg, levels=f"[{level}]", times="[0.0, 1000.0]", t_end=2000.0),
+        [("normal_stress_coupling", coupling)],
+    )
 
 
 @pytest.mark.slow
@@ -156,6 +176,5 @@ def test_cells_1024_slow(write_scene):
 
 @pytest.mark.slow
 def test_strain_1e4_in_time_slow(write_scene):
-    runs = simulate(write_scene, scene_text(levels="[1.3]", t_end=4.0e5),
-                    [("output_dt", 200.0)])
+    runs = simulate(write_scene, scene_text(levels="[1.3]", t_end=4.0e5), [("output_dt", 200.0)])
     assert runs[0][3]["gamma"][-1] > 1e4

@@ -1,4 +1,5 @@
 """The symbolic model against independent implementations and closed forms."""
+
 import casadi as ca
 import numpy as np
 import pytest
@@ -6,7 +7,9 @@ from fiberoripy.closures import quadratic_closure
 from fiberoripy.orientation import folgar_tucker_ode
 from scipy.integrate import solve_ivp
 
-from jamctl import dae, model, strain
+from jamctl.discretise import layer as dae
+from jamctl.model import equations as model
+from jamctl.model import strain
 
 RNG = np.random.default_rng(7)
 
@@ -33,7 +36,7 @@ def test_orientation_rate_matches_fiberoripy(rg):
     for _ in range(5):
         A = random_orientation()
         L = RNG.normal(size=(3, 3))
-        L -= np.trace(L) / 3 * np.eye(3)        # isochoric
+        L -= np.trace(L) / 3 * np.eye(3)  # isochoric
         D, W = 0.5 * (L + L.T), 0.5 * (L - L.T)
         ref = folgar_tucker_ode(A, quadratic_closure(A), D, W, xi=lam, Ci=psi / 6)
         ours = np.array(f(A, L, lam, psi))
@@ -52,8 +55,7 @@ def test_steady_state_matches_long_fiberoripy_integration(rg):
         A = y.reshape(3, 3)
         return folgar_tucker_ode(A, quadratic_closure(A), D, W, xi=lam, Ci=psi / 6).ravel()
 
-    sol = solve_ivp(rhs, (0, 600), (np.eye(3) / 3).ravel(), method="LSODA", rtol=1e-11,
-                    atol=1e-13)
+    sol = solve_ivp(rhs, (0, 600), (np.eye(3) / 3).ravel(), method="LSODA", rtol=1e-11, atol=1e-13)
     A_ref = sol.y[:, -1].reshape(3, 3)
     a = strain.steady_state(rg, 1.0)
     np.testing.assert_allclose(a, [A_ref[0, 0], A_ref[1, 1], A_ref[0, 1]], atol=1e-8)
@@ -90,11 +92,13 @@ def test_stress_reduces_to_eq6_and_normal_stress_in_simple_shear():
         L = np.zeros((3, 3))
         L[0, 1] = 0.37 * s
         S = np.array(sig(An, 0.5 * (L + L.T), 2.0, 0.45, 0.8))
-        assert S[0, 1] == pytest.approx(s * 2.0 * 0.45 * (1 - 0.8 * (An[0, 0] + An[1, 1])),
-                                        rel=1e-13)
+        assert S[0, 1] == pytest.approx(
+            s * 2.0 * 0.45 * (1 - 0.8 * (An[0, 0] + An[1, 1])), rel=1e-13
+        )
         assert -S[1, 1] == pytest.approx(
-            float(model.normal_stress(2.0, 0.45, 0.8, s, An[0, 1], 1.0)), rel=1e-13)
-        assert np.trace(S) / 3 == pytest.approx(-2.0, rel=1e-13)   # p is the mean pressure
+            float(model.normal_stress(2.0, 0.45, 0.8, s, An[0, 1], 1.0)), rel=1e-13
+        )
+        assert np.trace(S) / 3 == pytest.approx(-2.0, rel=1e-13)  # p is the mean pressure
 
 
 @pytest.mark.parametrize("coupling", [True, False])
@@ -130,8 +134,9 @@ def test_literal_sign_reading_is_the_mirror_image():
 
     A0 = random_orientation()
     jau = solve_ivp(rhs(Lm), (0, 8), A0.ravel(), rtol=1e-11, atol=1e-13, dense_output=True)
-    lit = solve_ivp(rhs(Lm.T), (0, 8), (Pm @ A0 @ Pm).ravel(), rtol=1e-11, atol=1e-13,
-                    dense_output=True)   # L^T: same D, opposite W = the literal sign
+    lit = solve_ivp(
+        rhs(Lm.T), (0, 8), (Pm @ A0 @ Pm).ravel(), rtol=1e-11, atol=1e-13, dense_output=True
+    )  # L^T: same D, opposite W = the literal sign
     for t in np.linspace(0, 8, 9):
         Aj, Al = jau.sol(t).reshape(3, 3), lit.sol(t).reshape(3, 3)
         assert Aj[0, 0] + Aj[1, 1] == pytest.approx(Al[0, 0] + Al[1, 1], abs=1e-9)
@@ -147,11 +152,12 @@ def test_no_nan_in_jacobians_at_the_jamming_point_and_rg_zero():
         L = dae.layer_dae(2, "planar", beta)
         x, z, P = L.dae["x"], L.dae["z"], L.dae["p"]
         res = ca.vertcat(L.dae["ode"], L.dae["alg"], L.dae["quad"])
-        J = ca.Function("J", [x, z, P, L.dae["t"]],
-                        [ca.jacobian(res, ca.vertcat(x, z)), ca.jacobian(res, P)])
+        J = ca.Function(
+            "J", [x, z, P, L.dae["t"]], [ca.jacobian(res, ca.vertcat(x, z)), ca.jacobian(res, P)]
+        )
         a = strain.steady_state(0.6)
         for rg in (0.0, 0.6):
             Pv = L.param_vector(1.0, 0.1, 0.1, 1.0, [1.0, 0.0], rg, 0.38, 2.0, 10.0, 1.0, True)
-            zj = [1.0, 0.0, 1.0, 0.0]                           # u = 0: jammed
+            zj = [1.0, 0.0, 1.0, 0.0]  # u = 0: jammed
             for out in J(np.r_[a, a], zj, Pv, 0.5):
                 assert np.all(np.isfinite(np.array(out))), (beta, rg)

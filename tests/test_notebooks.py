@@ -1,5 +1,6 @@
 """Every notebook runs top to bottom on a fresh install (nbclient), and is stored without
 outputs."""
+
 from pathlib import Path
 
 import pytest
@@ -26,6 +27,7 @@ def test_notebook_stored_without_outputs(path):
 @pytest.mark.parametrize("path", NOTEBOOKS, ids=[p.stem for p in NOTEBOOKS])
 def test_notebook_executes(path):
     nb = nbformat.read(path, as_version=4)
-    client = nbclient.NotebookClient(nb, timeout=600, kernel_name="python3",
-                                     resources={"metadata": {"path": str(ROOT)}})
-    client.execute()          # raises CellExecutionError on any error
+    client = nbclient.NotebookClient(
+        nb, timeout=600, kernel_name="python3", resources={"metadata": {"path": str(ROOT)}}
+    )
+    client.execute()  # raises CellExecutionError on any error

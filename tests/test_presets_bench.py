@@ -1,19 +1,20 @@
 """Accuracy presets set tolerances and grids together; the benchmarks compute what they claim."""
+
 import pytest
-
-from jamctl.benchmarks import bench_critical
-from jamctl.run import simulate_scene
-from jamctl.scene import PRESETS, load_scene
-
 from conftest import PROBLEMS
+
+from jamctl.bench.critical import bench_critical
+from jamctl.io.scene import PRESETS, load_scene
+from jamctl.jobs.simulate import simulate_scene
 
 
 def test_presets_set_keys_and_explicit_keys_win():
     sc = load_scene(PROBLEMS / "fig4_double_reversal.toml", [("accuracy", "fast")])
     assert sc.solver["reltol"] == PRESETS["fast"]["reltol"]
     assert sc.parameters["cells"] == PRESETS["fast"]["cells"]
-    sc = load_scene(PROBLEMS / "fig4_double_reversal.toml",
-                    [("accuracy", "precise"), ("reltol", 1e-7)])
+    sc = load_scene(
+        PROBLEMS / "fig4_double_reversal.toml", [("accuracy", "precise"), ("reltol", 1e-7)]
+    )
     assert sc.solver["reltol"] == 1e-7 and sc.solver["abstol"] == PRESETS["precise"]["abstol"]
     with pytest.raises(Exception, match="solver.accuracy"):
         load_scene(PROBLEMS / "fig4_double_reversal.toml", [("accuracy", "sloppy")])
@@ -21,10 +22,12 @@ def test_presets_set_keys_and_explicit_keys_win():
 
 def test_presets_order_the_error():
     """fast > default > precise in the error of t_jam against a tight reference."""
+
     def t_jam(over):
         sc = load_scene(PROBLEMS / "fig4_double_reversal.toml", over)
         sc.cases = sc.cases[:1]
         return simulate_scene(sc, quiet=True)[1][0][4]["t_jam"]
+
     ref = t_jam([("reltol", 1e-12), ("abstol", 1e-14), ("output_dt", 1.0)])
     err = {p: abs(t_jam([("accuracy", p)]) - ref) for p in PRESETS}
     assert err["fast"] > err["default"] > err["precise"]

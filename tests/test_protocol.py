@@ -1,4 +1,5 @@
 """Traction protocol design: optimality, baselines, verification, infeasibility, two methods."""
+
 import json
 import subprocess
 import sys
@@ -6,11 +7,10 @@ import warnings
 
 import numpy as np
 import pytest
-
-from jamctl import protocol as P
-from jamctl.scene import load_scene
-
 from conftest import PROBLEMS
+
+from jamctl.io.scene import load_scene
+from jamctl.solvers import protocol as P
 
 
 def problem(name="protocol_least_work", method="collocation", **over):
@@ -73,8 +73,11 @@ def test_constant_baselines_are_feasible(least_work):
         T = b["T"]
         v = P.verify(prob, np.linspace(0, T, 11), np.full(11, b["level"]))
         assert not v["jammed"] and v["gamma_final"] >= prob.gamma_goal * (1 - 1e-5)
-        assert v["min_margin"] >= prob.margin - 1e-3 or name == "constant_on_time" and \
-            not b["respects_margin"]
+        assert (
+            v["min_margin"] >= prob.margin - 1e-3
+            or name == "constant_on_time"
+            and not b["respects_margin"]
+        )
 
 
 def test_designed_schedule_is_verified_and_unsafe_one_is_caught(least_work):
@@ -108,8 +111,11 @@ def test_warm_start_needs_fewer_iterations(least_work):
 
 
 def test_infeasible_problems_are_explained_in_one_line():
-    with pytest.raises(P.Infeasible, match=r"traction bound 1.15 is below the jamming threshold "
-                                           r"1.223"):
+    with pytest.raises(
+        P.Infeasible,
+        match=r"traction bound 1.15 is below the jamming threshold "
+        r"1.223",
+    ):
         P.solve(problem(level_max=1.15))
     with pytest.raises(P.Infeasible, match="time budget 100 is shorter than the fastest"):
         P.solve(problem(final_time=100.0))
@@ -130,13 +136,32 @@ def test_unjamming_protocol_from_the_jammed_state():
 
 def test_cli_protocol_contract(tmp_path):
     out = tmp_path / "p"
-    r = subprocess.run([sys.executable, "-m", "jamctl.cli", "protocol",
-                        str(PROBLEMS / "protocol_least_time.toml"), "--out", str(out), "--quiet"],
-                       capture_output=True, text=True, timeout=600)
+    r = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "jamctl.cli",
+            "protocol",
+            str(PROBLEMS / "protocol_least_time.toml"),
+            "--out",
+            str(out),
+            "--quiet",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
     assert r.returncode == 0, r.stderr
     d = json.loads((out / "protocol.json").read_text())
-    assert {"objective", "value", "baselines", "schedule", "verified", "min_margin",
-            "solver"} <= set(d)
+    assert {
+        "objective",
+        "value",
+        "baselines",
+        "schedule",
+        "verified",
+        "min_margin",
+        "solver",
+    } <= set(d)
     assert {"status", "iterations", "wall_s"} <= set(d["solver"])
     assert d["verified"] and d["value"] < d["baselines"]["constant_just_safe"]
     assert d["schedule"][0] == pytest.approx([0.0, 1.1], abs=1e-12)
@@ -146,15 +171,33 @@ def test_cli_protocol_contract(tmp_path):
 def test_start_from_the_jammed_state_of_an_earlier_run(tmp_path, write_scene):
     """start = "run": the state a jamctl run left at jamming equals the strain-space one."""
     out = tmp_path / "fig4"
-    r = subprocess.run([sys.executable, "-m", "jamctl.cli", "run",
-                        str(PROBLEMS / "fig4_double_reversal.toml"), "--out", str(out),
-                        "--quiet"], capture_output=True, text=True, timeout=600)
+    r = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "jamctl.cli",
+            "run",
+            str(PROBLEMS / "fig4_double_reversal.toml"),
+            "--out",
+            str(out),
+            "--quiet",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
     assert r.returncode == 0, r.stderr
-    text = (PROBLEMS / "protocol_unjam.toml").read_text().replace(
-        'start = "jammed"        # the state a reversal at start_level jammed in',
-        f'start = "run"\nstart_run = "{out / "summary.json"}"\nstart_case = "1.1"')
+    text = (
+        (PROBLEMS / "protocol_unjam.toml")
+        .read_text()
+        .replace(
+            'start = "jammed"        # the state a reversal at start_level jammed in',
+            f'start = "run"\nstart_run = "{out / "summary.json"}"\nstart_case = "1.1"',
+        )
+    )
     from_run = P.problem_from_scene(load_scene(write_scene(text)))
-    from jamctl.critical import Reversal
+    from jamctl.solvers.critical import Reversal
+
     g_jam = json.loads((out / "summary.json").read_text())["cases"][0]["gamma_jam"]
     np.testing.assert_allclose(from_run.a0, Reversal(0.6).state(g_jam), atol=1e-7)
     # the run stops at the jam criterion, just before gamma_cr (the "jammed" start)

@@ -1,17 +1,19 @@
 """Time DAE (IDAS): invariants, jamming/unjamming, Figs. 4-5 behaviour, model reductions."""
+
 import numpy as np
 import pytest
+from conftest import PROBLEMS, run_bundled
 from scipy.integrate import solve_ivp
 
-from jamctl import dae, model, strain
-from jamctl.critical import Reversal
-from jamctl.reduction import Choice, build_setup
-from jamctl.run import simulate_scene
-from jamctl.scene import load_scene
-from jamctl.schedule import Schedule
-from jamctl.simulate import Simulator
-
-from conftest import PROBLEMS, run_bundled
+from jamctl.discretise import layer as dae
+from jamctl.discretise.reduction import Choice, build_setup
+from jamctl.io.scene import load_scene
+from jamctl.io.schedule import Schedule
+from jamctl.jobs.simulate import simulate_scene
+from jamctl.model import equations as model
+from jamctl.model import strain
+from jamctl.solvers.critical import Reversal
+from jamctl.solvers.simulate import Simulator
 
 
 def _orientations(setup, tr):
@@ -28,7 +30,7 @@ def _matrices(a, reduction):
 def test_invariants_along_fig4_paths(orientation):
     """tr A = 1, A symmetric positive semi-definite along every simulated path."""
     _, runs = run_bundled("fig4_double_reversal", (("orientation", orientation),))
-    for case, setup, tr, d, summ in runs:
+    for _case, setup, tr, d, _summ in runs:
         assert setup.reduction == orientation
         A = _matrices(_orientations(setup, tr)[:, 0, :], orientation)
         assert np.max(np.abs(np.trace(A, axis1=1, axis2=2) - 1)) < 1e-9
@@ -48,7 +50,8 @@ def test_fig4_behaviour():
         assert s["gamma_cr"] - s["gamma_jam"] < 0.01 * s["gamma_cr"]
         assert s["t_recover"] is not None
         assert s["final_shear_rate"] == pytest.approx(
-            s["steady_shear_rate"], rel=0.01)   # back to the steady rate of the same |tau_b|
+            s["steady_shear_rate"], rel=0.01
+        )  # back to the steady rate of the same |tau_b|
     assert summ["1.13"]["gamma_jam"] > summ["1.1"]["gamma_jam"]
     # the default mu_1 is calibrated to the Letter's t_jam ~ 400 at 1.1 (README)
     assert summ["1.1"]["t_jam"] == pytest.approx(400, rel=0.01)
@@ -65,12 +68,12 @@ def test_fig5_behaviour_matches_the_strain_space_threshold():
     R = Reversal(0.6, 0.38, True)
     tmax = R.critical()["tau_cr_max_ratio"]
     rec = {}
-    for case, setup, tr, d, s in runs:
+    for _case, _setup, _tr, _d, s in runs:
         assert s["jammed"] == (s["tau_b_ratio"] < tmax), (s["tau_b_ratio"], tmax)
         if not s["jammed"]:
-            assert 0 < s["min_shear_rate"] < s["steady_shear_rate"]   # hardening slows it
+            assert 0 < s["min_shear_rate"] < s["steady_shear_rate"]  # hardening slows it
             rec[s["tau_b_ratio"]] = s["t_recover"]
-    assert rec[1.3] < rec[1.25]          # the larger traction recovers faster
+    assert rec[1.3] < rec[1.25]  # the larger traction recovers faster
 
 
 def test_time_path_follows_the_strain_ode_and_jam_time_matches_quadrature():
@@ -84,8 +87,9 @@ def test_time_path_follows_the_strain_ode_and_jam_time_matches_quadrature():
     tau = 1.1 * setup.tau_scale
 
     def omega(a):
-        return dae.closed_form_cell(a, tau, 1.0, 0.6, setup.mu_s, setup.mu_1, setup.beta,
-                                    setup.H_over_d, True, "planar")[2]
+        return dae.closed_form_cell(
+            a, tau, 1.0, 0.6, setup.mu_s, setup.mu_1, setup.beta, setup.H_over_d, True, "planar"
+        )[2]
 
     def rhs(_, y):
         return np.r_[np.array(fn.rate(y[:3], 1.0, q)).ravel(), 1.0 / omega(y[:3])]
@@ -93,8 +97,16 @@ def test_time_path_follows_the_strain_ode_and_jam_time_matches_quadrature():
     thr = setup.jam_rate_fraction * setup.omega_ref
     ev = lambda g, y: omega(y[:3]) - thr
     ev.terminal = True
-    sol = solve_ivp(rhs, (0, 5), np.r_[setup.a0[0], 0.0], method="DOP853", rtol=1e-11,
-                    atol=1e-13, events=ev, dense_output=True)
+    sol = solve_ivp(
+        rhs,
+        (0, 5),
+        np.r_[setup.a0[0], 0.0],
+        method="DOP853",
+        rtol=1e-11,
+        atol=1e-13,
+        events=ev,
+        dense_output=True,
+    )
     g_star, t_star = sol.t_events[0][0], sol.y_events[0][0][3]
     assert summ["gamma_jam"] == pytest.approx(g_star, rel=1e-6)
     assert summ["t_jam"] == pytest.approx(t_star, rel=1e-4)
@@ -106,8 +118,7 @@ def test_time_path_follows_the_strain_ode_and_jam_time_matches_quadrature():
 
 def test_layered_with_uniform_data_reproduces_homogeneous():
     """The richer model reproduces the leaner one where both apply (to solver tolerance)."""
-    scene = load_scene(PROBLEMS / "fig4_double_reversal.toml",
-                       [("cells", 6), ("output_dt", 20.0)])
+    scene = load_scene(PROBLEMS / "fig4_double_reversal.toml", [("cells", 6), ("output_dt", 20.0)])
     scene.cases = scene.cases[:1]
     _, hom = simulate_scene(scene, quiet=True)
     _, lay = simulate_scene(scene, force_model="layered", quiet=True)
@@ -124,15 +135,15 @@ def test_full_orientation_reproduces_planar_and_handles_out_of_plane():
     _, planar = run_bundled("fig4_double_reversal")
     _, full = run_bundled("fig4_double_reversal", (("orientation", "full"),))
     for p, f in zip(planar, full):
-        assert f[4]["t_jam"] == pytest.approx(p[4]["t_jam"], rel=5e-5)   # ill-conditioned
+        assert f[4]["t_jam"] == pytest.approx(p[4]["t_jam"], rel=5e-5)  # ill-conditioned
         np.testing.assert_allclose(f[3]["gamma"], p[3]["gamma"], rtol=1e-5, atol=1e-6)
 
 
 def test_out_of_plane_start_selects_full_model(write_scene, tmp_path):
     c, s = np.cos(0.4), np.sin(0.4)
-    n = np.array([c, 0.0, s])                   # grains tilted out of the shear plane
+    n = np.array([c, 0.0, s])  # grains tilted out of the shear plane
     A = 0.7 * np.outer(n, n) + 0.3 * np.eye(3) / 3
-    p = write_scene(f'''
+    p = write_scene(f"""
 description = "tilted start"
 [initial]
 state = "tensor"
@@ -141,25 +152,25 @@ A = {A.tolist()}
 levels = [1.4]
 reversal_times = [0.0]
 t_end = 300.0
-''')
+""")
     choice, runs = simulate_scene(load_scene(p), quiet=True)
     assert (choice.model, choice.orientation) == ("homogeneous", "full")
     setup, tr = runs[0][1], runs[0][2]
     Am = _matrices(_orientations(setup, tr)[:, 0, :], "full")
     assert np.max(np.abs(np.trace(Am, axis1=1, axis2=2) - 1)) < 1e-9
     assert np.min(np.linalg.eigvalsh(Am)) > -1e-12
-    assert abs(Am[-1, 0, 2]) < abs(Am[0, 0, 2])   # shear rotates grains into the plane
+    assert abs(Am[-1, 0, 2]) < abs(Am[0, 0, 2])  # shear rotates grains into the plane
 
 
 def test_ramp_unjams_a_jammed_layer_when_traction_allows(write_scene):
     """A jammed layer under a rising traction flows again at the threshold, not before."""
-    p = write_scene('''
+    p = write_scene("""
 description = "ramp"
 [[cases]]
 label = "ramp"
 pre = -1.1
 schedule = [[0, 1.1], [600, 1.1], [1000, 1.5], [1200, 1.5]]
-''')
+""")
     _, runs = simulate_scene(load_scene(p), quiet=True)
     s = runs[0][4]
     assert s["jammed"] and 600 < s["t_unjam"] < 1000
@@ -171,13 +182,17 @@ def test_ramp_unjams_each_cell_at_its_closed_form_threshold():
     """On a ramp, every jammed cell of a layer flows again exactly when its closed-form rate at
     the ramp's traction reaches the unjam threshold (checked cell by cell with brentq)."""
     from scipy.optimize import brentq
-    from jamctl.simulate import UNJAM_MARGIN
-    scene = load_scene(PROBLEMS / "layered_disordered_band.toml",
-                       [("cells", 12), ("output_dt", 5.0)])
+
+    from jamctl.solvers.simulate import UNJAM_MARGIN
+
+    scene = load_scene(
+        PROBLEMS / "layered_disordered_band.toml", [("cells", 12), ("output_dt", 5.0)]
+    )
     setup = build_setup(scene, Choice("layered", "planar", "test"), -1.1)
     ramp = (1000.0, 1400.0, 1.1, 1.5)
-    sch = Schedule(pre=-1.1, points=((0.0, 1.1), (ramp[0], ramp[2]), (ramp[1], ramp[3]),
-                                     (1500.0, 1.5)))
+    sch = Schedule(
+        pre=-1.1, points=((0.0, 1.1), (ramp[0], ramp[2]), (ramp[1], ramp[3]), (1500.0, 1.5))
+    )
     tr = Simulator(setup).run(sch)
     X = np.asarray(tr.x)
     unjams = [(t, cells) for t, kind, cells in tr.events if kind == "unjam" and t > ramp[0]]
@@ -187,10 +202,22 @@ def test_ramp_unjams_each_cell_at_its_closed_form_threshold():
     for t_event, cells in unjams:
         k = tr.t.index(t_event)
         for i in cells:
-            a = X[k, 3 * i:3 * i + 3]
-            rate = lambda lv: dae.closed_form_cell(
-                a, lv * setup.tau_scale, 1.0, setup.rg[i], setup.mu_s, setup.mu_1, setup.beta,
-                setup.H_over_d, setup.coupling, "planar")[2] - thr
+            a = X[k, 3 * i : 3 * i + 3]
+            rate = lambda lv: (
+                dae.closed_form_cell(
+                    a,
+                    lv * setup.tau_scale,
+                    1.0,
+                    setup.rg[i],
+                    setup.mu_s,
+                    setup.mu_1,
+                    setup.beta,
+                    setup.H_over_d,
+                    setup.coupling,
+                    "planar",
+                )[2]
+                - thr
+            )
             lv = brentq(rate, 0.5, 10.0, xtol=1e-14)
             t_expect = ramp[0] + (ramp[1] - ramp[0]) * (lv - ramp[2]) / (ramp[3] - ramp[2])
             if ramp[0] < t_expect < ramp[1]:

@@ -4,6 +4,7 @@ The algebraic variables (p, u per cell) are eliminated with their closed form (M
 layer becomes an ODE in the cell orientations that ``scipy.integrate.solve_ivp`` can integrate
 (BDF with the block-tridiagonal Jacobian sparsity, or LSODA). Nothing here calls CasADi.
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -13,8 +14,11 @@ from scipy.sparse import block_diag, diags, kron
 def shape_functions(rg):
     """Eq. (5), NumPy."""
     rg = np.asarray(rg, float)
-    return ((2 / np.pi) * np.arctan(5.5 * rg), 0.85 * np.exp(-4 * rg**2),
-            0.746 * np.arctan(4.266 * np.abs(rg)))
+    return (
+        (2 / np.pi) * np.arctan(5.5 * rg),
+        0.85 * np.exp(-4 * rg**2),
+        0.746 * np.arctan(4.266 * np.abs(rg)),
+    )
 
 
 class LayerODE:
@@ -43,7 +47,7 @@ class LayerODE:
         """dA/dgamma per cell (Eq. 2, Jeffery sign), planar components."""
         axx, ayy, axy = a[:, 0], a[:, 1], a[:, 2]
         s, lam, psi = self.s, self.lam, self.psi
-        AD = s * axy                      # A:D with D = s (e_x e_y + e_y e_x)/2
+        AD = s * axy  # A:D with D = s (e_x e_y + e_y e_x)/2
         # W A - A W with W = s (e_x e_y - e_y e_x)/2
         wxx, wyy, wxy = s * axy, -s * axy, 0.5 * s * (ayy - axx)
         # A D + D A

@@ -7,14 +7,15 @@ of the maximum), the map coloured by gamma_cr (exact roots per point);
 
 Chunk functions are module level so that every executor (``jamctl.sweep``) can run them.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
 
 import numpy as np
 
-from . import strain
-from .critical import Reversal
+from jamctl.model import strain
+from jamctl.solvers.critical import Reversal
 
 
 @dataclass(frozen=True)
@@ -38,9 +39,16 @@ def boundary_chunk(job: list) -> list[dict]:
             g_max, t_max, how = ex["gamma_at_max"], ex["tau_cr_max_ratio"], "bracketed"
         else:
             (g_max, t_max), how = fold, "continuation"
-        out.append({"rg": rg, "tau_cr_max_ratio": t_max, "gamma_at_max": g_max, "solve": how,
-                    "gamma_cr": [R.gamma_cr(lv) for lv in levels],
-                    "a_steady": R.a_steady})
+        out.append(
+            {
+                "rg": rg,
+                "tau_cr_max_ratio": t_max,
+                "gamma_at_max": g_max,
+                "solve": how,
+                "gamma_cr": [R.gamma_cr(lv) for lv in levels],
+                "a_steady": R.a_steady,
+            }
+        )
         prev = out[-1]
     for o in out:
         o["a_steady"] = o["a_steady"].tolist()
@@ -51,12 +59,19 @@ def preshear_chunk(job: list) -> list[dict]:
     """Threshold after a pre-shear gamma_0 from isotropy: ``[(gamma0, rg, settings), ...]``."""
     out = []
     for g0, rg, st in job:
-        a0 = strain.integrate(np.array([1 / 3, 1 / 3, 0.0]), -1.0, g0, rg, st.mu_s,
-                              st.coupling, tol=st.tol)
+        a0 = strain.integrate(
+            np.array([1 / 3, 1 / 3, 0.0]), -1.0, g0, rg, st.mu_s, st.coupling, tol=st.tol
+        )
         R = Reversal(rg, st.mu_s, st.coupling, a0=a0, tol=st.tol)
         ex = R.extrema()
         tau_pre = strain.critical_shear(a0, -1.0, rg, st.mu_s, st.coupling) / R.tau_s
-        out.append({"gamma0": g0, "rg": rg, "threshold_ratio": ex["tau_cr_max_ratio"],
-                    "threshold_over_pre": ex["tau_cr_max_ratio"] / tau_pre,
-                    "gamma_at_max": ex["gamma_at_max"]})
+        out.append(
+            {
+                "gamma0": g0,
+                "rg": rg,
+                "threshold_ratio": ex["tau_cr_max_ratio"],
+                "threshold_over_pre": ex["tau_cr_max_ratio"] / tau_pre,
+                "gamma_at_max": ex["gamma_at_max"],
+            }
+        )
     return out

@@ -6,21 +6,24 @@
 * **planar** orientation (3 unknowns) when ``A_xz = A_yz = 0`` initially (they then stay zero),
   **full** (6 unknowns) otherwise.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
 
 import numpy as np
 
-from . import dae, model, strain
-from .scene import Scene, SceneError
-from .simulate import Setup
+from jamctl.discretise import layer as dae
+from jamctl.discretise.setup import Setup
+from jamctl.io.scene import Scene, SceneError
+from jamctl.model import equations as model
+from jamctl.model import strain
 
 
 @dataclass
 class Choice:
-    model: str          # homogeneous | layered
-    orientation: str    # planar | full
+    model: str  # homogeneous | layered
+    orientation: str  # planar | full
     reason: str
 
 
@@ -61,7 +64,7 @@ def initial_orientation(scene: Scene, y: np.ndarray, s_pre: float) -> tuple[np.n
     rgs = P["rg"] + (rg_band - P["rg"]) * w
     As = []
     for r, wi in zip(rgs, w):
-        if I["state"] == "steady":     # (strain.steady_state caches its cold starts)
+        if I["state"] == "steady":  # (strain.steady_state caches its cold starts)
             A = np.array(model.to_matrix(strain.steady_state(float(r), s_pre), "planar"))
         elif I["state"] == "isotropic":
             A = np.eye(3) / 3.0
@@ -72,19 +75,25 @@ def initial_orientation(scene: Scene, y: np.ndarray, s_pre: float) -> tuple[np.n
     return np.array(As), rgs
 
 
-def choose(scene: Scene, force_model: str | None = None,
-           force_orientation: str | None = None) -> Choice:
+def choose(
+    scene: Scene, force_model: str | None = None, force_orientation: str | None = None
+) -> Choice:
     """The least exact model for the scene, or the forced one (refused if it is not exact)."""
     uniform = is_uniform(scene)
     want_model = force_model or scene.solver["model"]
     if want_model == "auto":
         mdl = "homogeneous" if uniform else "layered"
-        why = ("uniform initial orientation and parameters: a uniform layer stays uniform "
-               "(zero-flux faces), so one cell is exact" if uniform else
-               "the initial orientation or the parameters vary across the layer")
+        why = (
+            "uniform initial orientation and parameters: a uniform layer stays uniform "
+            "(zero-flux faces), so one cell is exact"
+            if uniform
+            else "the initial orientation or the parameters vary across the layer"
+        )
     elif want_model == "homogeneous" and not uniform:
-        raise SceneError(f"{scene.path}: solver.model: 'homogeneous' is not exact for this scene "
-                         "(the layer is not uniform); allowed: auto, layered")
+        raise SceneError(
+            f"{scene.path}: solver.model: 'homogeneous' is not exact for this scene "
+            "(the layer is not uniform); allowed: auto, layered"
+        )
     else:
         mdl = want_model
         why = f"forced ({want_model})"
@@ -94,11 +103,16 @@ def choose(scene: Scene, force_model: str | None = None,
     want_or = force_orientation or scene.solver["orientation"]
     if want_or == "auto":
         ori = "planar" if planar else "full"
-        why += "; " + ("A_xz = A_yz = 0 initially, so 3 orientation unknowns are exact"
-                       if planar else "out-of-plane orientation present: 6 unknowns")
+        why += "; " + (
+            "A_xz = A_yz = 0 initially, so 3 orientation unknowns are exact"
+            if planar
+            else "out-of-plane orientation present: 6 unknowns"
+        )
     elif want_or == "planar" and not planar:
-        raise SceneError(f"{scene.path}: solver.orientation: 'planar' is not exact for this "
-                         "scene (A_xz or A_yz is non-zero); allowed: auto, full")
+        raise SceneError(
+            f"{scene.path}: solver.orientation: 'planar' is not exact for this "
+            "scene (A_xz or A_yz is non-zero); allowed: auto, full"
+        )
     else:
         ori = want_or
         why += f"; orientation forced ({want_or})"
@@ -115,8 +129,9 @@ def reference_state(scene: Scene, s_pre: float):
     a = strain.steady_state(P["rg"], s_pre)
     eig = strain.stability(a, P["rg"], s_pre)
     if not np.all(eig.real < 0):
-        raise strain.SolverError(f"steady state at rg={P['rg']} is not stable "
-                                 f"(eigenvalues {np.round(eig, 6).tolist()})")
+        raise strain.SolverError(
+            f"steady state at rg={P['rg']} is not stable (eigenvalues {np.round(eig, 6).tolist()})"
+        )
     tau_s = strain.critical_shear(a, s_pre, P["rg"], P["mu_s"], P["normal_stress_coupling"])
     return a, tau_s
 
@@ -130,14 +145,38 @@ def build_setup(scene: Scene, choice: Choice, pre_level: float) -> Setup:
     A0, rgs = initial_orientation(scene, y, s_pre)
     a0 = np.array([np.array(model.from_matrix(A, choice.orientation)).ravel() for A in A0])
     a_ref, tau_s = reference_state(scene, s_pre)
-    _, _, omega_ref = dae.closed_form_cell(a_ref, abs(pre_level) * tau_s, s_pre, P["rg"],
-                                           P["mu_s"], P["mu_1"], P["beta"], P["H_over_d"],
-                                           P["normal_stress_coupling"], "planar")
+    _, _, omega_ref = dae.closed_form_cell(
+        a_ref,
+        abs(pre_level) * tau_s,
+        s_pre,
+        P["rg"],
+        P["mu_s"],
+        P["mu_1"],
+        P["beta"],
+        P["H_over_d"],
+        P["normal_stress_coupling"],
+        "planar",
+    )
     if omega_ref <= 0:
-        raise SceneError(f"{scene.path}: cases.pre: |pre| = {abs(pre_level)} does not make the "
-                         "steady state flow; allowed: |pre| > 1")
-    return Setup(cells=cells, reduction=choice.orientation, a0=a0, rg=rgs, mu_s=P["mu_s"],
-                 mu_1=P["mu_1"], beta=P["beta"], H_over_d=P["H_over_d"], alpha=P["alpha"],
-                 coupling=P["normal_stress_coupling"], tau_scale=tau_s, omega_ref=omega_ref,
-                 jam_rate_fraction=S["jam_rate_fraction"], reltol=S["reltol"],
-                 abstol=S["abstol"], output_dt=S["output_dt"])
+        raise SceneError(
+            f"{scene.path}: cases.pre: |pre| = {abs(pre_level)} does not make the "
+            "steady state flow; allowed: |pre| > 1"
+        )
+    return Setup(
+        cells=cells,
+        reduction=choice.orientation,
+        a0=a0,
+        rg=rgs,
+        mu_s=P["mu_s"],
+        mu_1=P["mu_1"],
+        beta=P["beta"],
+        H_over_d=P["H_over_d"],
+        alpha=P["alpha"],
+        coupling=P["normal_stress_coupling"],
+        tau_scale=tau_s,
+        omega_ref=omega_ref,
+        jam_rate_fraction=S["jam_rate_fraction"],
+        reltol=S["reltol"],
+        abstol=S["abstol"],
+        output_dt=S["output_dt"],
+    )

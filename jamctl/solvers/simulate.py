@@ -10,41 +10,21 @@ ways, so no chattering). Events are located without IDAS events (casadi issue 43
 output step the cell rates are checked, and a crossing is located by Brent's method on the length
 of a re-integrated step.
 """
+
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Callable
 
 import numpy as np
 from scipy.optimize import brentq
 
-from . import dae as daemod
-from . import model
-from .schedule import Schedule, Segment
-from .strain import SolverError
-
-
-@dataclass
-class Setup:
-    """Everything numeric a simulation needs (built from a scene by :mod:`jamctl.scene`)."""
-
-    cells: int
-    reduction: str
-    a0: np.ndarray             # (cells, n) initial orientation vectors
-    rg: np.ndarray             # (cells,) aspect ratio per cell
-    mu_s: float
-    mu_1: float
-    beta: float
-    H_over_d: float
-    alpha: float
-    coupling: bool
-    tau_scale: float           # tau_cr^s in units of sigma_n (levels multiply it)
-    omega_ref: float           # steady rate before the reversal, d gamma / d t_hat
-    jam_rate_fraction: float = 1e-3
-    reltol: float = 1e-8
-    abstol: float = 1e-10
-    output_dt: float = 1.0
+from jamctl.discretise import layer as daemod
+from jamctl.discretise.setup import Setup
+from jamctl.io.schedule import Schedule, Segment
+from jamctl.model import equations as model
+from jamctl.model.strain import SolverError
 
 
 @dataclass
@@ -52,11 +32,11 @@ class Trajectory:
     """Recorded path: one row per output time (both sides of a jump are recorded)."""
 
     t: list = field(default_factory=list)
-    level: list = field(default_factory=list)      # tau_b / tau_cr^s (signed)
-    x: list = field(default_factory=list)          # [cell orientations..., overall strain]
-    omega: list = field(default_factory=list)      # cell rates (>= 0)
-    sign: list = field(default_factory=list)       # traction direction
-    events: list = field(default_factory=list)     # (t, "jam"/"unjam", [cells])
+    level: list = field(default_factory=list)  # tau_b / tau_cr^s (signed)
+    x: list = field(default_factory=list)  # [cell orientations..., overall strain]
+    omega: list = field(default_factory=list)  # cell rates (>= 0)
+    sign: list = field(default_factory=list)  # traction direction
+    events: list = field(default_factory=list)  # (t, "jam"/"unjam", [cells])
 
     def arrays(self) -> dict:
         return {k: np.asarray(getattr(self, k)) for k in ("t", "level", "x", "omega", "sign")}
@@ -74,13 +54,16 @@ class Simulator:
     def __init__(self, setup: Setup):
         self.S = setup
         self.L = daemod.layer_dae(setup.cells, setup.reduction, setup.beta)
-        self.F = daemod.segment_integrator(setup.cells, setup.reduction, setup.beta,
-                                           setup.reltol, setup.abstol)
-        self.G = daemod.segment_integrator(setup.cells, setup.reduction, setup.beta,
-                                           setup.reltol, setup.abstol, CHUNK)
+        self.F = daemod.segment_integrator(
+            setup.cells, setup.reduction, setup.beta, setup.reltol, setup.abstol
+        )
+        self.G = daemod.segment_integrator(
+            setup.cells, setup.reduction, setup.beta, setup.reltol, setup.abstol, CHUNK
+        )
         self.rates_chunk = daemod.mapped_rates(setup.cells, setup.reduction, setup.beta, CHUNK)
-        self.constants = self.L.constants(setup.rg, setup.mu_s, setup.mu_1, setup.H_over_d,
-                                          setup.alpha, setup.coupling)
+        self.constants = self.L.constants(
+            setup.rg, setup.mu_s, setup.mu_1, setup.H_over_d, setup.alpha, setup.coupling
+        )
         self.n = model.state_size(setup.reduction)
         self.threshold = setup.jam_rate_fraction * setup.omega_ref
 
@@ -91,8 +74,18 @@ class Simulator:
     def _closed(self, x, tau_abs, s):
         """Closed-form ``(p, u, omega)`` arrays of all cells at traction(s) ``tau_abs``."""
         S = self.S
-        return daemod.closed_form_cells(self._cells(x), tau_abs, s, S.rg, S.mu_s, S.mu_1, S.beta,
-                                        S.H_over_d, S.coupling, S.reduction)
+        return daemod.closed_form_cells(
+            self._cells(x),
+            tau_abs,
+            s,
+            S.rg,
+            S.mu_s,
+            S.mu_1,
+            S.beta,
+            S.H_over_d,
+            S.coupling,
+            S.reduction,
+        )
 
     def _z_guess(self, x, tau_abs, s, flow):
         p, u, _ = self._closed(x, np.where(flow > 0, tau_abs, 0.0), s)  # jammed: u = 0, p at rest
@@ -120,6 +113,7 @@ class Simulator:
 
         def above(tau):
             return self._closed(x, np.where(jammed, tau, 0.0), s)[2] > thr
+
         lo, hi = np.zeros(self.S.cells), np.ones(self.S.cells)
         while True:
             grow = jammed & ~above(hi) & (hi <= 1e8)
@@ -161,8 +155,8 @@ class Simulator:
         IDAS to stop). On IDAS failure the interval is walked with single, halving steps."""
         S = self.S
         if tb - ta <= S.output_dt * (1 + 1e-9):
-            xn, om, t = self._robust_step(x, seg, s, flow, ta, tb)   # t < tb after halving:
-            return [(t, xn, om)]                                      # the caller goes on
+            xn, om, t = self._robust_step(x, seg, s, flow, ta, tb)  # t < tb after halving:
+            return [(t, xn, om)]  # the caller goes on
         P, z0 = self._inputs(x, seg, s, flow, ta, tb)
         try:
             r = self.G(x0=x[:-1], z0=z0, p=P)
@@ -173,11 +167,12 @@ class Simulator:
         except RuntimeError:
             out, t = [], ta
             while t < tb - 1e-12 * max(1.0, tb):
-                xn, om, t = self._robust_step(x if not out else out[-1][1], seg, s, flow, t,
-                                              min(tb, t + (tb - ta) / CHUNK))
+                xn, om, t = self._robust_step(
+                    x if not out else out[-1][1], seg, s, flow, t, min(tb, t + (tb - ta) / CHUNK)
+                )
                 out.append((t, xn, om))
                 if np.any((flow > 0) & (om <= self.threshold)):
-                    break          # a cell reached the jamming criterion: the caller locates it
+                    break  # a cell reached the jamming criterion: the caller locates it
             return out
         om = np.array(self.rates_chunk(X, Z, P, 1.0)).T
         ts = ta + (tb - ta) * np.arange(1, CHUNK + 1) / CHUNK
@@ -196,12 +191,15 @@ class Simulator:
                     return self._step(x, seg, s, flow, ta, ta + h) + (ta + h,)
                 except _StepFailed:
                     continue
-            raise SolverError(f"IDAS failed on the layer DAE at t_hat={ta:.6g} "
-                              f"(level {seg.level(ta):+.4g}): {err}") from None
+            raise SolverError(
+                f"IDAS failed on the layer DAE at t_hat={ta:.6g} "
+                f"(level {seg.level(ta):+.4g}): {err}"
+            ) from None
 
     # ---- driver -----------------------------------------------------------------------------
-    def run(self, schedule: Schedule, progress: Callable[[float], None] | None = None
-            ) -> Trajectory:
+    def run(
+        self, schedule: Schedule, progress: Callable[[float], None] | None = None
+    ) -> Trajectory:
         S = self.S
         x = np.concatenate([np.asarray(S.a0, float).ravel(), [0.0]])
         s_prev = float(np.sign(schedule.pre))
@@ -227,8 +225,9 @@ class Simulator:
                     self._record(tr, t, seg.level(t), x, s, flow, np.zeros(S.cells))
                     continue
                 outs = self._chunk(x, seg, s, flow, t, t_next)
-                hit = np.any((np.array([om for _, _, om in outs]) <= self.threshold)
-                             & (flow > 0), axis=1)
+                hit = np.any(
+                    (np.array([om for _, _, om in outs]) <= self.threshold) & (flow > 0), axis=1
+                )
                 k_jam = int(np.argmax(hit)) if hit.any() else None
                 for tk, xk, om in outs[:k_jam]:
                     self._record(tr, tk, seg.level(tk), xk, s, flow, om)
@@ -243,8 +242,12 @@ class Simulator:
                     t, x, omega = outs[-1]
                     new_flow = flow
                     if t_unjam is not None and t == t_unjam:
-                        new_flow = np.maximum(flow, self._would_flow(
-                            x, abs(seg.level(t)) * S.tau_scale * (1 + 2 * UNJAM_MARGIN), s, flow))
+                        new_flow = np.maximum(
+                            flow,
+                            self._would_flow(
+                                x, abs(seg.level(t)) * S.tau_scale * (1 + 2 * UNJAM_MARGIN), s, flow
+                            ),
+                        )
                 if not np.array_equal(new_flow, flow):
                     self._note_changes(tr, t, flow, new_flow)
                     flow = new_flow
@@ -266,6 +269,7 @@ class Simulator:
 
     def _locate_jam(self, x, seg, s, flow, ta, tb):
         """First time in (ta, tb] at which a flowing cell's rate reaches the threshold."""
+
         def f(t):
             if t <= ta:
                 return 1.0
@@ -276,6 +280,7 @@ class Simulator:
                 # time): treat as "jammed by then" so that the bracket shrinks towards ta
                 return -1.0
             return np.min(om[flow > 0]) / self.threshold - 1.0
+
         tj = brentq(f, ta, tb, xtol=1e-10 * max(1.0, tb), rtol=1e-12)
         xj, om = self._step(x, seg, s, flow, ta, tj)
         return tj, xj, om

@@ -8,6 +8,7 @@ Non-smooth points: at ``L = 0`` / ``D = 0`` (jammed) the rate magnitude and the 
 are not differentiable; the exported Jacobians return the zero subgradient there (finite, never
 NaN). ``I^beta`` at ``I = 0`` likewise returns derivative 0 for beta < 1.
 """
+
 from __future__ import annotations
 
 import json
@@ -18,8 +19,11 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
-from . import __version__, dae, model, strain
-from .reduction import Choice
+from jamctl import __version__
+from jamctl.discretise import layer as dae
+from jamctl.discretise.reduction import Choice
+from jamctl.model import equations as model
+from jamctl.model import strain
 
 FORMATS = ("casadi", "c")
 
@@ -42,8 +46,10 @@ def _with_jacobians(name, inputs, in_names, outputs, out_names, wrt, doc):
             jn.append(f"d{on}_d{in_names[i]}")
             spec.append((jn[-1], k, i))
     J = ca.Function(f"{name}_jac", inputs, jo, in_names, jn)
-    return [_entry(f, doc),
-            _entry(J, f"Jacobians of {name}: d(vec out)/d(vec in), column-major vec", name, spec)]
+    return [
+        _entry(f, doc),
+        _entry(J, f"Jacobians of {name}: d(vec out)/d(vec in), column-major vec", name, spec),
+    ]
 
 
 def local_functions() -> list[tuple[ca.Function, str]]:
@@ -57,25 +63,40 @@ def local_functions() -> list[tuple[ca.Function, str]]:
     rg = ca.SX.sym("rg")
     lam, psi, eta = model.shape_functions(rg)
     out = _with_jacobians(
-        "A_dot", [A, L, rg], ["A", "L", "params"],
-        [model.orientation_rate(A, L, lam, psi)], ["A_dot"], [0, 1],
-        "Eq. (2) without diffusion: A_dot(A, L), Jeffery sign W A - A W; params = [rg]")
-    q = ca.SX.sym("q", 6)   # rg, mu_s, mu_1, beta, d, rho_s
+        "A_dot",
+        [A, L, rg],
+        ["A", "L", "params"],
+        [model.orientation_rate(A, L, lam, psi)],
+        ["A_dot"],
+        [0, 1],
+        "Eq. (2) without diffusion: A_dot(A, L), Jeffery sign W A - A W; params = [rg]",
+    )
+    q = ca.SX.sym("q", 6)  # rg, mu_s, mu_1, beta, d, rho_s
     I = model.inertia_number(model.rate_magnitude(D), p, q[4], q[5])
     mu = model.friction(I, q[1], q[2], q[3])
     _, _, eta_q = model.shape_functions(q[0])
     out += _with_jacobians(
-        "stress", [A, D, p, q], ["A", "D", "p", "params"],
-        [model.stress(A, D, p, mu, eta_q)], ["sigma"], [0, 1, 2],
-        "Eq. (1): Cauchy stress (units of p); params = [rg, mu_s, mu_1, beta, d, rho_s] (SI)")
-    c = ca.SX.sym("c", 3)   # rg, mu_s, coupling
+        "stress",
+        [A, D, p, q],
+        ["A", "D", "p", "params"],
+        [model.stress(A, D, p, mu, eta_q)],
+        ["sigma"],
+        [0, 1, 2],
+        "Eq. (1): Cauchy stress (units of p); params = [rg, mu_s, mu_1, beta, d, rho_s] (SI)",
+    )
+    c = ca.SX.sym("c", 3)  # rg, mu_s, coupling
     a = model.from_matrix(A, "full")
     tau = model.critical_shear(a, s, c[0], c[1], c[2], "full") * sig_n
     out += _with_jacobians(
-        "tau_cr", [A, s, sig_n, c], ["A", "s", "sigma_n", "params"],
-        [tau], ["tau_cr"], [0, 2],
+        "tau_cr",
+        [A, s, sig_n, c],
+        ["A", "s", "sigma_n", "params"],
+        [tau],
+        ["tau_cr"],
+        [0, 2],
         "Eq. (7): critical shear (units of sigma_n times sigma_n); s = traction direction; "
-        "params = [rg, mu_s, normal_stress_coupling]")
+        "params = [rg, mu_s, normal_stress_coupling]",
+    )
     return out
 
 
@@ -84,33 +105,49 @@ def dae_functions(cells: int, reduction: str, beta: float):
     L = dae.layer_dae(cells, reduction, beta)
     x, z, P = L.dae["x"], L.dae["z"], L.dae["p"]
     t = ca.SX.sym("t")
-    tau = ca.SX.sym("tau_b", 2)                        # [|tau_b|/sigma_n, s]
+    tau = ca.SX.sym("tau_b", 2)  # [|tau_b|/sigma_n, s]
     prm = ca.SX.sym("params", 2 * cells + dae.N_GLOBAL)  # flow_i, rg_i, mu_s, mu_1, H/d, alpha, c
-    flow, rg = prm[:cells], prm[cells:2 * cells]
-    shape = model.shape_functions(rg)                 # the DAE takes Eq. (5) factors per cell
-    subs = ca.vertcat(1.0, tau[0], tau[0], tau[1], flow, *shape,  # T = 1: d/dt_hat,
-                      prm[2 * cells:])                               # constant traction
+    flow, rg = prm[:cells], prm[cells : 2 * cells]
+    shape = model.shape_functions(rg)  # the DAE takes Eq. (5) factors per cell
+    subs = ca.vertcat(
+        1.0,
+        tau[0],
+        tau[0],
+        tau[1],
+        flow,
+        *shape,  # T = 1: d/dt_hat,
+        prm[2 * cells :],
+    )  # constant traction
     F = ca.vertcat(L.dae["ode"], L.dae["alg"], L.dae["quad"])
     F = ca.substitute(F, ca.vertcat(P, L.dae["t"]), ca.vertcat(subs, 0.0))
     ins, names = [x, z, t, tau, prm], ["x", "z", "t", "tau_b", "params"]
     Ff = ca.Function("dae_residual", ins, [F], names, ["F"])
-    Jf = ca.Function("dae_jac", ins, [ca.jacobian(F, x), ca.jacobian(F, z),
-                                      ca.jacobian(F, prm)], names,
-                     ["dF_dx", "dF_dz", "dF_dparams"])
-    doc = ("semi-explicit DAE: F = [dx/dt_hat; alg (= 0); d gamma/dt_hat] with x = cell "
-           "orientations, z = [p_i, u_i] per cell; tau_b = [|tau_b|/sigma_n, s]; params = "
-           "[flow_1..N, rg_1..N, mu_s, mu_1, H_over_d, alpha, coupling]")
+    Jf = ca.Function(
+        "dae_jac",
+        ins,
+        [ca.jacobian(F, x), ca.jacobian(F, z), ca.jacobian(F, prm)],
+        names,
+        ["dF_dx", "dF_dz", "dF_dparams"],
+    )
+    doc = (
+        "semi-explicit DAE: F = [dx/dt_hat; alg (= 0); d gamma/dt_hat] with x = cell "
+        "orientations, z = [p_i, u_i] per cell; tau_b = [|tau_b|/sigma_n, s]; params = "
+        "[flow_1..N, rg_1..N, mu_s, mu_1, H_over_d, alpha, coupling]"
+    )
     spec = [("dF_dx", 0, 0), ("dF_dz", 0, 1), ("dF_dparams", 0, 4)]
-    return [_entry(Ff, doc), _entry(Jf, "Jacobians of dae_residual (sparse)", "dae_residual",
-                                    spec)]
+    return [_entry(Ff, doc), _entry(Jf, "Jacobians of dae_residual (sparse)", "dae_residual", spec)]
 
 
 def strain_export():
     fn = strain.strain_functions("planar")
-    return [_entry(fn.rate, "strain-space model dA/dgamma = F(a, s, q), a = [A_xx, A_yy, A_xy],"
-                   " q = [rg, mu_s, coupling]"),
-            _entry(fn.jac, "Jacobian dF/da of the strain-space model", "dA_dgamma",
-                   [("J", 0, 0)])]
+    return [
+        _entry(
+            fn.rate,
+            "strain-space model dA/dgamma = F(a, s, q), a = [A_xx, A_yy, A_xy],"
+            " q = [rg, mu_s, coupling]",
+        ),
+        _entry(fn.jac, "Jacobian dF/da of the strain-space model", "dA_dgamma", [("J", 0, 0)]),
+    ]
 
 
 def all_functions(choice: Choice, cells: int, beta: float):
@@ -131,21 +168,33 @@ def compile_c(c_file: Path, so_file: Path) -> str | None:
     cc = shutil.which("cc") or shutil.which("gcc")
     if cc is None:
         return None
-    subprocess.run([cc, "-O2", "-fPIC", "-shared", str(c_file), "-o", str(so_file), "-lm"],
-                   check=True, capture_output=True)
+    subprocess.run(
+        [cc, "-O2", "-fPIC", "-shared", str(c_file), "-o", str(so_file), "-lm"],
+        check=True,
+        capture_output=True,
+    )
     return cc
 
 
-def write_export(out: Path, funcs, formats, scene_name: str, choice: Choice, cells: int,
-                 params_order: dict) -> dict:
-    manifest = {"jamctl": __version__, "casadi": ca.__version__, "scene": scene_name,
-                "model": choice.model, "orientation": choice.orientation, "cells": cells,
-                "parameter_order": params_order, "units": {
-                    "stress": "units of the normal traction sigma_n (dimensionless) unless the "
-                              "function says otherwise",
-                    "time": "t_hat = t sqrt(sigma_n/rho_s)/H (dae_*), strain (strain-space)",
-                    "L, D": "1/time of the caller (A_dot, stress)"},
-                "functions": []}
+def write_export(
+    out: Path, funcs, formats, scene_name: str, choice: Choice, cells: int, params_order: dict
+) -> dict:
+    manifest = {
+        "jamctl": __version__,
+        "casadi": ca.__version__,
+        "scene": scene_name,
+        "model": choice.model,
+        "orientation": choice.orientation,
+        "cells": cells,
+        "parameter_order": params_order,
+        "units": {
+            "stress": "units of the normal traction sigma_n (dimensionless) unless the "
+            "function says otherwise",
+            "time": "t_hat = t sqrt(sigma_n/rho_s)/H (dae_*), strain (strain-space)",
+            "L, D": "1/time of the caller (A_dot, stress)",
+        },
+        "functions": [],
+    }
     files = []
     if "casadi" in formats:
         for e in funcs:
@@ -166,12 +215,17 @@ def write_export(out: Path, funcs, formats, scene_name: str, choice: Choice, cel
             files.append(so.name)
     for e in funcs:
         f = e["f"]
-        manifest["functions"].append({
-            "name": f.name(), "doc": e["doc"], "jacobian_of": e["jac_of"],
-            "inputs": [_io(f, i, "in") for i in range(f.n_in())],
-            "outputs": [_io(f, i, "out") for i in range(f.n_out())],
-            "files": [x for x in files if x.startswith(f.name() + ".")] + (
-                ["jamctl_model.c", "jamctl_model.h"] if "c" in formats else [])})
+        manifest["functions"].append(
+            {
+                "name": f.name(),
+                "doc": e["doc"],
+                "jacobian_of": e["jac_of"],
+                "inputs": [_io(f, i, "in") for i in range(f.n_in())],
+                "outputs": [_io(f, i, "out") for i in range(f.n_out())],
+                "files": [x for x in files if x.startswith(f.name() + ".")]
+                + (["jamctl_model.c", "jamctl_model.h"] if "c" in formats else []),
+            }
+        )
     manifest["files"] = sorted(files + ["manifest.json"])
     return manifest
 
@@ -180,11 +234,13 @@ def sample_points(choice: Choice, cells: int, beta: float, rgs=(1e-6, 0.0, 0.6, 
     """Input samples for the check: near-isotropic / near-aligned A, rg near 0 and +-1, jammed."""
     n = model.state_size(choice.orientation)
     pts = []
-    for rg, A in [(rgs[0], np.eye(3) / 3 + 1e-4 * np.diag([1, -1, 0])),
-                  (rgs[1], np.eye(3) / 3),
-                  (rgs[2], np.array(model.to_matrix(strain.steady_state(0.6), "planar"))),
-                  (rgs[3], np.diag([1 - 2e-6, 1e-6, 1e-6])),
-                  (rgs[4], np.diag([1e-6, 1 - 2e-6, 1e-6]))]:
+    for rg, A in [
+        (rgs[0], np.eye(3) / 3 + 1e-4 * np.diag([1, -1, 0])),
+        (rgs[1], np.eye(3) / 3),
+        (rgs[2], np.array(model.to_matrix(strain.steady_state(0.6), "planar"))),
+        (rgs[3], np.diag([1 - 2e-6, 1e-6, 1e-6])),
+        (rgs[4], np.diag([1e-6, 1 - 2e-6, 1e-6])),
+    ]:
         a = np.array(model.from_matrix(A, choice.orientation)).ravel()[:n]
         for jammed in (False, True):
             pts.append((rg, A, a, jammed))
@@ -204,8 +260,13 @@ def check_export(out: Path, funcs, choice: Choice, cells: int, beta: float, form
     """Compare loaded / compiled functions with the in-process ones, and Jacobians with central
     finite differences (at the smooth samples)."""
     rng = np.random.default_rng(0)
-    report = {"max_rel_diff_loaded": None, "max_rel_diff_compiled": None,
-              "max_rel_diff_fd": 0.0, "nonfinite": 0, "evaluations": 0}
+    report = {
+        "max_rel_diff_loaded": None,
+        "max_rel_diff_compiled": None,
+        "max_rel_diff_fd": 0.0,
+        "nonfinite": 0,
+        "evaluations": 0,
+    }
     lib = out / "jamctl_model.so"
     have_lib = "c" in formats and lib.exists()
     if "casadi" in formats:
@@ -222,20 +283,26 @@ def check_export(out: Path, funcs, choice: Choice, cells: int, beta: float, form
             ref = _outs(f(*args))
             report["nonfinite"] += sum(int(not np.all(np.isfinite(np.array(r)))) for r in ref)
             if loaded is not None:
-                report["max_rel_diff_loaded"] = max(report["max_rel_diff_loaded"], max(
-                    _rel(g, r) for g, r in zip(_outs(loaded(*args)), ref)))
+                report["max_rel_diff_loaded"] = max(
+                    report["max_rel_diff_loaded"],
+                    max(_rel(g, r) for g, r in zip(_outs(loaded(*args)), ref)),
+                )
             if ext is not None:
-                report["max_rel_diff_compiled"] = max(report["max_rel_diff_compiled"], max(
-                    _rel(g, r) for g, r in zip(_outs(ext(*args)), ref)))
+                report["max_rel_diff_compiled"] = max(
+                    report["max_rel_diff_compiled"],
+                    max(_rel(g, r) for g, r in zip(_outs(ext(*args)), ref)),
+                )
             report["evaluations"] += 1
             if e["jac_of"] and _smooth(e["jac_of"], args):
-                report["max_rel_diff_fd"] = max(report["max_rel_diff_fd"],
-                                                _fd_check(base[e["jac_of"]], f, e["spec"], args))
-    report["passed"] = bool(report["nonfinite"] == 0
-                            and report["max_rel_diff_loaded"] in (None, 0.0)
-                            and (report["max_rel_diff_compiled"] is None
-                                 or report["max_rel_diff_compiled"] < 1e-12)
-                            and report["max_rel_diff_fd"] < 1e-6)
+                report["max_rel_diff_fd"] = max(
+                    report["max_rel_diff_fd"], _fd_check(base[e["jac_of"]], f, e["spec"], args)
+                )
+    report["passed"] = bool(
+        report["nonfinite"] == 0
+        and report["max_rel_diff_loaded"] in (None, 0.0)
+        and (report["max_rel_diff_compiled"] is None or report["max_rel_diff_compiled"] < 1e-12)
+        and report["max_rel_diff_fd"] < 1e-6
+    )
     return report
 
 
@@ -292,8 +359,11 @@ def _inputs_for(name: str, choice: Choice, cells: int, beta: float, rng):
         elif name == "dae_residual":
             x = np.tile(a, cells) * (1 + 1e-3 * rng.normal(size=a.size * cells))
             z = np.tile([0.98, 0.0 if jammed else 0.05], cells)
-            prm = np.r_[np.full(cells, 0.0 if jammed else 1.0), np.full(cells, rg),
-                        [0.38, 45.2, 10.0, 1.0, 1.0]]
+            prm = np.r_[
+                np.full(cells, 0.0 if jammed else 1.0),
+                np.full(cells, rg),
+                [0.38, 45.2, 10.0, 1.0, 1.0],
+            ]
             out.append([x, z, 0.0, [0.1, 1.0], prm])
         elif name in ("dA_dgamma", "dF_da"):
             ap = np.array(model.from_matrix(A, "planar")).ravel()
@@ -303,7 +373,8 @@ def _inputs_for(name: str, choice: Choice, cells: int, beta: float, rng):
 
 def plot_sparsity(path: Path, funcs, title: str) -> None:
     """PNG of the sparsity of the DAE Jacobian d[ode; alg; quad]/d[x; z]."""
-    from .results import pyplot
+    from jamctl.solvers.summary import pyplot
+
     plt = pyplot()
     J = next(e["f"] for e in funcs if e["f"].name() == "dae_jac")
     sx, sz = J.sparsity_out(0), J.sparsity_out(1)
@@ -311,37 +382,51 @@ def plot_sparsity(path: Path, funcs, title: str) -> None:
     fig, ax = plt.subplots(figsize=(6, 6))
     ax.spy(M, markersize=max(0.5, 60 / max(M.shape)), color="k")
     ax.axvline(sx.size2() - 0.5, color="r", lw=0.6)
-    ax.set_title(f"{title}\n{M.shape[0]}x{M.shape[1]}, nnz = {int(M.sum())} "
-                 "(left of red: d/dx, right: d/dz)", fontsize=9)
+    ax.set_title(
+        f"{title}\n{M.shape[0]}x{M.shape[1]}, nnz = {int(M.sum())} "
+        "(left of red: d/dx, right: d/dz)",
+        fontsize=9,
+    )
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
 
 
-def run_export(scene, out: Path, formats=FORMATS, check: bool = False, force_model=None,
-               force_orientation=None) -> dict:
+def run_export(
+    scene, out: Path, formats=FORMATS, check: bool = False, force_model=None, force_orientation=None
+) -> dict:
     """``jamctl export``: write the functions, the manifest (with the check report) and the
     sparsity picture into ``out``."""
-    from .reduction import choose
+    from jamctl.discretise.reduction import choose
+
     choice = choose(scene, force_model, force_orientation)
     P = scene.parameters
     cells = 1 if choice.model == "homogeneous" else P["cells"]
     funcs = all_functions(choice, cells, P["beta"])
-    order = {"dae_residual.params": [f"flow_{i}" for i in range(cells)]
-             + [f"rg_{i}" for i in range(cells)] + ["mu_s", "mu_1", "H_over_d", "alpha",
-                                                   "normal_stress_coupling"],
-             "dae_residual.tau_b": ["tau_b_abs_over_sigma_n", "s"],
-             "dae_residual.x": f"[a_1..a_{cells}], a = "
-                               + ("[A_xx, A_yy, A_xy]" if choice.orientation == "planar"
-                                  else "[A_xx, A_yy, A_zz, A_xy, A_xz, A_yz]"),
-             "dae_residual.z": "[p_1, u_1, ..., p_N, u_N]; u = (mu - mu_s)/mu_1 = I^beta",
-             "stress.params": ["rg", "mu_s", "mu_1", "beta", "d", "rho_s"],
-             "tau_cr.params": ["rg", "mu_s", "normal_stress_coupling"],
-             "A_dot.params": ["rg"], "dA_dgamma.q": ["rg", "mu_s", "normal_stress_coupling"],
-             "beta (compiled into dae_*)": P["beta"]}
+    order = {
+        "dae_residual.params": [f"flow_{i}" for i in range(cells)]
+        + [f"rg_{i}" for i in range(cells)]
+        + ["mu_s", "mu_1", "H_over_d", "alpha", "normal_stress_coupling"],
+        "dae_residual.tau_b": ["tau_b_abs_over_sigma_n", "s"],
+        "dae_residual.x": f"[a_1..a_{cells}], a = "
+        + (
+            "[A_xx, A_yy, A_xy]"
+            if choice.orientation == "planar"
+            else "[A_xx, A_yy, A_zz, A_xy, A_xz, A_yz]"
+        ),
+        "dae_residual.z": "[p_1, u_1, ..., p_N, u_N]; u = (mu - mu_s)/mu_1 = I^beta",
+        "stress.params": ["rg", "mu_s", "mu_1", "beta", "d", "rho_s"],
+        "tau_cr.params": ["rg", "mu_s", "normal_stress_coupling"],
+        "A_dot.params": ["rg"],
+        "dA_dgamma.q": ["rg", "mu_s", "normal_stress_coupling"],
+        "beta (compiled into dae_*)": P["beta"],
+    }
     manifest = write_export(out, funcs, formats, scene.name, choice, cells, order)
-    plot_sparsity(out / "dae_jacobian_sparsity.png", funcs, f"{scene.name}: {choice.model}, "
-                  f"{cells} cells, {choice.orientation}")
+    plot_sparsity(
+        out / "dae_jacobian_sparsity.png",
+        funcs,
+        f"{scene.name}: {choice.model}, {cells} cells, {choice.orientation}",
+    )
     manifest["files"] = sorted(manifest["files"] + ["dae_jacobian_sparsity.png"])
     if check:
         manifest["check"] = check_export(out, funcs, choice, cells, P["beta"], formats)

@@ -2,6 +2,7 @@
 
 A failed job leaves no half-written output directory behind.
 """
+
 from __future__ import annotations
 
 import csv

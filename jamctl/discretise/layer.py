@@ -25,15 +25,16 @@ Variables (one integration segment, scaled time ``sigma`` in [0, 1], ``t_hat = t
   (three transcendental functions per cell). A jammed cell (``flow_i = 0``) has ``u_i = 0``,
   frozen orientation and no orientational flux through its faces (a rigid block).
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
-from functools import lru_cache
+from functools import cache
 
 import casadi as ca
 import numpy as np
 
-from . import model
+from jamctl.model import equations as model
 
 N_GLOBAL = 5  # mu_s, mu_1, H_over_d, alpha, coupling
 
@@ -53,8 +54,8 @@ class LayerDAE:
     cells: int
     reduction: str
     beta: float
-    dae: dict            # {'x','z','p','ode','alg'} in scaled time
-    rates: ca.Function   # (x, z, P) -> cell rates omega_i = d gamma_i / d t_hat (>= 0)
+    dae: dict  # {'x','z','p','ode','alg'} in scaled time
+    rates: ca.Function  # (x, z, P) -> cell rates omega_i = d gamma_i / d t_hat (>= 0)
     residual: ca.Function  # (x, z, P, sigma) -> ode, alg, quad in scaled time
 
     @property
@@ -68,11 +69,28 @@ class LayerDAE:
     def constants(self, rg, mu_s, mu_1, H_over_d, alpha, coupling) -> np.ndarray:
         """The part of P fixed for a layer: Eq. (5) factors per cell and the global parameters."""
         shape = model.shape_functions(ca.DM(np.broadcast_to(np.asarray(rg, float), self.cells)))
-        return np.concatenate([*(np.array(f, float).ravel() for f in shape),
-                               [mu_s, mu_1, H_over_d, alpha, 1.0 if coupling else 0.0]])
+        return np.concatenate(
+            [
+                *(np.array(f, float).ravel() for f in shape),
+                [mu_s, mu_1, H_over_d, alpha, 1.0 if coupling else 0.0],
+            ]
+        )
 
-    def param_vector(self, T, tau0, tau1, s, flow, rg=None, mu_s=None, mu_1=None, H_over_d=None,
-                     alpha=None, coupling=None, constants=None) -> np.ndarray:
+    def param_vector(
+        self,
+        T,
+        tau0,
+        tau1,
+        s,
+        flow,
+        rg=None,
+        mu_s=None,
+        mu_1=None,
+        H_over_d=None,
+        alpha=None,
+        coupling=None,
+        constants=None,
+    ) -> np.ndarray:
         """Assemble P (see module docstring); pass ``constants`` (from :meth:`constants`) instead
         of ``rg ... coupling`` to skip re-evaluating them."""
         if constants is None:
@@ -80,8 +98,9 @@ class LayerDAE:
         return np.concatenate([[T, tau0, tau1, s], np.broadcast_to(flow, self.cells), constants])
 
 
-def cell_equations(a, p, u, tau_abs, s, flow, shape, mu_s, mu_1, H_over_d, coupling, reduction,
-                   beta):
+def cell_equations(
+    a, p, u, tau_abs, s, flow, shape, mu_s, mu_1, H_over_d, coupling, reduction, beta
+):
     """Local physics of one cell: rate omega, orientation rate (no diffusion), algebraic residuals.
 
     ``shape = (lambda, psi, eta)``, the Eq. (5) factors of the cell's r_g.
@@ -90,8 +109,8 @@ def cell_equations(a, p, u, tau_abs, s, flow, shape, mu_s, mu_1, H_over_d, coupl
     """
     lam, psi, eta = shape
     I = inertia_from_excess(u, beta)
-    mu = mu_s + mu_1 * u                                 # mu(I) = mu_s + mu_1 I^beta
-    omega = flow * H_over_d * I * ca.sqrt(p)           # d gamma / d t_hat, >= 0
+    mu = mu_s + mu_1 * u  # mu(I) = mu_s + mu_1 I^beta
+    omega = flow * H_over_d * I * ca.sqrt(p)  # d gamma / d t_hat, >= 0
     A = model.to_matrix(a, reduction)
     L = model.simple_shear_gradient(s * omega)
     adot = model.from_matrix(model.orientation_rate(A, L, lam, psi, Dmag=omega), reduction)
@@ -103,7 +122,7 @@ def cell_equations(a, p, u, tau_abs, s, flow, shape, mu_s, mu_1, H_over_d, coupl
     return omega, adot, ca.vertcat(alg_p, alg_u)
 
 
-@lru_cache(maxsize=None)
+@cache
 def layer_dae(cells: int, reduction: str, beta: float) -> LayerDAE:
     """Build the N-cell DAE (N = 1: homogeneous)."""
     N, n = cells, model.state_size(reduction)
@@ -111,18 +130,30 @@ def layer_dae(cells: int, reduction: str, beta: float) -> LayerDAE:
     z = ca.SX.sym("z", 2 * N)
     P = ca.SX.sym("P", 4 + 4 * N + N_GLOBAL)
     T, tau0, tau1, s = P[0], P[1], P[2], P[3]
-    flow = P[4:4 + N]
-    lam, psi, eta = (P[4 + k * N:4 + (k + 1) * N] for k in (1, 2, 3))
+    flow = P[4 : 4 + N]
+    lam, psi, eta = (P[4 + k * N : 4 + (k + 1) * N] for k in (1, 2, 3))
     mu_s, mu_1, H_over_d, alpha, coupling = (P[4 + 4 * N + k] for k in range(N_GLOBAL))
-    sigma = ca.SX.sym("sigma")   # scaled time: traction is linear in it
+    sigma = ca.SX.sym("sigma")  # scaled time: traction is linear in it
     tau_abs = tau0 + (tau1 - tau0) * sigma
 
     omegas, adots, algs = [], [], []
-    a = [x[i * n:(i + 1) * n] for i in range(N)]
+    a = [x[i * n : (i + 1) * n] for i in range(N)]
     for i in range(N):
-        om, ad, al = cell_equations(a[i], z[2 * i], z[2 * i + 1], tau_abs, s, flow[i],
-                                    (lam[i], psi[i], eta[i]),
-                                    mu_s, mu_1, H_over_d, coupling, reduction, beta)
+        om, ad, al = cell_equations(
+            a[i],
+            z[2 * i],
+            z[2 * i + 1],
+            tau_abs,
+            s,
+            flow[i],
+            (lam[i], psi[i], eta[i]),
+            mu_s,
+            mu_1,
+            H_over_d,
+            coupling,
+            reduction,
+            beta,
+        )
         omegas.append(om)
         adots.append(ad)
         algs.append(al)
@@ -138,19 +169,27 @@ def layer_dae(cells: int, reduction: str, beta: float) -> LayerDAE:
     ode = [T * (adots[i] + (flux[i + 1] - flux[i]) / dy) for i in range(N)]
     # common subexpressions (each cell's rate and its products) evaluated once: 15 % fewer
     # instructions in the residual (28929 -> 24579 at N = 256)
-    ode, alg, quad = ca.cse([ca.vertcat(*ode), ca.vertcat(*algs),
-                             T * s * ca.sum1(ca.vertcat(*omegas)) / N])
+    ode, alg, quad = ca.cse(
+        [ca.vertcat(*ode), ca.vertcat(*algs), T * s * ca.sum1(ca.vertcat(*omegas)) / N]
+    )
     # sigma enters only through the traction ramp: an explicit time variable
     dae = {"t": sigma, "x": x, "z": z, "p": P, "ode": ode, "alg": alg, "quad": quad}
-    rates = ca.Function("cell_rates", [x, z, P, sigma], [ca.vertcat(*omegas)],
-                        ["x", "z", "P", "sigma"], ["omega"])
-    residual = ca.Function("residual", [x, z, P, sigma], [ode, alg, quad],
-                           ["x", "z", "P", "sigma"], ["ode", "alg", "quad"])
-    return LayerDAE(cells=N, reduction=reduction, beta=beta, dae=dae, rates=rates,
-                    residual=residual)
+    rates = ca.Function(
+        "cell_rates", [x, z, P, sigma], [ca.vertcat(*omegas)], ["x", "z", "P", "sigma"], ["omega"]
+    )
+    residual = ca.Function(
+        "residual",
+        [x, z, P, sigma],
+        [ode, alg, quad],
+        ["x", "z", "P", "sigma"],
+        ["ode", "alg", "quad"],
+    )
+    return LayerDAE(
+        cells=N, reduction=reduction, beta=beta, dae=dae, rates=rates, residual=residual
+    )
 
 
-@lru_cache(maxsize=None)
+@cache
 def mapped_rates(cells: int, reduction: str, beta: float, n: int) -> ca.Function:
     """:attr:`LayerDAE.rates` mapped over ``n`` output times (built once per layer shape)."""
     return layer_dae(cells, reduction, beta).rates.map(n)
@@ -170,17 +209,24 @@ class SegmentIntegrator:
     (measured: 0.031 / 0.010 s at N = 64, 1.08 / 0.38 s at N = 1024).
     """
 
-    def __init__(self, cells: int, reduction: str, beta: float, reltol: float, abstol: float,
-                 grid: int = 1):
+    def __init__(
+        self, cells: int, reduction: str, beta: float, reltol: float, abstol: float, grid: int = 1
+    ):
         L = layer_dae(cells, reduction, beta)
         self.grid = grid
         self.linear_solver = "qr" if cells > QR_FROM_CELLS else "csparse"
         # calc_ic off: the algebraic start (p, u) comes from the exact closed form of each cell
         # (the algebraic equations are local), so it is consistent; IDACalcIC's line search
         # fails near jamming for beta > 1, where d(alg)/du -> 0
-        opts = {"reltol": reltol, "abstol": abstol, "max_num_steps": 100000,
-                "linear_solver": self.linear_solver, "calc_ic": False,
-                "disable_internal_warnings": True, "quad_err_con": True}
+        opts = {
+            "reltol": reltol,
+            "abstol": abstol,
+            "max_num_steps": 100000,
+            "linear_solver": self.linear_solver,
+            "calc_ic": False,
+            "disable_internal_warnings": True,
+            "quad_err_con": True,
+        }
         tout = 1.0 if grid == 1 else list(np.arange(1, grid + 1) / grid)
         self.F = ca.integrator("layer_segment", "idas", L.dae, 0.0, tout, opts)
 
@@ -191,9 +237,10 @@ class SegmentIntegrator:
         return self.F.stats()
 
 
-@lru_cache(maxsize=None)
-def segment_integrator(cells: int, reduction: str, beta: float, reltol: float,
-                       abstol: float, grid: int = 1) -> SegmentIntegrator:
+@cache
+def segment_integrator(
+    cells: int, reduction: str, beta: float, reltol: float, abstol: float, grid: int = 1
+) -> SegmentIntegrator:
     """The (cached) :class:`SegmentIntegrator` of a layer; ``grid`` outputs per call."""
     return SegmentIntegrator(cells, reduction, beta, reltol, abstol, grid)
 
@@ -201,7 +248,7 @@ def segment_integrator(cells: int, reduction: str, beta: float, reltol: float,
 # --------------------------------------------------------------------------------------------
 # closed forms for one cell (initial guesses, thresholds, test oracles)
 # --------------------------------------------------------------------------------------------
-@lru_cache(maxsize=None)
+@cache
 def _closed_form_function(reduction: str, beta: float, cells: int = 1) -> ca.Function:
     """One cell's closed form as a CasADi Function, mapped over ``cells`` cells.
 
@@ -212,19 +259,22 @@ def _closed_form_function(reduction: str, beta: float, cells: int = 1) -> ca.Fun
     if cells > 1:
         return _closed_form_function(reduction, beta).map(cells)
     a = ca.SX.sym("a", model.state_size(reduction))
-    tau, s, rg, mu_s, mu_1, Hd, cpl = (ca.SX.sym(n) for n in
-                                       ("tau", "s", "rg", "mu_s", "mu_1", "Hd", "cpl"))
+    tau, s, rg, mu_s, mu_1, Hd, cpl = (
+        ca.SX.sym(n) for n in ("tau", "s", "rg", "mu_s", "mu_1", "Hd", "cpl")
+    )
     _, _, eta = model.shape_functions(rg)
     A_xy = model.shear_alignment(a, reduction)
     p = model.flowing_pressure(tau, a, s, rg, cpl, reduction)
     u = model.flowing_excess_friction(tau, p, a, rg, mu_s, mu_1)
     omega = Hd * inertia_from_excess(u, beta) * ca.sqrt(ca.fmax(p, 0.0))
     k = (2.0 / 3.0) * eta * s * A_xy * cpl
-    tau_max = ca.if_else(k > 0, (1.0 - eta * model.shear_ordering(a)) / ca.if_else(k > 0, k, 1.0),
-                         ca.inf)
+    tau_max = ca.if_else(
+        k > 0, (1.0 - eta * model.shear_ordering(a)) / ca.if_else(k > 0, k, 1.0), ca.inf
+    )
     p_cr = model.critical_pressure(mu_s, eta, s, A_xy, cpl)
-    return ca.Function("closed_form_cell", [a, tau, s, rg, mu_s, mu_1, Hd, cpl],
-                       [p, u, omega, p_cr, tau_max])
+    return ca.Function(
+        "closed_form_cell", [a, tau, s, rg, mu_s, mu_1, Hd, cpl], [p, u, omega, p_cr, tau_max]
+    )
 
 
 def closed_form_cells(a, tau_abs, s, rg, mu_s, mu_1, beta, H_over_d, coupling, reduction):
@@ -239,23 +289,34 @@ def closed_form_cells(a, tau_abs, s, rg, mu_s, mu_1, beta, H_over_d, coupling, r
     N = a.shape[0]
     F = _closed_form_function(reduction, float(beta), N)
     tau = np.broadcast_to(np.asarray(tau_abs, float), N)
-    out = F(a.T, tau, s, np.broadcast_to(np.asarray(rg, float), N), mu_s, mu_1, H_over_d,
-            1.0 if coupling else 0.0)
+    out = F(
+        a.T,
+        tau,
+        s,
+        np.broadcast_to(np.asarray(rg, float), N),
+        mu_s,
+        mu_1,
+        H_over_d,
+        1.0 if coupling else 0.0,
+    )
     p, u, omega, p_cr, tau_max = (np.array(o, float).ravel() for o in out)
     if np.any(p <= 0):
         i = int(np.argmax(p <= 0))
-        from .strain import SolverError
+        from jamctl.model.strain import SolverError
+
         raise SolverError(
             f"no positive pressure satisfies sigma_yy = -sigma_n at |tau_b|/sigma_n = "
             f"{tau[i]:.4g} with normal_stress_coupling (needs |tau_b| < (1 - eta A_p)/"
             f"((2/3) eta s A_xy) = {tau_max[i]:.4g} sigma_n); lower the traction or set "
-            "normal_stress_coupling = false")
+            "normal_stress_coupling = false"
+        )
     jammed = u <= 0
     return np.where(jammed, p_cr, p), np.where(jammed, 0.0, u), np.where(jammed, 0.0, omega)
 
 
 def closed_form_cell(a, tau_abs, s, rg, mu_s, mu_1, beta, H_over_d, coupling, reduction):
     """:func:`closed_form_cells` for one cell: floats ``(p, u, omega)``."""
-    p, u, omega = closed_form_cells(a, tau_abs, s, rg, mu_s, mu_1, beta, H_over_d, coupling,
-                                    reduction)
+    p, u, omega = closed_form_cells(
+        a, tau_abs, s, rg, mu_s, mu_1, beta, H_over_d, coupling, reduction
+    )
     return float(p[0]), float(u[0]), float(omega[0])

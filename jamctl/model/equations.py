@@ -15,6 +15,7 @@ Orientation states are stored as vectors, in one of two *reductions*:
 * ``full``: ``[A_xx, A_yy, A_zz, A_xy, A_xz, A_yz]``, all six independent components, so that
   ``tr A = 1`` is carried by the equations, not imposed.
 """
+
 from __future__ import annotations
 
 import casadi as ca
@@ -103,9 +104,7 @@ def rate_magnitude(D):
 def simple_shear_gradient(gamma_dot):
     """Velocity gradient of simple shear ``v = v(y) i``: ``L = gamma_dot i (x) j``."""
     z = 0 * gamma_dot
-    return ca.vertcat(
-        ca.horzcat(z, gamma_dot, z), ca.horzcat(z, z, z), ca.horzcat(z, z, z)
-    )
+    return ca.vertcat(ca.horzcat(z, gamma_dot, z), ca.horzcat(z, z, z), ca.horzcat(z, z, z))
 
 
 # --------------------------------------------------------------------------------------------
@@ -126,9 +125,7 @@ def orientation_rate(A, L, lam, psi, Dmag=None):
         Dmag = rate_magnitude(D)
     AD = ca.sum1(ca.sum2(A * D))
     return (
-        W @ A - A @ W
-        + lam * (A @ D + D @ A - 2.0 * AD * A)
-        - psi * Dmag * (A - ca.DM.eye(3) / 3.0)
+        W @ A - A @ W + lam * (A @ D + D @ A - 2.0 * AD * A) - psi * Dmag * (A - ca.DM.eye(3) / 3.0)
     )
 
 
@@ -220,7 +217,7 @@ def flowing_pressure(tau_abs, a, s, rg, coupling, reduction: str):
 
 
 def flowing_excess_friction(tau_abs, p, a, rg, mu_s, mu_1):
-    """``u = (mu - mu_s)/mu_1`` of homogeneous flow at pressure p: ``mu = |tau_b|/(p (1 - eta A_p))``
-    (Eq. 6); u <= 0 means ``|tau_b| <= tau_cr`` (jammed)."""
+    """``u = (mu - mu_s)/mu_1`` of homogeneous flow at pressure p:
+    ``mu = |tau_b|/(p (1 - eta A_p))`` (Eq. 6); u <= 0 means ``|tau_b| <= tau_cr`` (jammed)."""
     _, _, eta = shape_functions(rg)
     return (tau_abs / (p * (1.0 - eta * shear_ordering(a))) - mu_s) / mu_1

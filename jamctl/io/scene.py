@@ -3,6 +3,7 @@
 Every error names the file, the key and what is allowed (``SceneError``); the CLI prints it and
 exits with status 2. See the README for every key and its meaning.
 """
+
 from __future__ import annotations
 
 import copy
@@ -11,58 +12,67 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from .schedule import Schedule
-
-
-class SceneError(ValueError):
-    """Bad scene input: one line, naming file, key and what is allowed."""
-
+from jamctl.errors import SceneError
+from jamctl.io.schedule import Schedule
 
 #: Parameters the Letter does not give get these defaults (sources in the README).
 DEFAULT_PARAMETERS: dict[str, Any] = {
-    "rg": 0.6,                # aspect ratio (l - d)/(l + d)
-    "mu_s": 0.38,             # static friction, Jop, Forterre & Pouliquen (2006)
-    "mu_1": 45.2,             # rate sensitivity: calibrated to t_jam ~ 400 at 1.1 (README)
-    "beta": 1.0,              # linear small-I limit of the Jop et al. mu(I)
-    "H_over_d": 10.0,         # half-thickness in grain diameters
-    "alpha": 1.0,             # orientational diffusion, units of d^2
+    "rg": 0.6,  # aspect ratio (l - d)/(l + d)
+    "mu_s": 0.38,  # static friction, Jop, Forterre & Pouliquen (2006)
+    "mu_1": 45.2,  # rate sensitivity: calibrated to t_jam ~ 400 at 1.1 (README)
+    "beta": 1.0,  # linear small-I limit of the Jop et al. mu(I)
+    "H_over_d": 10.0,  # half-thickness in grain diameters
+    "alpha": 1.0,  # orientational diffusion, units of d^2
     "normal_stress_coupling": True,
-    "cells": 64,              # finite-volume cells (layered model)
-    "sigma_n": 1000.0,        # normal traction, Pa (results are in units of it)
+    "cells": 64,  # finite-volume cells (layered model)
+    "sigma_n": 1000.0,  # normal traction, Pa (results are in units of it)
 }
 DEFAULT_SOLVER: dict[str, Any] = {
-    "accuracy": "default",    # fast | default | precise: sets the keys below together
-    "model": "auto",          # auto | homogeneous | layered
-    "orientation": "auto",    # auto | planar | full
+    "accuracy": "default",  # fast | default | precise: sets the keys below together
+    "model": "auto",  # auto | homogeneous | layered
+    "orientation": "auto",  # auto | planar | full
     "reltol": 1e-8,
     "abstol": 1e-10,
-    "output_dt": 2.0,         # t_hat between recorded points (events are located exactly)
+    "output_dt": 2.0,  # t_hat between recorded points (events are located exactly)
     "jam_rate_fraction": 1e-3,
-    "strain_tol": 1e-12,      # strain-space solves (critical shear, gamma_cr)
+    "strain_tol": 1e-12,  # strain-space solves (critical shear, gamma_cr)
 }
 
 #: Accuracy presets: tolerances and grids set together (measured error and cost: README).
 #: Keys given explicitly in the scene or by --set win over the preset.
 PRESETS: dict[str, dict[str, Any]] = {
-    "fast": {"reltol": 1e-5, "abstol": 1e-7, "output_dt": 10.0, "strain_tol": 1e-8,
-             "cells": 32},
-    "default": {"reltol": 1e-8, "abstol": 1e-10, "output_dt": 2.0, "strain_tol": 1e-12,
-                "cells": 64},
-    "precise": {"reltol": 1e-11, "abstol": 1e-13, "output_dt": 1.0, "strain_tol": 1e-13,
-                "cells": 256},
+    "fast": {"reltol": 1e-5, "abstol": 1e-7, "output_dt": 10.0, "strain_tol": 1e-8, "cells": 32},
+    "default": {
+        "reltol": 1e-8,
+        "abstol": 1e-10,
+        "output_dt": 2.0,
+        "strain_tol": 1e-12,
+        "cells": 64,
+    },
+    "precise": {
+        "reltol": 1e-11,
+        "abstol": 1e-13,
+        "output_dt": 1.0,
+        "strain_tol": 1e-13,
+        "cells": 256,
+    },
 }
 DEFAULT_INITIAL: dict[str, Any] = {
-    "state": "steady",        # steady | isotropic | tensor
-    "A": None,                # 3x3 list for state = "tensor"
-    "band_center": 0.0,       # y/H of a band of different grains/orientation
-    "band_width": 0.0,        # y/H; 0 = no band (uniform layer)
-    "band_disorder": 0.0,     # in the band A -> (1 - w) A + w I/3
-    "band_rg": None,          # aspect ratio in the band (default: rg)
+    "state": "steady",  # steady | isotropic | tensor
+    "A": None,  # 3x3 list for state = "tensor"
+    "band_center": 0.0,  # y/H of a band of different grains/orientation
+    "band_width": 0.0,  # y/H; 0 = no band (uniform layer)
+    "band_disorder": 0.0,  # in the band A -> (1 - w) A + w I/3
+    "band_rg": None,  # aspect ratio in the band (default: rg)
 }
 DEFAULT_LOADING: dict[str, Any] = {"levels": None, "reversal_times": [0.0], "t_end": None}
 
-TABLES = {"parameters": DEFAULT_PARAMETERS, "solver": DEFAULT_SOLVER,
-          "initial": DEFAULT_INITIAL, "loading": DEFAULT_LOADING}
+TABLES = {
+    "parameters": DEFAULT_PARAMETERS,
+    "solver": DEFAULT_SOLVER,
+    "initial": DEFAULT_INITIAL,
+    "loading": DEFAULT_LOADING,
+}
 TOP_KEYS = {"description", "kind", "cases", "critical", "protocol", *TABLES}
 KINDS = ("simulate", "critical", "protocol")
 
@@ -138,16 +148,23 @@ def _validate_initial(path, I):
     _choice(path, "initial.state", I["state"], ("steady", "isotropic", "tensor"))
     if I["state"] == "tensor":
         A = I["A"]
-        if not (isinstance(A, list) and len(A) == 3 and all(
-                isinstance(r, list) and len(r) == 3 and all(
-                    isinstance(v, (int, float)) and not isinstance(v, bool) for v in r)
-                for r in A)):
-            raise _err(path, "initial.A", "must be a 3x3 list of numbers with state = \"tensor\"")
+        if not (
+            isinstance(A, list)
+            and len(A) == 3
+            and all(
+                isinstance(r, list)
+                and len(r) == 3
+                and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in r)
+                for r in A
+            )
+        ):
+            raise _err(path, "initial.A", 'must be a 3x3 list of numbers with state = "tensor"')
         if any(abs(A[i][j] - A[j][i]) > 1e-12 for i in range(3) for j in range(3)):
             raise _err(path, "initial.A", "must be symmetric")
         if abs(A[0][0] + A[1][1] + A[2][2] - 1) > 1e-9:
             raise _err(path, "initial.A", "must have trace 1")
         import numpy as np
+
         if np.min(np.linalg.eigvalsh(np.array(A, float))) < -1e-12:
             raise _err(path, "initial.A", "must be positive semi-definite")
     _number(path, "initial.band_center", I["band_center"], -1, 1)
@@ -159,8 +176,11 @@ def _validate_initial(path, I):
 
 def _schedule(path, key, pre, points) -> Schedule:
     pre = _number(path, f"{key}.pre", pre)
-    if not isinstance(points, list) or not points or not all(
-            isinstance(p, list) and len(p) == 2 for p in points):
+    if (
+        not isinstance(points, list)
+        or not points
+        or not all(isinstance(p, list) and len(p) == 2 for p in points)
+    ):
         raise _err(path, f"{key}.schedule", "must be a non-empty list of [t_hat, level] pairs")
     pts = []
     for k, (t, v) in enumerate(points):
@@ -178,8 +198,9 @@ def merge_table(path, name, given, defaults):
         raise _err(path, name, "must be a table")
     unknown = sorted(set(given) - set(defaults))
     if unknown:
-        raise _err(path, f"{name}.{unknown[0]}",
-                   f"unknown key; allowed: {', '.join(sorted(defaults))}")
+        raise _err(
+            path, f"{name}.{unknown[0]}", f"unknown key; allowed: {', '.join(sorted(defaults))}"
+        )
     out = copy.deepcopy(defaults)
     out.update(given)
     return out
@@ -235,9 +256,18 @@ def load_scene(path: str | Path, overrides: list[tuple[str, Any]] = ()) -> Scene
     for name, tab in (("critical", crit), ("protocol", prot)):
         if not isinstance(tab, dict):
             raise _err(path, name, "must be a table")
-    return Scene(path=path, name=path.stem, description=raw["description"].strip(), kind=kind,
-                 parameters=tables["parameters"], solver=tables["solver"],
-                 initial=tables["initial"], cases=cases, critical=crit, protocol=prot)
+    return Scene(
+        path=path,
+        name=path.stem,
+        description=raw["description"].strip(),
+        kind=kind,
+        parameters=tables["parameters"],
+        solver=tables["solver"],
+        initial=tables["initial"],
+        cases=cases,
+        critical=crit,
+        protocol=prot,
+    )
 
 
 def _cases(path, raw, loading) -> list[Case]:
@@ -258,8 +288,12 @@ def _cases(path, raw, loading) -> list[Case]:
             raise _err(path, "loading.t_end", "is required with loading.levels")
         _number(path, "loading.t_end", t_end, times[-1], None, True)
         for v in lv:
-            cases.append(Case(label=f"{v:g}", schedule=Schedule.reversals(
-                float(v), [float(t) for t in times], float(t_end))))
+            cases.append(
+                Case(
+                    label=f"{v:g}",
+                    schedule=Schedule.reversals(float(v), [float(t) for t in times], float(t_end)),
+                )
+            )
     for k, c in enumerate(raw.get("cases", [])):
         key = f"cases[{k}]"
         if not isinstance(c, dict):

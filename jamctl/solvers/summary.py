@@ -4,16 +4,20 @@ Sign convention of reported strain and rate: positive in the direction of the tr
 right after ``t_hat = 0`` (the first reversal), so gamma grows until jamming and falls after a
 second reversal, as in the Letter's Fig. 4. Rates are ``d gamma / d t_hat``.
 """
+
 from __future__ import annotations
 
 import numpy as np
 
-from . import dae, model, strain
-from .critical import Reversal
-from .schedule import Schedule
-from .simulate import Setup, Trajectory
+from jamctl.discretise import layer as dae
+from jamctl.discretise.setup import Setup
+from jamctl.io.schedule import Schedule
+from jamctl.model import equations as model
+from jamctl.model import strain
+from jamctl.solvers.critical import Reversal
+from jamctl.solvers.simulate import Trajectory
 
-RECOVERY_BAND = 0.01   # recovered: overall rate within 1 % of its steady value at the end
+RECOVERY_BAND = 0.01  # recovered: overall rate within 1 % of its steady value at the end
 
 
 def _steady_rate(setup: Setup, level: float) -> float:
@@ -21,8 +25,18 @@ def _steady_rate(setup: Setup, level: float) -> float:
     s = float(np.sign(level))
     rg = float(setup.rg[0]) if setup.cells == 1 else float(np.median(setup.rg))
     a = strain.steady_state(rg, s)
-    return dae.closed_form_cell(a, abs(level) * setup.tau_scale, s, rg, setup.mu_s, setup.mu_1,
-                                setup.beta, setup.H_over_d, setup.coupling, "planar")[2]
+    return dae.closed_form_cell(
+        a,
+        abs(level) * setup.tau_scale,
+        s,
+        rg,
+        setup.mu_s,
+        setup.mu_1,
+        setup.beta,
+        setup.H_over_d,
+        setup.coupling,
+        "planar",
+    )[2]
 
 
 def derived(setup: Setup, tr: Trajectory, schedule: Schedule) -> dict:
@@ -52,8 +66,9 @@ def derived(setup: Setup, tr: Trajectory, schedule: Schedule) -> dict:
     }
 
 
-def case_summary(setup: Setup, tr: Trajectory, schedule: Schedule, d: dict, label: str,
-                 wall_s: float) -> dict:
+def case_summary(
+    setup: Setup, tr: Trajectory, schedule: Schedule, d: dict, label: str, wall_s: float
+) -> dict:
     """The summary.json entry of one case (null where a value does not apply)."""
     t, rate, gam = d["t"], d["shear_rate"], d["gamma"]
     all_jammed = d["jammed_fraction"] >= 1.0
@@ -63,7 +78,7 @@ def case_summary(setup: Setup, tr: Trajectory, schedule: Schedule, d: dict, labe
     if len(idx):
         k = idx[0]
         t_jam, gamma_jam = float(t[k]), float(gam[k])
-        if setup.cells == 1:   # the jammed state, for a later protocol (start = "run")
+        if setup.cells == 1:  # the jammed state, for a later protocol (start = "run")
             A_jam = np.array(model.to_matrix(d["orientation"][k, 0], setup.reduction)).tolist()
         later = np.nonzero(~all_jammed[k:])[0]
         if len(later):
@@ -73,7 +88,9 @@ def case_summary(setup: Setup, tr: Trajectory, schedule: Schedule, d: dict, labe
     t_recover = None
     if w_final > 0:
         tc = max(seg.t0 for seg in schedule.segments())
-        outside = np.nonzero((t >= tc) & (np.abs(np.abs(rate) - w_final) > RECOVERY_BAND * w_final))[0]
+        outside = np.nonzero(
+            (t >= tc) & (np.abs(np.abs(rate) - w_final) > RECOVERY_BAND * w_final)
+        )[0]
         if len(outside) == 0:
             t_recover = float(tc)
         elif outside[-1] < len(t) - 1:
@@ -81,8 +98,13 @@ def case_summary(setup: Setup, tr: Trajectory, schedule: Schedule, d: dict, labe
     first = schedule.first_level()
     gamma_cr = None
     if setup.cells == 1 and setup.reduction == "planar":
-        R = Reversal(float(setup.rg[0]), setup.mu_s, setup.coupling, s=float(np.sign(first)),
-                     a0=np.asarray(setup.a0[0]))
+        R = Reversal(
+            float(setup.rg[0]),
+            setup.mu_s,
+            setup.coupling,
+            s=float(np.sign(first)),
+            a0=np.asarray(setup.a0[0]),
+        )
         gamma_cr = R.gamma_cr(abs(first) * setup.tau_scale / R.tau_s)
     return {
         "label": label,
@@ -109,8 +131,10 @@ def case_summary(setup: Setup, tr: Trajectory, schedule: Schedule, d: dict, labe
 def pyplot():
     """matplotlib.pyplot on the non-interactive Agg backend (files only)."""
     import matplotlib
+
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+
     return plt
 
 
@@ -135,10 +159,12 @@ def plot_rate_strain(path, runs: list[tuple[str, dict]], title: str) -> None:
 def plot_fields(path, d: dict, y: np.ndarray, title: str) -> None:
     """Shear rate and A_p over (t_hat, y) for a layered case (t_hat > 0: after the reversal)."""
     plt = pyplot()
-    keep = np.arange(len(d["t"])) > 0     # row 0 is the pre-reversal steady state
+    keep = np.arange(len(d["t"])) > 0  # row 0 is the pre-reversal steady state
     fig, axes = plt.subplots(2, 1, figsize=(7, 6), sharex=True)
-    for ax, key, lab in ((axes[0], "field_rate", r"$d\gamma/d\hat t$"),
-                         (axes[1], "field_A_p", r"$A_p$")):
+    for ax, key, lab in (
+        (axes[0], "field_rate", r"$d\gamma/d\hat t$"),
+        (axes[1], "field_A_p", r"$A_p$"),
+    ):
         m = ax.pcolormesh(d["t"][keep], y, d[key][keep].T, shading="nearest")
         fig.colorbar(m, ax=ax, label=lab)
         ax.set_ylabel("y / H")

@@ -5,6 +5,7 @@ time is a jump (a step or a reversal). ``pre`` is the level of the steady shear 
 ``t_hat = 0``. Every discontinuity (and every zero crossing of a ramp, where the traction
 direction changes) is a boundary of the integration: nothing is smoothed over.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -47,7 +48,7 @@ class Schedule:
             raise ValueError("at most two points may share a time (one jump)")
 
     @classmethod
-    def reversals(cls, level: float, times: list[float], t_end: float) -> "Schedule":
+    def reversals(cls, level: float, times: list[float], t_end: float) -> Schedule:
         """Reversals of a traction of magnitude ``level`` at each time in ``times``.
 
         The pre-shear is at ``-level``; at ``times[0]`` the traction jumps to ``+level``, at
@@ -82,7 +83,7 @@ class Schedule:
         for (ta, va), (tb, vb) in zip(pts, pts[1:]):
             if tb == ta:
                 continue
-            if va * vb < 0:   # direction changes inside a ramp: split at the zero
+            if va * vb < 0:  # direction changes inside a ramp: split at the zero
                 tz = ta + (tb - ta) * va / (va - vb)
                 out += [Segment(ta, tz, va, 0.0), Segment(tz, tb, 0.0, vb)]
             else:

@@ -4,19 +4,18 @@ Work is cut into contiguous chunks whose size does not depend on the executor, a
 processed by a plain module-level function ``func(chunk) -> list``. So results are identical
 whatever runs them (warm starts inside a chunk follow the same path everywhere).
 """
+
 from __future__ import annotations
 
 import sys
 import time
+from collections.abc import Callable, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from multiprocessing import get_context
-from typing import Callable, Sequence
+
+from jamctl.errors import ExecutorError
 
 EXECUTORS = ("serial", "processes", "dask")
-
-
-class ExecutorError(RuntimeError):
-    """The requested executor cannot run (e.g. Dask is not installed)."""
 
 
 class ProgressBar:
@@ -33,17 +32,29 @@ class ProgressBar:
         width = 30
         fill = int(width * self.done / max(self.total, 1))
         end = "\n" if self.done >= self.total else "\r"
-        print(f"  {self.label} [{'#' * fill}{'.' * (width - fill)}] {self.done}/{self.total} "
-              f"({time.perf_counter() - self.t0:.1f} s)", end=end, file=sys.stderr, flush=True)
+        print(
+            f"  {self.label} [{'#' * fill}{'.' * (width - fill)}] {self.done}/{self.total} "
+            f"({time.perf_counter() - self.t0:.1f} s)",
+            end=end,
+            file=sys.stderr,
+            flush=True,
+        )
 
 
 def chunked(items: Sequence, size: int) -> list[list]:
-    return [list(items[i:i + size]) for i in range(0, len(items), size)]
+    return [list(items[i : i + size]) for i in range(0, len(items), size)]
 
 
-def run_sweep(func: Callable[[list], list], items: Sequence, executor: str = "serial",
-              scheduler: str | None = None, workers: int | None = None, chunk: int = 8,
-              label: str = "sweep", quiet: bool = False) -> list:
+def run_sweep(
+    func: Callable[[list], list],
+    items: Sequence,
+    executor: str = "serial",
+    scheduler: str | None = None,
+    workers: int | None = None,
+    chunk: int = 8,
+    label: str = "sweep",
+    quiet: bool = False,
+) -> list:
     """Apply ``func`` to chunks of ``items``; return the concatenated results in item order."""
     if executor not in EXECUTORS:
         raise ExecutorError(f"--executor {executor}: allowed: {', '.join(EXECUTORS)}")
@@ -67,15 +78,21 @@ def run_sweep(func: Callable[[list], list], items: Sequence, executor: str = "se
 
 def _run_dask(func, chunks, scheduler, workers, bar):
     try:
-        from dask.distributed import Client, LocalCluster, as_completed as dask_completed
+        from dask.distributed import Client, LocalCluster
+        from dask.distributed import as_completed as dask_completed
     except ImportError:
         raise ExecutorError("--executor dask needs Dask: pip install 'jamctl[dask]'") from None
     cluster = None
     if scheduler:
         client = Client(scheduler, timeout="20s")
     else:
-        cluster = LocalCluster(n_workers=workers or 2, threads_per_worker=1, processes=True,
-                               host="127.0.0.1", dashboard_address=None)
+        cluster = LocalCluster(
+            n_workers=workers or 2,
+            threads_per_worker=1,
+            processes=True,
+            host="127.0.0.1",
+            dashboard_address=None,
+        )
         client = Client(cluster)
     try:
         futs = client.map(func, chunks, pure=False)

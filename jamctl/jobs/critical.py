@@ -1,4 +1,5 @@
 """Jobs on the strain-space model: critical-shear tables, Figs. 2 and 3, phase diagrams."""
+
 from __future__ import annotations
 
 import sys
@@ -6,27 +7,42 @@ from pathlib import Path
 
 import numpy as np
 
-from . import model, strain
-from .critical import Reversal
-from .output import write_csv, write_json
-from .phase import Settings, boundary_chunk, preshear_chunk
-from .results import pyplot
-from .scene import Scene, SceneError, merge_table
-from .sweep import run_sweep
+from jamctl.io.output import write_csv, write_json
+from jamctl.io.scene import Scene, SceneError, merge_table
+from jamctl.model import equations as model
+from jamctl.model import strain
+from jamctl.solvers.critical import Reversal
+from jamctl.solvers.phase import Settings, boundary_chunk, preshear_chunk
+from jamctl.solvers.summary import pyplot
+from jamctl.solvers.sweep import run_sweep
 
 #: The Letter's stated numbers (r_g = 0.6 unless said otherwise).
 LETTER = {
-    "tau_cr_max_ratio": 1.19, "tau_cr_min_ratio": 0.98,
-    "gamma_cr_1.1": 0.62, "gamma_cr_1.13": 0.83,
-    "rg_most_hardening": 0.6, "least_hardening": 0.06,
+    "tau_cr_max_ratio": 1.19,
+    "tau_cr_min_ratio": 0.98,
+    "gamma_cr_1.1": 0.62,
+    "gamma_cr_1.13": 0.83,
+    "rg_most_hardening": 0.6,
+    "least_hardening": 0.06,
 }
-CRITICAL_DEFAULTS = {"rg": [0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9], "gamma_end": 20.0,
-                     "levels": [1.1, 1.13], "pressure": "both", "points": 400}
+CRITICAL_DEFAULTS = {
+    "rg": [0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9],
+    "gamma_end": 20.0,
+    "levels": [1.1, 1.13],
+    "pressure": "both",
+    "points": 400,
+}
 
 
-def critical_record(rg: float, levels, mu_s: float, coupling: bool,
-                    tol: float = strain.DEFAULT_TOL, method: str = "newton",
-                    reversal: Reversal | None = None) -> dict:
+def critical_record(
+    rg: float,
+    levels,
+    mu_s: float,
+    coupling: bool,
+    tol: float = strain.DEFAULT_TOL,
+    method: str = "newton",
+    reversal: Reversal | None = None,
+) -> dict:
     """The ``jamctl critical --json`` object of one shape (``reversal``: reuse its strain path)."""
     R = reversal or Reversal(rg, mu_s, coupling, tol=tol)
     c = R.critical(levels, method=method)
@@ -34,14 +50,17 @@ def critical_record(rg: float, levels, mu_s: float, coupling: bool,
     A = np.array(model.to_matrix(R.a_steady, "planar"))
     return {
         "rg": rg,
-        "tau_cr_max_ratio": c["tau_cr_max_ratio"], "gamma_at_max": c["gamma_at_max"],
-        "tau_cr_min_ratio": c["tau_cr_min_ratio"], "gamma_at_min": c["gamma_at_min"],
+        "tau_cr_max_ratio": c["tau_cr_max_ratio"],
+        "gamma_at_max": c["gamma_at_max"],
+        "tau_cr_min_ratio": c["tau_cr_min_ratio"],
+        "gamma_at_min": c["gamma_at_min"],
         "tau_cr_0_ratio": c["tau_cr_0_ratio"],
         "gamma_cr": {f"{lv:g}": v for lv, v in c["gamma_cr"].items()},
         "steady_A": A.tolist(),
         "steady_eigenvalues": [[float(e.real), float(e.imag)] for e in eig],
         "steady_stable": bool(np.all(eig.real < 0)),
-        "normal_stress_coupling": coupling, "mu_s": mu_s,
+        "normal_stress_coupling": coupling,
+        "mu_s": mu_s,
         "convention": "steady shear in -x before the reversal, +x after; gamma per unit strain",
     }
 
@@ -49,12 +68,19 @@ def critical_record(rg: float, levels, mu_s: float, coupling: bool,
 def _spec(scene: Scene) -> dict:
     spec = merge_table(scene.path, "critical", scene.critical, CRITICAL_DEFAULTS)
     rgs = spec["rg"]
-    if not isinstance(rgs, list) or not rgs or not all(
-            isinstance(r, (int, float)) and not isinstance(r, bool) and -1 < r < 1 for r in rgs):
+    if (
+        not isinstance(rgs, list)
+        or not rgs
+        or not all(
+            isinstance(r, (int, float)) and not isinstance(r, bool) and -1 < r < 1 for r in rgs
+        )
+    ):
         raise SceneError(f"{scene.path}: critical.rg: must be a list of numbers in (-1, 1)")
     if spec["pressure"] not in ("both", "coupled", "uncoupled"):
-        raise SceneError(f"{scene.path}: critical.pressure: {spec['pressure']!r}; allowed: "
-                         "both, coupled, uncoupled")
+        raise SceneError(
+            f"{scene.path}: critical.pressure: {spec['pressure']!r}; allowed: "
+            "both, coupled, uncoupled"
+        )
     if not isinstance(spec["gamma_end"], (int, float)) or spec["gamma_end"] <= 0:
         raise SceneError(f"{scene.path}: critical.gamma_end: must be a number > 0")
     return spec
@@ -74,16 +100,17 @@ def run_critical_scene(scene: Scene, out: Path, quiet: bool = False) -> dict:
             tol = scene.solver["strain_tol"]
             R = Reversal(float(rg), P["mu_s"], coupling, tol=tol)
             gam, tau, Ap, _ = R.curves(spec["gamma_end"], spec["points"])
-            rec = critical_record(float(rg), spec["levels"], P["mu_s"], coupling, tol,
-                                  reversal=R)
+            rec = critical_record(float(rg), spec["levels"], P["mu_s"], coupling, tol, reversal=R)
             records.append(rec)
             rows += [[rg, coupling, float(g), float(t), float(a)] for g, t, a in zip(gam, tau, Ap)]
             ax2[0, j].plot(gam, tau, label=f"r_g = {rg:g}")
             ax3[0, j].plot(gam, Ap, label=f"r_g = {rg:g}")
             if not quiet:
-                print(f"  rg={rg:g} coupling={coupling}: tau_cr^max/tau_cr^s = "
-                      f"{rec['tau_cr_max_ratio']:.4f} at gamma = {rec['gamma_at_max']:.4f}",
-                      file=sys.stderr)
+                print(
+                    f"  rg={rg:g} coupling={coupling}: tau_cr^max/tau_cr^s = "
+                    f"{rec['tau_cr_max_ratio']:.4f} at gamma = {rec['gamma_at_max']:.4f}",
+                    file=sys.stderr,
+                )
         for ax, lab in ((ax2[0, j], r"$\tau_{cr}/\tau_{cr}^s$"), (ax3[0, j], r"$A_p/A_p^s$")):
             ax.set_xlabel(r"$\gamma$")
             ax.set_ylabel(lab)
@@ -97,12 +124,20 @@ def run_critical_scene(scene: Scene, out: Path, quiet: bool = False) -> dict:
         fig.tight_layout()
         fig.savefig(out / name, dpi=110)
         plt.close(fig)
-    write_csv(out / "curves.csv", ["rg", "normal_stress_coupling", "gamma", "tau_cr_ratio",
-                                   "A_p_ratio"], rows)
+    write_csv(
+        out / "curves.csv",
+        ["rg", "normal_stress_coupling", "gamma", "tau_cr_ratio", "A_p_ratio"],
+        rows,
+    )
     comparison = letter_comparison(records)
-    summary = {"scene": scene.name, "description": scene.description, "model": "strain",
-               "parameters": {"mu_s": P["mu_s"]}, "critical": records,
-               "letter_comparison": comparison}
+    summary = {
+        "scene": scene.name,
+        "description": scene.description,
+        "model": "strain",
+        "parameters": {"mu_s": P["mu_s"]},
+        "critical": records,
+        "letter_comparison": comparison,
+    }
     write_json(out / "summary.json", summary)
     return summary
 
@@ -116,51 +151,94 @@ def letter_comparison(records: list[dict]) -> list[dict]:
         r6 = at.get(0.6)
         most = max(rs, key=lambda r: r["tau_cr_max_ratio"])
         least = min(rs, key=lambda r: r["tau_cr_max_ratio"])
-        row = {"normal_stress_coupling": coupling,
-               "rg_most_hardening": most["rg"],
-               "least_hardening": least["tau_cr_max_ratio"] - 1, "least_hardening_rg": least["rg"]}
+        row = {
+            "normal_stress_coupling": coupling,
+            "rg_most_hardening": most["rg"],
+            "least_hardening": least["tau_cr_max_ratio"] - 1,
+            "least_hardening_rg": least["rg"],
+        }
         if r6:
-            row.update({"tau_cr_max_ratio": r6["tau_cr_max_ratio"],
-                        "tau_cr_min_ratio": r6["tau_cr_min_ratio"],
-                        "gamma_cr_1.1": r6["gamma_cr"].get("1.1"),
-                        "gamma_cr_1.13": r6["gamma_cr"].get("1.13")})
+            row.update(
+                {
+                    "tau_cr_max_ratio": r6["tau_cr_max_ratio"],
+                    "tau_cr_min_ratio": r6["tau_cr_min_ratio"],
+                    "gamma_cr_1.1": r6["gamma_cr"].get("1.1"),
+                    "gamma_cr_1.13": r6["gamma_cr"].get("1.13"),
+                }
+            )
         out.append({"quantity_letter": LETTER, "jamctl": row})
     return out
 
 
-def phase_diagram(out: Path, rg_min: float, rg_max: float, points: int, level_min: float,
-                  level_max: float, level_points: int, gamma0_max: float, gamma0_points: int,
-                  settings: Settings, executor: str = "serial", scheduler=None, workers=None,
-                  quiet: bool = False) -> dict:
+def phase_diagram(
+    out: Path,
+    rg_min: float,
+    rg_max: float,
+    points: int,
+    level_min: float,
+    level_max: float,
+    level_points: int,
+    gamma0_max: float,
+    gamma0_points: int,
+    settings: Settings,
+    executor: str = "serial",
+    scheduler=None,
+    workers=None,
+    quiet: bool = False,
+) -> dict:
     """Phase diagrams (a) and (b) of :mod:`jamctl.phase`: CSV, PNG and a JSON summary."""
     rgs = np.linspace(rg_min, rg_max, points)
-    if rg_min < 0 < rg_max:   # continuation does not cross r_g = 0 (no hardening there)
+    if rg_min < 0 < rg_max:  # continuation does not cross r_g = 0 (no hardening there)
         rgs = np.r_[rgs[rgs < 0][::-1], rgs[rgs >= 0]]
     levels = list(np.linspace(level_min, level_max, level_points))
     items = [(float(r), levels, settings) for r in rgs]
-    bnd = run_sweep(boundary_chunk, items, executor, scheduler, workers, chunk=16,
-                    label="boundary", quiet=quiet)
+    bnd = run_sweep(
+        boundary_chunk, items, executor, scheduler, workers, chunk=16, label="boundary", quiet=quiet
+    )
     bnd.sort(key=lambda r: r["rg"])
-    write_csv(out / "phase_boundary.csv", ["rg", "tau_cr_max_ratio", "gamma_at_max", "solve"],
-              [[b["rg"], b["tau_cr_max_ratio"], b["gamma_at_max"], b["solve"]] for b in bnd])
-    write_csv(out / "phase_map.csv", ["rg", "tau_b_ratio", "jams", "gamma_cr"],
-              [[b["rg"], float(lv), g is not None, "" if g is None else g]
-               for b in bnd for lv, g in zip(levels, b["gamma_cr"])])
+    write_csv(
+        out / "phase_boundary.csv",
+        ["rg", "tau_cr_max_ratio", "gamma_at_max", "solve"],
+        [[b["rg"], b["tau_cr_max_ratio"], b["gamma_at_max"], b["solve"]] for b in bnd],
+    )
+    write_csv(
+        out / "phase_map.csv",
+        ["rg", "tau_b_ratio", "jams", "gamma_cr"],
+        [
+            [b["rg"], float(lv), g is not None, "" if g is None else g]
+            for b in bnd
+            for lv, g in zip(levels, b["gamma_cr"])
+        ],
+    )
     g0s = np.linspace(0.0, gamma0_max, gamma0_points)
     rg2 = np.linspace(max(rg_min, 0.05), rg_max, max(5, points // 2))
-    pre = run_sweep(preshear_chunk, [(float(g), float(r), settings) for g in g0s for r in rg2],
-                    executor, scheduler, workers, chunk=16, label="pre-shear", quiet=quiet)
-    write_csv(out / "preshear_threshold.csv",
-              ["gamma0", "rg", "threshold_ratio", "threshold_over_pre", "gamma_at_max"],
-              [[p["gamma0"], p["rg"], p["threshold_ratio"], p["threshold_over_pre"],
-                p["gamma_at_max"]] for p in pre])
+    pre = run_sweep(
+        preshear_chunk,
+        [(float(g), float(r), settings) for g in g0s for r in rg2],
+        executor,
+        scheduler,
+        workers,
+        chunk=16,
+        label="pre-shear",
+        quiet=quiet,
+    )
+    write_csv(
+        out / "preshear_threshold.csv",
+        ["gamma0", "rg", "threshold_ratio", "threshold_over_pre", "gamma_at_max"],
+        [
+            [p["gamma0"], p["rg"], p["threshold_ratio"], p["threshold_over_pre"], p["gamma_at_max"]]
+            for p in pre
+        ],
+    )
     _plot_phase(out, bnd, levels, pre, g0s, rg2, settings)
-    summary = {"rg": [b["rg"] for b in bnd],
-               "tau_cr_max_ratio": [b["tau_cr_max_ratio"] for b in bnd],
-               "solves": {k: sum(b["solve"] == k for b in bnd)
-                          for k in ("continuation", "bracketed")},
-               "normal_stress_coupling": settings.coupling, "mu_s": settings.mu_s,
-               "executor": executor}
+    summary = {
+        "rg": [b["rg"] for b in bnd],
+        "tau_cr_max_ratio": [b["tau_cr_max_ratio"] for b in bnd],
+        "solves": {k: sum(b["solve"] == k for b in bnd) for k in ("continuation", "bracketed")},
+        "normal_stress_coupling": settings.coupling,
+        "mu_s": settings.mu_s,
+        "executor": executor,
+    }
     write_json(out / "phase_diagram.json", summary)
     return summary
 
@@ -172,12 +250,19 @@ def _plot_phase(out, bnd, levels, pre, g0s, rg2, st):
     fig, ax = plt.subplots(figsize=(7, 5))
     m = ax.pcolormesh(rg, levels, G, shading="nearest", cmap="viridis")
     fig.colorbar(m, ax=ax, label=r"$\gamma_{cr}$ (strain at jamming)")
-    ax.plot(rg, [b["tau_cr_max_ratio"] for b in bnd], "r-", lw=2,
-            label=r"$\tau_{cr}^{max}/\tau_{cr}^s$ (continuation)")
+    ax.plot(
+        rg,
+        [b["tau_cr_max_ratio"] for b in bnd],
+        "r-",
+        lw=2,
+        label=r"$\tau_{cr}^{max}/\tau_{cr}^s$ (continuation)",
+    )
     ax.set_xlabel(r"$r_g$")
     ax.set_ylabel(r"$|\tau_b|/\tau_{cr}^s$")
-    ax.set_title(f"jams below the red line (coloured), flows above; coupling = "
-                 f"{str(st.coupling).lower()}", fontsize=9)
+    ax.set_title(
+        f"jams below the red line (coloured), flows above; coupling = {str(st.coupling).lower()}",
+        fontsize=9,
+    )
     ax.legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(out / "phase_diagram.png", dpi=110)

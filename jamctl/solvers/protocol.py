@@ -3,8 +3,9 @@
 The homogeneous layer DAE (``dae.cell_equations``: Eqs. 2, 6 and sigma_yy = -sigma_n, p and u
 algebraic) is transcribed with CasADi Opti and solved by IPOPT, either by direct collocation
 (Radau, the DAE residuals imposed at the collocation points) or by direct multiple shooting
-(CVODES on each control interval, the algebraic variables replaced by their exact closed form). The traction is piecewise linear on K intervals (the schedule
-format of :mod:`jamctl.schedule`), in the fixed direction ``s`` of the protocol.
+(CVODES on each control interval, the algebraic variables replaced by their exact closed form).
+The traction is piecewise linear on K intervals (the schedule format of
+:mod:`jamctl.io.schedule`), in the fixed direction ``s`` of the protocol.
 
 Problem (levels are |tau_b|/tau_cr^s, time t_hat):
 
@@ -21,6 +22,7 @@ solve (strain space), which makes infeasibility explainable in one line. Every d
 is verified by an independent forward simulation (:class:`jamctl.simulate.Simulator`, tight
 tolerance, margin checked between the control points).
 """
+
 from __future__ import annotations
 
 import time
@@ -29,20 +31,39 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-from . import dae, model, strain
-from .critical import Reversal
-from .scene import Scene, SceneError, merge_table
-from .schedule import Schedule
-from .simulate import Setup, Simulator
+from jamctl.discretise import layer as dae
+from jamctl.discretise.setup import Setup
+from jamctl.io.scene import Scene, SceneError, merge_table
+from jamctl.io.schedule import Schedule
+from jamctl.model import equations as model
+from jamctl.model import strain
+from jamctl.solvers.critical import Reversal
+from jamctl.solvers.simulate import Simulator
 
 OBJECTIVES = ("work", "time", "peak", "effort")
 METHODS = ("collocation", "multiple-shooting")
-DEFAULTS = {"start": "steady", "start_level": 1.1, "direction": None, "goal_strain": 5.0,
-            "goal_orientation_tol": None, "final_time": 600.0, "T_max": 5000.0,
-            "level_min": 1.0, "level_max": 1.6, "rate_max": 0.01, "margin": 0.02,
-            "objective": "work", "smoothness": 0.0, "intervals": 40, "method": "collocation",
-            "degree": 3, "verify_slack": 1e-3, "level_start": None,
-            "start_run": None, "start_case": None}
+DEFAULTS = {
+    "start": "steady",
+    "start_level": 1.1,
+    "direction": None,
+    "goal_strain": 5.0,
+    "goal_orientation_tol": None,
+    "final_time": 600.0,
+    "T_max": 5000.0,
+    "level_min": 1.0,
+    "level_max": 1.6,
+    "rate_max": 0.01,
+    "margin": 0.02,
+    "objective": "work",
+    "smoothness": 0.0,
+    "intervals": 40,
+    "method": "collocation",
+    "degree": 3,
+    "verify_slack": 1e-3,
+    "level_start": None,
+    "start_run": None,
+    "start_case": None,
+}
 
 
 class Infeasible(SceneError):
@@ -59,14 +80,14 @@ class Problem:
     beta: float
     H_over_d: float
     coupling: bool
-    a0: np.ndarray          # start orientation (planar vector)
-    s: float                # protocol traction direction
-    tau_s: float            # tau_cr^s (sigma_n units): levels multiply it
-    omega_ref: float        # steady rate at the reference level (jamming criterion)
+    a0: np.ndarray  # start orientation (planar vector)
+    s: float  # protocol traction direction
+    tau_s: float  # tau_cr^s (sigma_n units): levels multiply it
+    omega_ref: float  # steady rate at the reference level (jamming criterion)
     start_jammed: bool
     start_level: float
     gamma_goal: float
-    T: float | None         # None: free final time
+    T: float | None  # None: free final time
     T_max: float
     level_min: float
     level_max: float
@@ -78,7 +99,7 @@ class Problem:
     method: str
     degree: int
     verify_slack: float
-    level_start: float | None = None   # the actuator's level at t = 0+ (None: free)
+    level_start: float | None = None  # the actuator's level at t = 0+ (None: free)
     jam_rate_fraction: float = 1e-3
 
 
@@ -93,8 +114,9 @@ def problem_from_scene(scene: Scene, method: str | None = None) -> Problem:
     if spec["start"] not in ("steady", "jammed", "run"):
         raise SceneError(f"{key('start')}: {spec['start']!r}; allowed: steady, jammed, run")
     if spec["objective"] not in OBJECTIVES:
-        raise SceneError(f"{key('objective')}: {spec['objective']!r}; allowed: "
-                         f"{', '.join(OBJECTIVES)}")
+        raise SceneError(
+            f"{key('objective')}: {spec['objective']!r}; allowed: {', '.join(OBJECTIVES)}"
+        )
     if spec["method"] not in METHODS:
         raise SceneError(f"{key('method')}: {spec['method']!r}; allowed: {', '.join(METHODS)}")
     for k in ("goal_strain", "T_max", "level_max", "rate_max", "start_level"):
@@ -109,12 +131,15 @@ def problem_from_scene(scene: Scene, method: str | None = None) -> Problem:
     if T == "free":
         T = None
     elif not isinstance(T, (int, float)) or isinstance(T, bool) or T <= 0:
-        raise SceneError(f"{key('final_time')}: must be a number > 0 or \"free\"")
+        raise SceneError(f'{key("final_time")}: must be a number > 0 or "free"')
     if spec["objective"] == "time" and T is not None:
         raise SceneError(f"{key('objective')}: 'time' needs final_time = \"free\"")
     ls = spec["level_start"]
-    if ls is not None and (not isinstance(ls, (int, float)) or isinstance(ls, bool)
-                           or not spec["level_min"] <= ls <= spec["level_max"]):
+    if ls is not None and (
+        not isinstance(ls, (int, float))
+        or isinstance(ls, bool)
+        or not spec["level_min"] <= ls <= spec["level_max"]
+    ):
         raise SceneError(f"{key('level_start')}: must be a number in [level_min, level_max]")
     if spec["level_min"] >= spec["level_max"]:
         raise SceneError(f"{key('level_min')}: must be below protocol.level_max")
@@ -132,27 +157,57 @@ def problem_from_scene(scene: Scene, method: str | None = None) -> Problem:
         R = Reversal(rg, mu_s, coupling)
         g = R.gamma_cr(spec["start_level"])
         if g is None:
-            raise SceneError(f"{key('start_level')}: {spec['start_level']} does not jam "
-                             f"(tau_cr^max/tau_cr^s = {R.extrema(minimum=False)['tau_cr_max_ratio']:.4f})")
+            raise SceneError(
+                f"{key('start_level')}: {spec['start_level']} does not jam "
+                f"(tau_cr^max/tau_cr^s = {R.extrema(minimum=False)['tau_cr_max_ratio']:.4f})"
+            )
         a0, s, jammed = R.state(g), -1.0, True
     if spec["direction"] is not None:
         if spec["direction"] not in (1, -1):
             raise SceneError(f"{key('direction')}: allowed: 1, -1")
         s = float(spec["direction"])
     ref_level = spec["start_level"] if jammed else 1.0 + spec["margin"] + 0.1
-    omega_ref = dae.closed_form_cell(a_pre, ref_level * tau_s, -1.0, rg, mu_s, P["mu_1"],
-                                     P["beta"], P["H_over_d"], coupling, "planar")[2]
-    return Problem(rg=rg, mu_s=mu_s, mu_1=P["mu_1"], beta=P["beta"], H_over_d=P["H_over_d"],
-                   coupling=coupling, a0=np.asarray(a0, float), s=s, tau_s=tau_s,
-                   omega_ref=omega_ref, start_jammed=jammed, start_level=spec["start_level"],
-                   gamma_goal=_goal_strain(spec, rg, mu_s, coupling, a0, s, key), T=T,
-                   T_max=spec["T_max"], level_min=spec["level_min"],
-                   level_max=spec["level_max"], rate_max=spec["rate_max"],
-                   margin=spec["margin"], objective=spec["objective"],
-                   smoothness=spec["smoothness"], K=spec["intervals"], method=spec["method"],
-                   degree=spec["degree"], verify_slack=spec["verify_slack"],
-                   level_start=ls,
-                   jam_rate_fraction=scene.solver["jam_rate_fraction"])
+    omega_ref = dae.closed_form_cell(
+        a_pre,
+        ref_level * tau_s,
+        -1.0,
+        rg,
+        mu_s,
+        P["mu_1"],
+        P["beta"],
+        P["H_over_d"],
+        coupling,
+        "planar",
+    )[2]
+    return Problem(
+        rg=rg,
+        mu_s=mu_s,
+        mu_1=P["mu_1"],
+        beta=P["beta"],
+        H_over_d=P["H_over_d"],
+        coupling=coupling,
+        a0=np.asarray(a0, float),
+        s=s,
+        tau_s=tau_s,
+        omega_ref=omega_ref,
+        start_jammed=jammed,
+        start_level=spec["start_level"],
+        gamma_goal=_goal_strain(spec, rg, mu_s, coupling, a0, s, key),
+        T=T,
+        T_max=spec["T_max"],
+        level_min=spec["level_min"],
+        level_max=spec["level_max"],
+        rate_max=spec["rate_max"],
+        margin=spec["margin"],
+        objective=spec["objective"],
+        smoothness=spec["smoothness"],
+        K=spec["intervals"],
+        method=spec["method"],
+        degree=spec["degree"],
+        verify_slack=spec["verify_slack"],
+        level_start=ls,
+        jam_rate_fraction=scene.solver["jam_rate_fraction"],
+    )
 
 
 def _state_from_run(scene: Scene, spec: dict, key) -> np.ndarray:
@@ -160,9 +215,12 @@ def _state_from_run(scene: Scene, spec: dict, key) -> np.ndarray:
     case ``start_case``); ``start_level`` must be that case's level."""
     import json
     from pathlib import Path
+
     if not isinstance(spec["start_run"], str):
-        raise SceneError(f"{key('start_run')}: the summary.json of an earlier jamctl run is "
-                         "required with start = \"run\"")
+        raise SceneError(
+            f"{key('start_run')}: the summary.json of an earlier jamctl run is "
+            'required with start = "run"'
+        )
     path = Path(spec["start_run"])
     if not path.is_absolute():
         path = scene.path.parent / path
@@ -173,19 +231,27 @@ def _state_from_run(scene: Scene, spec: dict, key) -> np.ndarray:
     cases = {str(c.get("label")): c for c in summ.get("cases", [])}
     case = cases.get(str(spec["start_case"]))
     if case is None:
-        raise SceneError(f"{key('start_case')}: {spec['start_case']!r} not in {path}; allowed: "
-                         f"{', '.join(cases)}")
+        raise SceneError(
+            f"{key('start_case')}: {spec['start_case']!r} not in {path}; allowed: "
+            f"{', '.join(cases)}"
+        )
     if not case.get("A_at_jam"):
-        raise SceneError(f"{key('start_case')}: case {spec['start_case']!r} of {path} did not "
-                         "jam (or was not a homogeneous run)")
+        raise SceneError(
+            f"{key('start_case')}: case {spec['start_case']!r} of {path} did not "
+            "jam (or was not a homogeneous run)"
+        )
     A = np.array(case["A_at_jam"], float)
     if abs(A[0, 2]) > 1e-12 or abs(A[1, 2]) > 1e-12:
-        raise SceneError(f"{key('start_run')}: the protocol is planar; the jammed state has "
-                         "out-of-plane components")
+        raise SceneError(
+            f"{key('start_run')}: the protocol is planar; the jammed state has "
+            "out-of-plane components"
+        )
     if summ.get("parameters", {}).get("rg") != scene.parameters["rg"]:
-        raise SceneError(f"{key('start_run')}: that run has rg = "
-                         f"{summ.get('parameters', {}).get('rg')}, this scene rg = "
-                         f"{scene.parameters['rg']}")
+        raise SceneError(
+            f"{key('start_run')}: that run has rg = "
+            f"{summ.get('parameters', {}).get('rg')}, this scene rg = "
+            f"{scene.parameters['rg']}"
+        )
     spec["start_level"] = float(case["tau_b_ratio"])
     return np.array([A[0, 0], A[1, 1], A[0, 1]])
 
@@ -213,12 +279,24 @@ def _cell(prob: Problem):
     a = ca.SX.sym("a", 3)
     z = ca.SX.sym("z", 2)
     tau = ca.SX.sym("tau")
-    om, adot, alg = dae.cell_equations(a, z[0], z[1], tau, prob.s, 1.0,
-                                       model.shape_functions(prob.rg), prob.mu_s,
-                                       prob.mu_1, prob.H_over_d, 1.0 if prob.coupling else 0.0,
-                                       "planar", prob.beta)
-    tcr = model.critical_shear(a, prob.s, prob.rg, prob.mu_s, 1.0 if prob.coupling else 0.0,
-                               "planar")
+    om, adot, alg = dae.cell_equations(
+        a,
+        z[0],
+        z[1],
+        tau,
+        prob.s,
+        1.0,
+        model.shape_functions(prob.rg),
+        prob.mu_s,
+        prob.mu_1,
+        prob.H_over_d,
+        1.0 if prob.coupling else 0.0,
+        "planar",
+        prob.beta,
+    )
+    tcr = model.critical_shear(
+        a, prob.s, prob.rg, prob.mu_s, 1.0 if prob.coupling else 0.0, "planar"
+    )
     f = ca.Function("f", [a, z, tau], [adot, alg, ca.vertcat(om, tau * om, tau**2)])
     # consistent algebraic start from the closed form (flowing cell): p, u
     p = model.flowing_pressure(tau, a, prob.s, prob.rg, 1.0 if prob.coupling else 0.0, "planar")
@@ -236,14 +314,17 @@ def path_facts(prob: Problem) -> dict:
     """
     R = Reversal(prob.rg, prob.mu_s, prob.coupling, s=prob.s, a0=prob.a0)
     ex = R.extrema(minimum=False)
-    cands = [(ex["tau_cr_0_ratio"], 0.0),
-             (R.ratio(R.state(prob.gamma_goal)), prob.gamma_goal)]
+    cands = [(ex["tau_cr_0_ratio"], 0.0), (R.ratio(R.state(prob.gamma_goal)), prob.gamma_goal)]
     if 0 < ex["gamma_at_max"] <= prob.gamma_goal:
         cands.append((ex["tau_cr_max_ratio"], ex["gamma_at_max"]))
     thr, g_thr = max(cands)
-    facts = {"threshold_max": float(thr), "gamma_at_threshold_max": float(g_thr),
-             "level_needed": float((1 + prob.margin) * thr), "threshold_0": float(cands[0][0]),
-             "level_needed_0": float((1 + prob.margin) * cands[0][0])}
+    facts = {
+        "threshold_max": float(thr),
+        "gamma_at_threshold_max": float(g_thr),
+        "level_needed": float((1 + prob.margin) * thr),
+        "threshold_0": float(cands[0][0]),
+        "level_needed_0": float((1 + prob.margin) * cands[0][0]),
+    }
     T_of = _time_to_goal_function(prob)
 
     def t_to_goal(level):
@@ -266,8 +347,7 @@ def _time_to_goal_function(prob: Problem) -> ca.Function:
     tau = ca.SX.sym("tau")
     adot, _, qd = f(a, z0f(a, tau), tau)
     om = qd[0]
-    ode = {"x": a, "p": tau, "ode": prob.gamma_goal * adot / om,
-           "quad": prob.gamma_goal / om}
+    ode = {"x": a, "p": tau, "ode": prob.gamma_goal * adot / om, "quad": prob.gamma_goal / om}
     F = ca.integrator("t_goal", "cvodes", ode, 0.0, 1.0, {"reltol": 1e-11, "abstol": 1e-13})
     a0 = ca.MX.sym("a0", 3)
     t = ca.MX.sym("t")
@@ -280,16 +360,19 @@ def check_feasible(prob: Problem, facts: dict) -> None:
         raise Infeasible(
             f"infeasible: the traction bound {prob.level_max:.4g} is below the jamming threshold "
             f"{facts['threshold_max']:.4g} x (1 + margin {prob.margin:g}) = "
-            f"{facts['level_needed']:.4g} for r_g = {prob.rg:g}")
+            f"{facts['level_needed']:.4g} for r_g = {prob.rg:g}"
+        )
     if prob.level_start is not None and prob.level_start < facts["level_needed_0"]:
         raise Infeasible(
             f"infeasible: the start level {prob.level_start:.4g} is below the jamming threshold "
-            f"at the reversal {facts['threshold_0']:.4g} x (1 + margin {prob.margin:g})")
+            f"at the reversal {facts['threshold_0']:.4g} x (1 + margin {prob.margin:g})"
+        )
     if prob.T is not None and prob.T < facts["T_fastest"]:
         raise Infeasible(
             f"infeasible: the time budget {prob.T:.4g} is shorter than the fastest reversal "
             f"{facts['T_fastest']:.4g} (|tau_b| = {prob.level_max:g} tau_cr^s throughout) to "
-            f"gamma = {prob.gamma_goal:g} for r_g = {prob.rg:g}")
+            f"gamma = {prob.gamma_goal:g} for r_g = {prob.rg:g}"
+        )
 
 
 # --------------------------------------------------------------------------------------------
@@ -297,28 +380,37 @@ def check_feasible(prob: Problem, facts: dict) -> None:
 # --------------------------------------------------------------------------------------------
 def _objective_constant(prob: Problem, level: float, T: float) -> float:
     tau = level * prob.tau_s
-    return {"work": tau * prob.gamma_goal, "time": T, "peak": level,
-            "effort": tau**2 * T}[prob.objective]
+    return {"work": tau * prob.gamma_goal, "time": T, "peak": level, "effort": tau**2 * T}[
+        prob.objective
+    ]
 
 
 def baselines(prob: Problem, facts: dict) -> dict:
     """Constant tractions: the one that just avoids jamming (with the margin), and the one that
     completes the reversal exactly at T (fixed-T problems; it may violate the margin)."""
     from scipy.optimize import brentq
+
     out = {}
     lv = max(facts["level_needed"], prob.level_min)
     if lv <= prob.level_max:
         T = facts["t_to_goal"](lv)
-        out["constant_just_safe"] = {"level": lv, "T": T, "value": _objective_constant(prob, lv, T),
-                                     "meets_time_budget": prob.T is None or T <= prob.T}
+        out["constant_just_safe"] = {
+            "level": lv,
+            "T": T,
+            "value": _objective_constant(prob, lv, T),
+            "meets_time_budget": prob.T is None or T <= prob.T,
+        }
     if prob.T is not None:
         f = lambda L: facts["t_to_goal"](L) - prob.T
         lo = max(facts["threshold_max"] * (1 + 1e-6), prob.level_min)
         if f(prob.level_max) <= 0:
             L = lo if f(lo) <= 0 else brentq(f, lo, prob.level_max, xtol=1e-12)
-            out["constant_on_time"] = {"level": L, "T": prob.T,
-                                       "value": _objective_constant(prob, L, prob.T),
-                                       "respects_margin": bool(L >= facts["level_needed"])}
+            out["constant_on_time"] = {
+                "level": L,
+                "T": prob.T,
+                "value": _objective_constant(prob, L, prob.T),
+                "respects_margin": bool(L >= facts["level_needed"]),
+            }
     return out
 
 
@@ -349,8 +441,8 @@ def solve(prob: Problem, warm: dict | None = None) -> dict:
     K = prob.K
     g_lv, g_X, g_T = _guess(prob, facts, warm, f, z0f)
     opti = ca.Opti()
-    L = opti.variable(K + 1)                 # traction levels at the nodes
-    X = opti.variable(3, K + 1)              # orientation at the nodes
+    L = opti.variable(K + 1)  # traction levels at the nodes
+    X = opti.variable(3, K + 1)  # orientation at the nodes
     Tvar = opti.variable() if prob.T is None else prob.T
     h = Tvar / K
     gam, work, effort = 0, 0, 0
@@ -411,8 +503,16 @@ def solve(prob: Problem, warm: dict | None = None) -> dict:
     opti.set_initial(peak, float(np.max(g_lv)))
     if prob.T is None:
         opti.set_initial(Tvar, g_T)
-    opti.solver("ipopt", {"print_time": False, "ipopt.print_level": 0, "ipopt.sb": "yes",
-                          "ipopt.max_iter": 3000, "ipopt.tol": 1e-8})
+    opti.solver(
+        "ipopt",
+        {
+            "print_time": False,
+            "ipopt.print_level": 0,
+            "ipopt.sb": "yes",
+            "ipopt.max_iter": 3000,
+            "ipopt.tol": 1e-8,
+        },
+    )
     t0 = time.perf_counter()
     try:
         sol = opti.solve()
@@ -424,11 +524,19 @@ def solve(prob: Problem, warm: dict | None = None) -> dict:
     st = opti.stats()
     Tval = float(sol.value(Tvar)) if prob.T is None else prob.T
     levels = np.array(sol.value(L)).ravel()
-    return {"status": status, "success": bool(st.get("success", False)),
-            "iterations": int(st.get("iter_count", -1)), "wall_s": wall,
-            "value": float(sol.value(J)), "T": Tval, "levels": levels,
-            "times": np.linspace(0.0, Tval, K + 1), "X": np.array(sol.value(X)),
-            "gamma_T": float(sol.value(gam)), "facts": facts}
+    return {
+        "status": status,
+        "success": bool(st.get("success", False)),
+        "iterations": int(st.get("iter_count", -1)),
+        "wall_s": wall,
+        "value": float(sol.value(J)),
+        "T": Tval,
+        "levels": levels,
+        "times": np.linspace(0.0, Tval, K + 1),
+        "X": np.array(sol.value(X)),
+        "gamma_T": float(sol.value(gam)),
+        "facts": facts,
+    }
 
 
 def _shooting_integrator(prob: Problem, f, z0f):
@@ -440,13 +548,14 @@ def _shooting_integrator(prob: Problem, f, z0f):
     because the sensitivity start of the algebraic part is not made consistent without calc_ic.
     """
     a = ca.SX.sym("a", 3)
-    pr = ca.SX.sym("p", 3)          # h, tau_k, tau_k+1
+    pr = ca.SX.sym("p", 3)  # h, tau_k, tau_k+1
     sg = ca.SX.sym("sigma")
     tau = pr[1] + (pr[2] - pr[1]) * sg
     adot, _, qd = f(a, z0f(a, tau), tau)
     ode = {"t": sg, "x": a, "p": pr, "ode": pr[0] * adot, "quad": pr[0] * qd}
-    return ca.integrator("shoot", "cvodes", ode, 0.0, 1.0,
-                         {"reltol": 1e-10, "abstol": 1e-12, "quad_err_con": True})
+    return ca.integrator(
+        "shoot", "cvodes", ode, 0.0, 1.0, {"reltol": 1e-10, "abstol": 1e-12, "quad_err_con": True}
+    )
 
 
 def _guess(prob, facts, warm, f, z0f):
@@ -455,7 +564,7 @@ def _guess(prob, facts, warm, f, z0f):
     if warm is not None:
         return np.asarray(warm["levels"]), np.asarray(warm["X"]), warm["T"]
     lv = min(max(facts["level_needed"] * 1.02, prob.level_min), prob.level_max)
-    if prob.level_start is not None:   # ramp at the rate bound from the start level
+    if prob.level_start is not None:  # ramp at the rate bound from the start level
         lv = max(lv, prob.level_start)
     T = facts["t_to_goal"](lv) if prob.T is None else prob.T
     times = np.linspace(0.0, T, prob.K + 1)
@@ -477,12 +586,24 @@ def verify(prob: Problem, times, levels, points_per_interval: int = 20) -> dict:
     """Forward-simulate the schedule (IDAS, reltol 1e-10) and check margin and goal between the
     control points."""
     s = prob.s
-    setup = Setup(cells=1, reduction="planar", a0=prob.a0[None, :], rg=np.array([prob.rg]),
-                  mu_s=prob.mu_s, mu_1=prob.mu_1, beta=prob.beta, H_over_d=prob.H_over_d,
-                  alpha=0.0, coupling=prob.coupling, tau_scale=prob.tau_s,
-                  omega_ref=prob.omega_ref, jam_rate_fraction=prob.jam_rate_fraction,
-                  reltol=1e-10, abstol=1e-12,
-                  output_dt=(times[-1] - times[0]) / (len(times) - 1) / points_per_interval)
+    setup = Setup(
+        cells=1,
+        reduction="planar",
+        a0=prob.a0[None, :],
+        rg=np.array([prob.rg]),
+        mu_s=prob.mu_s,
+        mu_1=prob.mu_1,
+        beta=prob.beta,
+        H_over_d=prob.H_over_d,
+        alpha=0.0,
+        coupling=prob.coupling,
+        tau_scale=prob.tau_s,
+        omega_ref=prob.omega_ref,
+        jam_rate_fraction=prob.jam_rate_fraction,
+        reltol=1e-10,
+        abstol=1e-12,
+        output_dt=(times[-1] - times[0]) / (len(times) - 1) / points_per_interval,
+    )
     pre = prob.start_level * (-s) if prob.start_jammed else -s * max(levels[0], 1.0 + 1e-3)
     pts = tuple((float(t), float(s * lv)) for t, lv in zip(times, levels))
     tr = Simulator(setup).run(Schedule(pre=pre, points=pts))
@@ -498,11 +619,22 @@ def verify(prob: Problem, times, levels, points_per_interval: int = 20) -> dict:
     jammed = any(e[1] == "jam" and e[0] > 0 for e in tr.events)
     # verified: no jamming, the goal strain reached (to verify_slack relative: the transcription's
     # discretisation error) and the margin held between the control points (to verify_slack)
-    ok = (not jammed and float(gamma[-1]) >= prob.gamma_goal * (1 - prob.verify_slack)
-          and float(margin.min()) >= prob.margin - prob.verify_slack)
-    return {"verified": bool(ok), "min_margin": float(margin.min()), "jammed": bool(jammed),
-            "gamma_final": float(gamma[-1]), "t": t[keep], "level": lv, "margin": margin,
-            "rate": np.asarray(tr.omega)[keep, 0], "gamma": gamma}
+    ok = (
+        not jammed
+        and float(gamma[-1]) >= prob.gamma_goal * (1 - prob.verify_slack)
+        and float(margin.min()) >= prob.margin - prob.verify_slack
+    )
+    return {
+        "verified": bool(ok),
+        "min_margin": float(margin.min()),
+        "jammed": bool(jammed),
+        "gamma_final": float(gamma[-1]),
+        "t": t[keep],
+        "level": lv,
+        "margin": margin,
+        "rate": np.asarray(tr.omega)[keep, 0],
+        "gamma": gamma,
+    }
 
 
 # --------------------------------------------------------------------------------------------
@@ -511,47 +643,70 @@ def verify(prob: Problem, times, levels, points_per_interval: int = 20) -> dict:
 def run_protocol(scene: Scene, out, method: str | None = None, quiet: bool = False) -> dict:
     """``jamctl protocol``: protocol.json, protocol.csv (schedule + simulated response), PNG."""
     import sys
-    from .output import write_csv, write_json
+
+    from jamctl.io.output import write_csv, write_json
+
     prob = problem_from_scene(scene, method)
     res = solve(prob)
     base = baselines(prob, res["facts"])
     ver = verify(prob, res["times"], res["levels"])
     result = {
-        "scene": scene.name, "description": scene.description,
-        "objective": prob.objective, "value": res["value"],
-        "value_units": {"work": "sigma_n x strain", "time": "t_hat", "peak": "tau_b/tau_cr^s",
-                        "effort": "sigma_n^2 x t_hat"}[prob.objective],
+        "scene": scene.name,
+        "description": scene.description,
+        "objective": prob.objective,
+        "value": res["value"],
+        "value_units": {
+            "work": "sigma_n x strain",
+            "time": "t_hat",
+            "peak": "tau_b/tau_cr^s",
+            "effort": "sigma_n^2 x t_hat",
+        }[prob.objective],
         "baselines": {k: v["value"] for k, v in base.items()},
         "baseline_details": base,
         "schedule": [[float(t), float(prob.s * lv)] for t, lv in zip(res["times"], res["levels"])],
-        "T": res["T"], "gamma_goal": prob.gamma_goal, "gamma_reached": ver["gamma_final"],
-        "verified": ver["verified"], "min_margin": ver["min_margin"], "margin": prob.margin,
+        "T": res["T"],
+        "gamma_goal": prob.gamma_goal,
+        "gamma_reached": ver["gamma_final"],
+        "verified": ver["verified"],
+        "min_margin": ver["min_margin"],
+        "margin": prob.margin,
         "jammed_in_verification": ver["jammed"],
         "threshold_along_path": res["facts"]["threshold_max"],
-        "solver": {"status": res["status"], "iterations": res["iterations"],
-                   "wall_s": round(res["wall_s"], 3), "method": prob.method,
-                   "intervals": prob.K},
-        "start": "jammed" if prob.start_jammed else "steady", "direction": prob.s,
+        "solver": {
+            "status": res["status"],
+            "iterations": res["iterations"],
+            "wall_s": round(res["wall_s"], 3),
+            "method": prob.method,
+            "intervals": prob.K,
+        },
+        "start": "jammed" if prob.start_jammed else "steady",
+        "direction": prob.s,
     }
     write_json(out / "protocol.json", result)
     lv_sched = np.interp(ver["t"], res["times"], res["levels"])
-    write_csv(out / "protocol.csv", ["t_hat", "tau_b_ratio", "shear_rate", "gamma",
-                                     "tau_cr_over_tau_b", "margin"],
-              [[float(t), float(prob.s * l), float(r), float(g), float(1 / (1 + m)), float(m)]
-               for t, l, r, g, m in zip(ver["t"], lv_sched, ver["rate"], ver["gamma"],
-                                        ver["margin"])])
+    write_csv(
+        out / "protocol.csv",
+        ["t_hat", "tau_b_ratio", "shear_rate", "gamma", "tau_cr_over_tau_b", "margin"],
+        [
+            [float(t), float(prob.s * l), float(r), float(g), float(1 / (1 + m)), float(m)]
+            for t, l, r, g, m in zip(ver["t"], lv_sched, ver["rate"], ver["gamma"], ver["margin"])
+        ],
+    )
     _plot(out / "protocol.png", prob, res, ver, base, scene)
     if not quiet:
-        print(f"  {prob.objective} = {res['value']:.6g} ({prob.method}, {res['status']}, "
-              f"{res['iterations']} iterations, {res['wall_s']:.2f} s); baselines: "
-              + ", ".join(f"{k} {v:.6g}" for k, v in result["baselines"].items())
-              + f"; verified {ver['verified']} (min margin {ver['min_margin']:.4f})",
-              file=sys.stderr)
+        print(
+            f"  {prob.objective} = {res['value']:.6g} ({prob.method}, {res['status']}, "
+            f"{res['iterations']} iterations, {res['wall_s']:.2f} s); baselines: "
+            + ", ".join(f"{k} {v:.6g}" for k, v in result["baselines"].items())
+            + f"; verified {ver['verified']} (min margin {ver['min_margin']:.4f})",
+            file=sys.stderr,
+        )
     return result
 
 
 def _plot(path, prob, res, ver, base, scene):
-    from .results import pyplot
+    from jamctl.solvers.summary import pyplot
+
     plt = pyplot()
     fig, ax = plt.subplots(3, 1, figsize=(7, 8), sharex=True)
     ax[0].plot(res["times"], res["levels"], "o-", ms=3, label="optimal")
@@ -566,8 +721,10 @@ def _plot(path, prob, res, ver, base, scene):
     ax[2].set_ylabel(r"$\tau_{cr}/|\tau_b|$")
     ax[2].set_xlabel(r"$\hat t$")
     ax[2].legend(fontsize=7)
-    ax[0].set_title(f"{scene.name}: {prob.objective} = {res['value']:.5g}, verified = "
-                    f"{ver['verified']}", fontsize=9)
+    ax[0].set_title(
+        f"{scene.name}: {prob.objective} = {res['value']:.5g}, verified = {ver['verified']}",
+        fontsize=9,
+    )
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)

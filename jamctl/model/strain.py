@@ -7,22 +7,20 @@ a function of the accumulated strain alone. Steady states, the critical-shear cu
 
 Parameters are CasADi inputs, so one set of compiled functions serves every grain shape.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
-from functools import lru_cache
+from functools import cache, lru_cache
 
 import casadi as ca
 import numpy as np
 
-from . import model
+from jamctl.errors import SolverError
+from jamctl.model import equations as model
 
 #: CVODES/Newton tolerances used for strain-space answers unless the caller asks otherwise.
 DEFAULT_TOL = 1e-12
-
-
-class SolverError(RuntimeError):
-    """A numerical solve failed; the message says what was being solved."""
 
 
 @dataclass(frozen=True)
@@ -33,15 +31,15 @@ class StrainFunctions:
     """
 
     reduction: str
-    rate: ca.Function        # (a, s, q) -> dA/dgamma
-    jac: ca.Function         # (a, s, q) -> dF/da
-    tau_cr: ca.Function      # (a, s, q) -> tau_cr (Eq. 7, units of sigma_n)
-    slope: ca.Function       # (a, s, q) -> [dtau_cr/dgamma, d2tau_cr/dgamma2]
+    rate: ca.Function  # (a, s, q) -> dA/dgamma
+    jac: ca.Function  # (a, s, q) -> dF/da
+    tau_cr: ca.Function  # (a, s, q) -> tau_cr (Eq. 7, units of sigma_n)
+    slope: ca.Function  # (a, s, q) -> [dtau_cr/dgamma, d2tau_cr/dgamma2]
     level_slope: ca.Function  # (a, s, q) -> dtau_cr/dgamma (for level crossings)
-    derivs: ca.Function      # (a, s, q) -> [tau_cr, g, g2, g3]: d^k tau_cr / d gamma^k
+    derivs: ca.Function  # (a, s, q) -> [tau_cr, g, g2, g3]: d^k tau_cr / d gamma^k
 
 
-@lru_cache(maxsize=None)
+@cache
 def strain_functions(reduction: str = "planar") -> StrainFunctions:
     """Build (once per reduction) the strain-space functions from :mod:`jamctl.model`."""
     n = model.state_size(reduction)
@@ -52,9 +50,9 @@ def strain_functions(reduction: str = "planar") -> StrainFunctions:
     lam, psi, _ = model.shape_functions(rg)
     F = model.orientation_rate_strain(a, s, lam, psi, reduction)
     tau = model.critical_shear(a, s, rg, mu_s, coupling, reduction)
-    g = ca.dot(ca.gradient(tau, a), F)            # d tau_cr / d gamma along the flow
-    g2 = ca.dot(ca.gradient(g, a), F)             # d2 tau_cr / d gamma2
-    g3 = ca.dot(ca.gradient(g2, a), F)            # d3 tau_cr / d gamma3
+    g = ca.dot(ca.gradient(tau, a), F)  # d tau_cr / d gamma along the flow
+    g2 = ca.dot(ca.gradient(g, a), F)  # d2 tau_cr / d gamma2
+    g3 = ca.dot(ca.gradient(g2, a), F)  # d3 tau_cr / d gamma3
     args, names = [a, s, q], ["a", "s", "q"]
     return StrainFunctions(
         reduction=reduction,
@@ -63,8 +61,7 @@ def strain_functions(reduction: str = "planar") -> StrainFunctions:
         tau_cr=ca.Function("tau_cr", args, [tau], names, ["tau_cr"]),
         slope=ca.Function("tau_cr_slope", args, [g, g2], names, ["g", "g2"]),
         level_slope=ca.Function("tau_cr_level_slope", args, [g], names, ["g"]),
-        derivs=ca.Function("tau_cr_derivs", args, [ca.vertcat(tau, g, g2, g3)], names,
-                           ["d"]),
+        derivs=ca.Function("tau_cr_derivs", args, [ca.vertcat(tau, g, g2, g3)], names, ["d"]),
     )
 
 
@@ -74,9 +71,8 @@ def strain_functions(reduction: str = "planar") -> StrainFunctions:
 METHODS = ("cvodes", "rk", "collocation")
 
 
-@lru_cache(maxsize=None)
-def _integrators(reduction: str, tol: float, npts: int, method: str = "cvodes",
-                 steps: int = 0):
+@cache
+def _integrators(reduction: str, tol: float, npts: int, method: str = "cvodes", steps: int = 0):
     """Integrators in scaled strain: ``da/dsigma = h F(a)``, sigma in [0, 1].
 
     ``step`` returns the state at strain ``h``; ``grid`` at ``h * k/npts``, k = 1..npts.
@@ -89,32 +85,52 @@ def _integrators(reduction: str, tol: float, npts: int, method: str = "cvodes",
     dae = {"x": a, "p": par, "ode": ode}
     if method == "cvodes":
         # Adams (non-stiff, functional iteration): at 1e-12 ~2.4x fewer steps than BDF
-        opts = {"abstol": tol * 1e-2, "reltol": tol, "max_num_steps": 200000,
-                "linear_multistep_method": "adams", "nonlinear_solver_iteration": "functional"}
+        opts = {
+            "abstol": tol * 1e-2,
+            "reltol": tol,
+            "max_num_steps": 200000,
+            "linear_multistep_method": "adams",
+            "nonlinear_solver_iteration": "functional",
+        }
         step = ca.integrator("strain_step", "cvodes", dae, 0.0, 1.0, opts)
-        grid = ca.integrator("strain_grid", "cvodes", dae, 0.0,
-                             list(np.arange(1, npts + 1) / npts), opts)
+        grid = ca.integrator(
+            "strain_grid", "cvodes", dae, 0.0, list(np.arange(1, npts + 1) / npts), opts
+        )
     elif method in ("rk", "collocation"):
-        extra = {"interpolation_order": 3, "collocation_scheme": "radau"} \
-            if method == "collocation" else {}
-        step = ca.integrator("strain_step", method, dae, 0.0, 1.0,
-                             {"number_of_finite_elements": max(1, steps), **extra})
+        extra = (
+            {"interpolation_order": 3, "collocation_scheme": "radau"}
+            if method == "collocation"
+            else {}
+        )
+        step = ca.integrator(
+            "strain_step",
+            method,
+            dae,
+            0.0,
+            1.0,
+            {"number_of_finite_elements": max(1, steps), **extra},
+        )
         # number_of_finite_elements counts the whole horizon: steps per output interval
-        grid = ca.integrator("strain_grid", method, dae, 0.0,
-                             list(np.arange(1, npts + 1) / npts),
-                             {"number_of_finite_elements": npts * max(1, steps), **extra})
+        grid = ca.integrator(
+            "strain_grid",
+            method,
+            dae,
+            0.0,
+            list(np.arange(1, npts + 1) / npts),
+            {"number_of_finite_elements": npts * max(1, steps), **extra},
+        )
     else:
         raise ValueError(f"integrator {method!r}; allowed: {', '.join(METHODS)}")
     return step, grid
 
 
-@lru_cache(maxsize=None)
+@cache
 def probe_function(tol: float, method: str = "cvodes", steps: int = 0) -> ca.Function:
     """One call: integrate ``h`` from ``a`` and return ``[a(h); tau_cr, g, g2, g3]`` there."""
     step, _ = _integrators("planar", tol, 1, method, steps)
     fn = strain_functions("planar")
     a = ca.MX.sym("a", 3)
-    par = ca.MX.sym("par", 5)   # [h, s, rg, mu_s, coupling]
+    par = ca.MX.sym("par", 5)  # [h, s, rg, mu_s, coupling]
     ah = step(x0=a, p=par)["xf"]
     return ca.Function("probe", [a, par], [ca.vertcat(ah, fn.derivs(ah, par[1], par[2:5]))])
 
@@ -123,20 +139,24 @@ def _q(rg: float, mu_s: float, coupling: bool) -> list[float]:
     return [float(rg), float(mu_s), 1.0 if coupling else 0.0]
 
 
-@lru_cache(maxsize=None)
+@cache
 def _steady_rootfinder(tol: float):
     """CasADi Newton root finder for ``F(a, s) = 0`` (planar), parameters ``[rg, s]``."""
     fn = strain_functions("planar")
     a = ca.SX.sym("a", 3)
     par = ca.SX.sym("par", 2)
     G = ca.Function("G", [a, par], [fn.rate(a, par[1], ca.vertcat(par[0], 0, 0))])
-    return ca.rootfinder("steady_state", "newton", G,
-                         {"abstol": tol, "abstolStep": tol, "max_iter": 60,
-                          "error_on_fail": False})
+    return ca.rootfinder(
+        "steady_state",
+        "newton",
+        G,
+        {"abstol": tol, "abstolStep": tol, "max_iter": 60, "error_on_fail": False},
+    )
 
 
-def steady_state(rg: float, s: float = 1.0, guess=None, reduction: str = "planar",
-                 tol: float = DEFAULT_TOL) -> np.ndarray:
+def steady_state(
+    rg: float, s: float = 1.0, guess=None, reduction: str = "planar", tol: float = DEFAULT_TOL
+) -> np.ndarray:
     """Steady orientation ``F(A, s) = 0`` by Newton continuation in rg from the isotropic state.
 
     At rg = 0 (lambda = 0) the steady state is exactly ``I/3``; rg is then raised in steps of at
@@ -189,9 +209,18 @@ def critical_shear(a, s, rg, mu_s, coupling, reduction: str = "planar") -> float
     return float(strain_functions(reduction).tau_cr(a, s, _q(rg, mu_s, coupling)))
 
 
-def integrate(a0, s: float, gamma: float, rg: float, mu_s: float = 0.38,
-              coupling: bool = True, reduction: str = "planar", tol: float = DEFAULT_TOL,
-              method: str = "cvodes", steps: int = 0):
+def integrate(
+    a0,
+    s: float,
+    gamma: float,
+    rg: float,
+    mu_s: float = 0.38,
+    coupling: bool = True,
+    reduction: str = "planar",
+    tol: float = DEFAULT_TOL,
+    method: str = "cvodes",
+    steps: int = 0,
+):
     """Orientation after a strain ``gamma >= 0`` sheared in direction ``s``."""
     if gamma == 0:
         return np.asarray(a0, float)
@@ -200,9 +229,19 @@ def integrate(a0, s: float, gamma: float, rg: float, mu_s: float = 0.38,
     return np.array(step(x0=a0, p=par)["xf"]).ravel()
 
 
-def trajectory(a0, s: float, gamma_end: float, rg: float, mu_s: float = 0.38,
-               coupling: bool = True, npts: int = 400, reduction: str = "planar",
-               tol: float = DEFAULT_TOL, method: str = "cvodes", steps: int = 0):
+def trajectory(
+    a0,
+    s: float,
+    gamma_end: float,
+    rg: float,
+    mu_s: float = 0.38,
+    coupling: bool = True,
+    npts: int = 400,
+    reduction: str = "planar",
+    tol: float = DEFAULT_TOL,
+    method: str = "cvodes",
+    steps: int = 0,
+):
     """States on the uniform strain grid ``gamma_end * k/npts``, k = 0..npts (rows)."""
     _, grid = _integrators(reduction, tol, npts, method, steps)
     par = [gamma_end, s] + _q(rg, mu_s, coupling)

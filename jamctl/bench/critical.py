@@ -6,6 +6,7 @@ output), ``brentq`` and ``minimize_scalar``; both are scored against a tight ref
 (jamctl at tolerance 1e-14, itself checked against the baseline at 1e-13). jamctl runs at
 tolerance 1e-13 and the baseline at rtol 1e-12, where their errors match (README).
 """
+
 from __future__ import annotations
 
 import platform
@@ -17,8 +18,8 @@ import numpy as np
 from scipy.integrate import solve_ivp
 from scipy.optimize import brentq, minimize_scalar, root
 
-from . import baselines
-from .critical import Reversal
+from jamctl.bench import baselines
+from jamctl.solvers.critical import Reversal
 
 QUANTITIES = ("tau_cr_max_ratio", "gamma_at_max", "gamma_cr_a", "gamma_cr_b")
 
@@ -53,18 +54,29 @@ def scipy_critical(rg, levels, mu_s=0.38, coupling=True, rtol=1e-12, gamma_end=1
         l_, p_, _ = _shape(r)
         a = root(lambda x: _rate(x, -1.0, l_, p_), a, tol=1e-14).x
     tau_s = _tau(a, -1.0, eta, mu_s, c)
-    sol = solve_ivp(lambda g, y: _rate(y, 1.0, lam, psi), (0, gamma_end), a, method="DOP853",
-                    rtol=rtol, atol=rtol * 1e-2, dense_output=True)
+    sol = solve_ivp(
+        lambda g, y: _rate(y, 1.0, lam, psi),
+        (0, gamma_end),
+        a,
+        method="DOP853",
+        rtol=rtol,
+        atol=rtol * 1e-2,
+        dense_output=True,
+    )
     f = lambda g: _tau(sol.sol(g), 1.0, eta, mu_s, c) / tau_s
     grid = np.r_[np.linspace(0, 0.1, 21)[:-1], np.linspace(0.1, gamma_end, 140)]
     vals = np.array([f(g) for g in grid])
     d = np.diff(vals)
-    k = int(np.nonzero(d <= 0)[0][0]) if d[0] > 0 else 0   # grid index of the first maximum
+    k = int(np.nonzero(d <= 0)[0][0]) if d[0] > 0 else 0  # grid index of the first maximum
     if k == 0:
         g_max = 0.0
     else:
-        res = minimize_scalar(lambda g: -f(g), bounds=(grid[k - 1], grid[k + 1]),
-                              method="bounded", options={"xatol": 1e-12})
+        res = minimize_scalar(
+            lambda g: -f(g),
+            bounds=(grid[k - 1], grid[k + 1]),
+            method="bounded",
+            options={"xatol": 1e-12},
+        )
         g_max = res.x
     out = {"tau_cr_max_ratio": f(g_max), "gamma_at_max": g_max}
     for name, lv in zip(("gamma_cr_a", "gamma_cr_b"), levels):
@@ -74,8 +86,9 @@ def scipy_critical(rg, levels, mu_s=0.38, coupling=True, rtol=1e-12, gamma_end=1
         elif not len(idx):
             out[name] = None
         else:
-            out[name] = brentq(lambda g: f(g) - lv, grid[idx[0] - 1], grid[idx[0]],
-                               xtol=1e-14, rtol=1e-14)
+            out[name] = brentq(
+                lambda g: f(g) - lv, grid[idx[0] - 1], grid[idx[0]], xtol=1e-14, rtol=1e-14
+            )
     return out
 
 
@@ -90,7 +103,7 @@ def jamctl_critical(rg, levels, mu_s=0.38, coupling=True, tol=1e-12, steady_gues
 
 def _sweep_jamctl(rgs, levels, tol):
     res, prev = [], None
-    for r in rgs:     # sorted shapes: each steady state warm-starts the next
+    for r in rgs:  # sorted shapes: each steady state warm-starts the next
         o, prev = jamctl_critical(r, levels, tol=tol, steady_guess=prev)
         res.append(o)
     return res
@@ -99,15 +112,19 @@ def _sweep_jamctl(rgs, levels, tol):
 def _errors(results, ref):
     err = {}
     for q in QUANTITIES:
-        e = [abs(a[q] - b[q]) / max(abs(b[q]), 1e-3) for a, b in zip(results, ref)
-             if a[q] is not None and b[q] is not None]
+        e = [
+            abs(a[q] - b[q]) / max(abs(b[q]), 1e-3)
+            for a, b in zip(results, ref)
+            if a[q] is not None and b[q] is not None
+        ]
         mism = sum((a[q] is None) != (b[q] is None) for a, b in zip(results, ref))
         err[q] = {"max_rel_error": max(e) if e else 0.0, "mismatches": mism}
     return err
 
 
-def bench_critical(shapes: int = 200, repeats: int = 3, levels=(1.1, 1.13),
-                   quiet: bool = False) -> dict:
+def bench_critical(
+    shapes: int = 200, repeats: int = 3, levels=(1.1, 1.13), quiet: bool = False
+) -> dict:
     """Time jamctl and the SciPy baseline on the same shapes; errors against a tight reference."""
     rgs = list(np.linspace(0.05, 0.95, shapes))
     log = (lambda *a: None) if quiet else (lambda *a: print(*a, file=sys.stderr, flush=True))
@@ -123,16 +140,26 @@ def bench_critical(shapes: int = 200, repeats: int = 3, levels=(1.1, 1.13),
         t0 = time.perf_counter()
         base = [scipy_critical(r, levels, rtol=1e-12) for r in rgs]
         times["scipy"].append(time.perf_counter() - t0)
-        log(f"  repeat {k + 1}/{repeats}: jamctl {times['jamctl'][-1]:.3f} s, "
-            f"scipy {times['scipy'][-1]:.3f} s")
+        log(
+            f"  repeat {k + 1}/{repeats}: jamctl {times['jamctl'][-1]:.3f} s, "
+            f"scipy {times['scipy'][-1]:.3f} s"
+        )
     med = {k: statistics.median(v) for k, v in times.items()}
     return {
-        "benchmark": "critical", "shapes": shapes, "repeats": repeats, "levels": list(levels),
-        "median_s": med, "all_s": times, "speedup_scipy_over_jamctl": med["scipy"] / med["jamctl"],
+        "benchmark": "critical",
+        "shapes": shapes,
+        "repeats": repeats,
+        "levels": list(levels),
+        "median_s": med,
+        "all_s": times,
+        "speedup_scipy_over_jamctl": med["scipy"] / med["jamctl"],
         "error_vs_reference": {"jamctl": _errors(ours, ref), "scipy": _errors(base, ref)},
         "reference_vs_scipy_1e-13": ref_check,
         "tolerances": {"jamctl": 1e-13, "scipy_rtol": 1e-12, "reference": 1e-14},
-        "machine": {"python": sys.version.split()[0], "platform": platform.platform(),
-                    "processor": platform.processor()},
+        "machine": {
+            "python": sys.version.split()[0],
+            "platform": platform.platform(),
+            "processor": platform.processor(),
+        },
         "note": "one process, one core; medians of the repeats",
     }

@@ -12,16 +12,17 @@ Newton iterates start from a cubic Hermite guess on the bracket and integrate th
 from the bracket's left end; the derivative along the path is exact because each residual
 depends on gamma only through A(gamma).
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from functools import lru_cache
+from functools import cache
 
 import casadi as ca
 import numpy as np
 
-from . import strain
-from .strain import SolverError, strain_functions
+from jamctl.model import strain
+from jamctl.model.strain import SolverError, strain_functions
 
 #: Strain per bracketing chunk and grid points per chunk.
 CHUNK, CHUNK_POINTS = 4.0, 32
@@ -31,9 +32,16 @@ GAMMA_SEARCH_MAX = 400.0
 
 # quintic Hermite basis on [0, 1] (values, first and second derivatives at both ends);
 # rows: coefficients of t^0 .. t^5
-_QH = np.array([
-    [1, 0, 0, -10, 15, -6], [0, 1, 0, -6, 8, -3], [0, 0, 0.5, -1.5, 1.5, -0.5],
-    [0, 0, 0, 10, -15, 6], [0, 0, 0, -4, 7, -3], [0, 0, 0, 0.5, -1, 0.5]])
+_QH = np.array(
+    [
+        [1, 0, 0, -10, 15, -6],
+        [0, 1, 0, -6, 8, -3],
+        [0, 0, 0.5, -1.5, 1.5, -0.5],
+        [0, 0, 0, 10, -15, 6],
+        [0, 0, 0, -4, 7, -3],
+        [0, 0, 0, 0.5, -1, 0.5],
+    ]
+)
 
 
 def _hermite_root(g0, g1, e0, e1):
@@ -44,7 +52,7 @@ def _hermite_root(g0, g1, e0, e1):
     c = (w @ _QH).tolist()
     th = e0[0] / (e0[0] - e1[0]) if e0[0] != e1[0] else 0.5
     lo, hi = 0.0, 1.0
-    for _ in range(30):   # safeguarded Newton on the polynomial (Horner)
+    for _ in range(30):  # safeguarded Newton on the polynomial (Horner)
         p = dp = 0.0
         for ck in reversed(c):
             dp = dp * th + p
@@ -77,15 +85,16 @@ class Reversal:
     a0: np.ndarray | None = None
     tol: float = strain.DEFAULT_TOL
     steady_guess: np.ndarray | None = None
-    integrator: str = "cvodes"     # or "rk" / "collocation" (work-precision studies)
-    steps: int = 0                 # elements per 1/8 strain for the fixed-step integrators
+    integrator: str = "cvodes"  # or "rk" / "collocation" (work-precision studies)
+    steps: int = 0  # elements per 1/8 strain for the fixed-step integrators
     a_steady: np.ndarray = field(init=False)
     tau_s: float = field(init=False)
     Ap_s: float = field(init=False)
 
     def __post_init__(self):
-        self.a_steady = strain.steady_state(self.rg, -self.s, guess=self.steady_guess,
-                                            tol=min(self.tol, 1e-12))
+        self.a_steady = strain.steady_state(
+            self.rg, -self.s, guess=self.steady_guess, tol=min(self.tol, 1e-12)
+        )
         self.a0 = self.a_steady if self.a0 is None else np.asarray(self.a0, float)
         self.q = [self.rg, self.mu_s, 1.0 if self.coupling else 0.0]
         self.fn = strain_functions("planar")
@@ -98,9 +107,17 @@ class Reversal:
     def state(self, gamma: float, a_from=None, gamma_from: float = 0.0) -> np.ndarray:
         """Orientation at strain gamma after the reversal (from ``a_from`` at ``gamma_from``)."""
         a = self.a0 if a_from is None else a_from
-        return strain.integrate(a, self.s, gamma - gamma_from, self.rg, self.mu_s,
-                                self.coupling, tol=self.tol, method=self.integrator,
-                                steps=self.steps)
+        return strain.integrate(
+            a,
+            self.s,
+            gamma - gamma_from,
+            self.rg,
+            self.mu_s,
+            self.coupling,
+            tol=self.tol,
+            method=self.integrator,
+            steps=self.steps,
+        )
 
     def ratio(self, a) -> float:
         """``tau_cr / tau_cr^s`` at state a (traction direction s)."""
@@ -108,9 +125,18 @@ class Reversal:
 
     def curves(self, gamma_end: float = 20.0, npts: int = 400):
         """Sampled ``gamma, tau_cr/tau_cr^s, A_p/A_p^s, states`` for Figs. 2 and 3."""
-        gam, X = strain.trajectory(self.a0, self.s, gamma_end, self.rg, self.mu_s,
-                                   self.coupling, npts=npts, tol=self.tol,
-                                   method=self.integrator, steps=self.steps)
+        gam, X = strain.trajectory(
+            self.a0,
+            self.s,
+            gamma_end,
+            self.rg,
+            self.mu_s,
+            self.coupling,
+            npts=npts,
+            tol=self.tol,
+            method=self.integrator,
+            steps=self.steps,
+        )
         tau = np.array(self.fn.tau_cr.map(len(gam))(X.T, self.s, self.q)).ravel() / self.tau_s
         return gam, tau, (X[:, 0] + X[:, 1]) / self.Ap_s, X
 
@@ -122,16 +148,27 @@ class Reversal:
         else:
             gam, X = self._scan_cache[0], self._scan_cache[1]
         if gam[-1] >= GAMMA_SEARCH_MAX:
-            raise SolverError(f"critical shear: no bracket within gamma <= {GAMMA_SEARCH_MAX:g} "
-                              f"(rg={self.rg})")
-        g, Xc = strain.trajectory(X[-1], self.s, CHUNK, self.rg, self.mu_s, self.coupling,
-                                  npts=CHUNK_POINTS, tol=self.tol, method=self.integrator,
-                                  steps=self.steps)
+            raise SolverError(
+                f"critical shear: no bracket within gamma <= {GAMMA_SEARCH_MAX:g} (rg={self.rg})"
+            )
+        g, Xc = strain.trajectory(
+            X[-1],
+            self.s,
+            CHUNK,
+            self.rg,
+            self.mu_s,
+            self.coupling,
+            npts=CHUNK_POINTS,
+            tol=self.tol,
+            method=self.integrator,
+            steps=self.steps,
+        )
         gam, X = np.r_[gam, gam[-1] + g[1:]], np.vstack([X, Xc[1:]])
         D = np.array(self.fn.derivs.map(len(gam))(X.T, self.s, self.q)).T
         if not np.all(np.isfinite(D)):
-            raise SolverError(f"critical shear: non-finite values on the strain path "
-                              f"(rg={self.rg})")
+            raise SolverError(
+                f"critical shear: non-finite values on the strain path (rg={self.rg})"
+            )
         self._scan_cache = (gam, X, D[:, 1], D[:, 0] / self.tau_s, D)
 
     def _scan(self):
@@ -156,7 +193,7 @@ class Reversal:
         start = 0 if k_max is None else k_max + 1
         while True:
             gam, X, G, tau, _ = self._scan()
-            idx = np.nonzero(G[start + 1:] >= 0)[0]
+            idx = np.nonzero(G[start + 1 :] >= 0)[0]
             if len(idx):
                 return start + int(idx[0])
             self._extend()
@@ -171,11 +208,13 @@ class Reversal:
 
     def _probe(self, a_from, h):
         """State ``h`` past ``a_from`` and ``[tau_cr, g, g2, g3]`` there (one CasADi call)."""
-        v = np.array(strain.probe_function(self.tol, self.integrator, self.steps)(
-            a_from, [h, self.s] + self.q)).ravel()
+        v = np.array(
+            strain.probe_function(self.tol, self.integrator, self.steps)(
+                a_from, [h, self.s] + self.q
+            )
+        ).ravel()
         if not np.all(np.isfinite(v)):
-            raise SolverError(f"critical shear: non-finite state on the strain path "
-                              f"(rg={self.rg})")
+            raise SolverError(f"critical shear: non-finite state on the strain path (rg={self.rg})")
         return v[:3], v[3:]
 
     def _newton(self, level, k, what: str, hi=None, D_hi=None):
@@ -262,7 +301,7 @@ class Reversal:
         if tau[0] >= level:
             return 0.0
         last = len(tau) - 1 if k_max is None else k_max + 1
-        idx = np.nonzero(tau[:last + 1] >= level)[0]
+        idx = np.nonzero(tau[: last + 1] >= level)[0]
         if not len(idx):
             if k_max is None:
                 return None
@@ -320,7 +359,7 @@ class Reversal:
         return lo + h, a, D
 
 
-@lru_cache(maxsize=None)
+@cache
 def _nlp_solver(tol: float):
     """IPOPT on ``min_h -tau_cr(step(a_lo, h))/tau_cr^s``, parameters [a_lo, s, q, tau_s]."""
     step, _ = strain._integrators("planar", tol, 1)
@@ -330,7 +369,12 @@ def _nlp_solver(tol: float):
     a_lo, s, q, tau_s = par[0:3], par[3], par[4:7], par[7]
     a = step(x0=a_lo, p=ca.vertcat(h, s, q))["xf"]
     f = -fn.tau_cr(a, s, q) / tau_s
-    opts = {"ipopt.print_level": 0, "print_time": False, "ipopt.tol": 1e-14,
-            "ipopt.sb": "yes", "ipopt.hessian_approximation": "limited-memory",
-            "ipopt.max_iter": 200}
+    opts = {
+        "ipopt.print_level": 0,
+        "print_time": False,
+        "ipopt.tol": 1e-14,
+        "ipopt.sb": "yes",
+        "ipopt.hessian_approximation": "limited-memory",
+        "ipopt.max_iter": 200,
+    }
     return ca.nlpsol("tau_cr_max", "ipopt", {"x": h, "p": par, "f": f}, opts)

@@ -1,0 +1,1 @@
+"""Measurement: benchmarks, the work-precision study and independent NumPy/SciPy baselines."""

@@ -1,0 +1,30 @@
+"""The numeric set-up of one run: what the discretised model needs, built from a scene by
+:func:`jamctl.discretise.reduction.build_setup` and consumed by the solvers."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass
+class Setup:
+    """Everything numeric a simulation needs (built from a scene by :mod:`jamctl.scene`)."""
+
+    cells: int
+    reduction: str
+    a0: np.ndarray  # (cells, n) initial orientation vectors
+    rg: np.ndarray  # (cells,) aspect ratio per cell
+    mu_s: float
+    mu_1: float
+    beta: float
+    H_over_d: float
+    alpha: float
+    coupling: bool
+    tau_scale: float  # tau_cr^s in units of sigma_n (levels multiply it)
+    omega_ref: float  # steady rate before the reversal, d gamma / d t_hat
+    jam_rate_fraction: float = 1e-3
+    reltol: float = 1e-8
+    abstol: float = 1e-10
+    output_dt: float = 1.0

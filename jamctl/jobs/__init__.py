@@ -1,0 +1,1 @@
+"""Whole jobs behind the CLI commands: a scene in, result objects and files out."""

@@ -1,3 +1,48 @@
-"""jamctl: strain hardening, jamming and unjamming of axisymmetric grains (CasADi)."""
+"""jamctl: strain hardening, jamming and unjamming of axisymmetric grains (CasADi).
 
-__version__ = "0.1.0"
+The public API (imported lazily, so ``import jamctl`` is cheap)::
+
+    scene = jamctl.load_scene("problems/fig4_double_reversal.toml", rg=0.5, accuracy="fast")
+    result = jamctl.simulate(scene)          # SimulationResult; result["1.1"] a CaseResult
+    crit = jamctl.critical_shear(rg=0.6, levels=(1.1, 1.13))
+    jamctl.phase_diagram(...), jamctl.design_protocol(scene), jamctl.export(scene, "out/x")
+    jamctl.load_result("out/fig4")
+"""
+
+from __future__ import annotations
+
+__version__ = "0.2.0"
+
+_API = {
+    "load_scene": "jamctl.api",
+    "simulate": "jamctl.api",
+    "critical_shear": "jamctl.api",
+    "phase_diagram": "jamctl.api",
+    "design_protocol": "jamctl.api",
+    "export": "jamctl.api",
+    "CriticalShear": "jamctl.api",
+    "JobResult": "jamctl.api",
+    "load_result": "jamctl.results",
+    "SimulationResult": "jamctl.results",
+    "CaseResult": "jamctl.results",
+    "Scene": "jamctl.io.scene",
+    "JamctlError": "jamctl.errors",
+    "InputError": "jamctl.errors",
+    "SceneError": "jamctl.errors",
+    "SolverError": "jamctl.errors",
+}
+__all__ = sorted(_API)
+
+
+def __getattr__(name: str):
+    if name in _API:
+        import importlib
+
+        value = getattr(importlib.import_module(_API[name]), name)
+        globals()[name] = value
+        return value
+    raise AttributeError(f"module 'jamctl' has no attribute {name!r}")
+
+
+def __dir__():
+    return sorted(list(globals()) + __all__)

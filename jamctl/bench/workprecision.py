@@ -411,16 +411,15 @@ def _ratio_at_equal_error(rows, fast, slow, study, quantity):
 
 
 def _plot(out, rows):
-    from jamctl.solvers.summary import pyplot
+    from jamctl.io import plots
 
-    plt = pyplot()
     panels = [
         ("strain", "tau_cr_max_ratio"),
         ("homogeneous", "t_jam"),
         ("layered-tol", "A_field"),
         ("layered-grid", "gamma"),
     ]
-    fig, axes = plt.subplots(2, 2, figsize=(11, 8))
+    fig, axes = plots.subplots(2, 2, figsize=(11, 8))
     for ax, (study, q) in zip(axes.ravel(), panels):
         for m in sorted({r[1] for r in rows if r[0] == study}):
             # in the order of the knob (tolerance or grid), as a work-precision curve
@@ -431,13 +430,11 @@ def _plot(out, rows):
             ]
             if pts:
                 ax.loglog(*zip(*pts), "o-", label=m, ms=4)
-        ax.set_xlabel("CPU time, s (median)")
+        ax.set_xlabel("wall time, s (median of repeats)")
         ax.set_ylabel(f"error in {q}")
         ax.set_title(study, fontsize=9)
         ax.legend(fontsize=7)
-    fig.tight_layout()
-    fig.savefig(out / "work_precision.png", dpi=110)
-    plt.close(fig)
+    plots.save(fig, out / "work_precision.png")
 
 
 def preset_study(quick: bool, repeats: int, log) -> list[list]:

@@ -373,13 +373,12 @@ def _inputs_for(name: str, choice: Choice, cells: int, beta: float, rng):
 
 def plot_sparsity(path: Path, funcs, title: str) -> None:
     """PNG of the sparsity of the DAE Jacobian d[ode; alg; quad]/d[x; z]."""
-    from jamctl.solvers.summary import pyplot
+    from jamctl.io import plots
 
-    plt = pyplot()
     J = next(e["f"] for e in funcs if e["f"].name() == "dae_jac")
     sx, sz = J.sparsity_out(0), J.sparsity_out(1)
     M = np.hstack([np.array(ca.DM(sx, 1)), np.array(ca.DM(sz, 1))])
-    fig, ax = plt.subplots(figsize=(6, 6))
+    fig, ax = plots.subplots(figsize=(6, 6))
     ax.spy(M, markersize=max(0.5, 60 / max(M.shape)), color="k")
     ax.axvline(sx.size2() - 0.5, color="r", lw=0.6)
     ax.set_title(
@@ -387,9 +386,7 @@ def plot_sparsity(path: Path, funcs, title: str) -> None:
         "(left of red: d/dx, right: d/dz)",
         fontsize=9,
     )
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    plots.save(fig, path)
 
 
 def run_export(

@@ -12,6 +12,8 @@ import tempfile
 from contextlib import contextmanager
 from pathlib import Path
 
+import numpy as np
+
 
 @contextmanager
 def staged_output(out: str | Path):
@@ -45,4 +47,4 @@ def write_csv(path: Path, header: list[str], rows) -> None:
         w = csv.writer(fh)
         w.writerow(header)
         for r in rows:
-            w.writerow([f"{v:.10g}" if isinstance(v, float) else v for v in r])
+            w.writerow([repr(float(v)) if isinstance(v, (float, np.floating)) else v for v in r])

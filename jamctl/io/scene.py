@@ -13,6 +13,7 @@ from pathlib import Path
 from typing import Any
 
 from jamctl.errors import SceneError
+from jamctl.io import validate
 from jamctl.io.schedule import Schedule
 
 #: Parameters the Letter does not give get these defaults (sources in the README).
@@ -102,22 +103,12 @@ def _err(path, key, msg):
 
 
 def _number(path, key, v, lo=None, hi=None, lo_open=False, hi_open=False, integer=False):
-    ok_type = isinstance(v, int) if integer else isinstance(v, (int, float))
-    if isinstance(v, bool) or not ok_type:
-        raise _err(path, key, f"must be {'an integer' if integer else 'a number'}, got {v!r}")
-    bad_lo = lo is not None and (v <= lo if lo_open else v < lo)
-    bad_hi = hi is not None and (v >= hi if hi_open else v > hi)
-    if bad_lo or bad_hi or v != v:
-        lb = "(" if lo_open else "["
-        rb = ")" if hi_open else "]"
-        raise _err(path, key, f"{v!r} is outside the allowed range {lb}{lo}, {hi}{rb}")
-    return v
+    """A finite number in the range (see :mod:`jamctl.io.validate`)."""
+    return validate.number(key, v, validate.Range(lo, hi, lo_open, hi_open, integer), str(path))
 
 
 def _choice(path, key, v, allowed):
-    if v not in allowed:
-        raise _err(path, key, f"{v!r} is not allowed; allowed: {', '.join(map(str, allowed))}")
-    return v
+    return validate.choice(key, v, allowed, str(path))
 
 
 def validate_parameters(path, P: dict) -> None:

@@ -7,13 +7,14 @@ from pathlib import Path
 
 import numpy as np
 
+from jamctl.io import plots
+from jamctl.io import validate as v
 from jamctl.io.output import write_csv, write_json
 from jamctl.io.scene import Scene, SceneError, merge_table
 from jamctl.model import equations as model
 from jamctl.model import strain
 from jamctl.solvers.critical import Reversal
 from jamctl.solvers.phase import Settings, boundary_chunk, preshear_chunk
-from jamctl.solvers.summary import pyplot
 from jamctl.solvers.sweep import run_sweep
 
 #: The Letter's stated numbers (r_g = 0.6 unless said otherwise).
@@ -67,22 +68,18 @@ def critical_record(
 
 def _spec(scene: Scene) -> dict:
     spec = merge_table(scene.path, "critical", scene.critical, CRITICAL_DEFAULTS)
-    rgs = spec["rg"]
-    if (
-        not isinstance(rgs, list)
-        or not rgs
-        or not all(
-            isinstance(r, (int, float)) and not isinstance(r, bool) and -1 < r < 1 for r in rgs
-        )
-    ):
-        raise SceneError(f"{scene.path}: critical.rg: must be a list of numbers in (-1, 1)")
-    if spec["pressure"] not in ("both", "coupled", "uncoupled"):
-        raise SceneError(
-            f"{scene.path}: critical.pressure: {spec['pressure']!r}; allowed: "
-            "both, coupled, uncoupled"
-        )
-    if not isinstance(spec["gamma_end"], (int, float)) or spec["gamma_end"] <= 0:
-        raise SceneError(f"{scene.path}: critical.gamma_end: must be a number > 0")
+    where = str(scene.path)
+    if not isinstance(spec["rg"], list) or not spec["rg"]:
+        raise SceneError(f"{where}: critical.rg: allowed: a non-empty list of numbers in (-1, 1)")
+    for k, r in enumerate(spec["rg"]):
+        v.number(f"critical.rg[{k}]", r, v.OPEN_UNIT, where)
+    if not isinstance(spec["levels"], list):
+        raise SceneError(f"{where}: critical.levels: allowed: a list of numbers > 0")
+    for k, lv in enumerate(spec["levels"]):
+        v.number(f"critical.levels[{k}]", lv, v.POSITIVE, where)
+    v.choice("critical.pressure", spec["pressure"], ("both", "coupled", "uncoupled"), where)
+    v.number("critical.gamma_end", spec["gamma_end"], v.POSITIVE, where)
+    v.number("critical.points", spec["points"], v.Range(10, 100000, integer=True), where)
     return spec
 
 
@@ -92,9 +89,8 @@ def run_critical_scene(scene: Scene, out: Path, quiet: bool = False) -> dict:
     P = scene.parameters
     readings = {"both": [True, False], "coupled": [True], "uncoupled": [False]}[spec["pressure"]]
     records, rows = [], []
-    plt = pyplot()
-    fig2, ax2 = plt.subplots(1, len(readings), figsize=(6 * len(readings), 4.5), squeeze=False)
-    fig3, ax3 = plt.subplots(1, len(readings), figsize=(6 * len(readings), 4.5), squeeze=False)
+    fig2, ax2 = plots.subplots(1, len(readings), figsize=(6 * len(readings), 4.5), squeeze=False)
+    fig3, ax3 = plots.subplots(1, len(readings), figsize=(6 * len(readings), 4.5), squeeze=False)
     for j, coupling in enumerate(readings):
         for rg in spec["rg"]:
             tol = scene.solver["strain_tol"]
@@ -120,10 +116,8 @@ def run_critical_scene(scene: Scene, out: Path, quiet: bool = False) -> dict:
         for lv in spec["levels"]:
             ax2[0, j].axhline(lv, color="grey", ls=":", lw=0.8)
     for fig, name in ((fig2, "fig2_tau_cr.png"), (fig3, "fig3_A_p.png")):
-        fig.suptitle(f"{scene.name}: {scene.description}"[:120], fontsize=9)
-        fig.tight_layout()
-        fig.savefig(out / name, dpi=110)
-        plt.close(fig)
+        fig.suptitle(plots.wrap(f"{scene.name}: {scene.description}", 110), fontsize=9)
+        plots.save(fig, out / name)
     write_csv(
         out / "curves.csv",
         ["rg", "normal_stress_coupling", "gamma", "tau_cr_ratio", "A_p_ratio"],
@@ -244,10 +238,9 @@ def phase_diagram(
 
 
 def _plot_phase(out, bnd, levels, pre, g0s, rg2, st):
-    plt = pyplot()
     rg = np.array([b["rg"] for b in bnd])
     G = np.array([[np.nan if g is None else g for g in b["gamma_cr"]] for b in bnd]).T
-    fig, ax = plt.subplots(figsize=(7, 5))
+    fig, ax = plots.subplots(figsize=(7, 5))
     m = ax.pcolormesh(rg, levels, G, shading="nearest", cmap="viridis")
     fig.colorbar(m, ax=ax, label=r"$\gamma_{cr}$ (strain at jamming)")
     ax.plot(
@@ -264,15 +257,11 @@ def _plot_phase(out, bnd, levels, pre, g0s, rg2, st):
         fontsize=9,
     )
     ax.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(out / "phase_diagram.png", dpi=110)
-    plt.close(fig)
+    plots.save(fig, out / "phase_diagram.png")
     T = np.array([p["threshold_ratio"] for p in pre]).reshape(len(g0s), len(rg2))
-    fig, ax = plt.subplots(figsize=(7, 5))
+    fig, ax = plots.subplots(figsize=(7, 5))
     m = ax.pcolormesh(rg2, g0s, T, shading="nearest", cmap="magma")
     fig.colorbar(m, ax=ax, label=r"jamming threshold $\tau_{cr}^{max}/\tau_{cr}^s$")
     ax.set_xlabel(r"$r_g$")
     ax.set_ylabel(r"pre-shear $\gamma_0$ from isotropy")
-    fig.tight_layout()
-    fig.savefig(out / "preshear_threshold.png", dpi=110)
-    plt.close(fig)
+    plots.save(fig, out / "preshear_threshold.png")

@@ -1,18 +1,26 @@
-"""``jamctl run``: the pipeline scene -> model -> reduction -> solver -> result files."""
+"""``jamctl run``: the pipeline scene -> model -> reduction -> solver -> result files.
+
+The result object (:func:`jamctl.api.simulate`) writes the files; this module runs the cases and
+reports progress (a line on a terminal only: nothing is written to logs or pipes).
+"""
 
 from __future__ import annotations
 
+import logging
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 
 from jamctl.discretise import reduction
-from jamctl.io.output import staged_output, write_csv, write_json
+from jamctl.io.output import staged_output
 from jamctl.io.scene import Scene
 from jamctl.solvers import summary as results
 from jamctl.solvers.simulate import run_timed
+
+log = logging.getLogger("jamctl")
 
 SUMMARY_KEYS = (
     "rg",
@@ -27,29 +35,48 @@ SUMMARY_KEYS = (
 
 
 class Progress:
-    """A progress line on stderr every ~10 % of a case, once a case has run for 2 s."""
+    """Progress of one case: a ``\\r`` line on a terminal (stderr is a TTY) every ~10 % once the
+    case has run for 2 s, saying how far it is; nothing when stderr is a file or a pipe."""
 
-    def __init__(self, label: str, t_end: float, quiet: bool = False):
-        self.label, self.t_end, self.quiet = label, t_end, quiet
+    def __init__(
+        self,
+        label: str,
+        t_end: float,
+        quiet: bool = False,
+        callback: Callable[[str, float], None] | None = None,
+    ):
+        self.label, self.t_end, self.callback = label, t_end, callback
+        self.show = not quiet and sys.stderr.isatty()
         self.next = 0.1
         self.t0 = time.perf_counter()
 
     def __call__(self, t: float) -> None:
-        if self.quiet or t < self.next * self.t_end:
+        if self.callback is not None:
+            self.callback(self.label, t)
+        if not self.show or t < self.next * self.t_end:
             return
         if time.perf_counter() - self.t0 < 2.0:  # short runs stay silent
             return
         while self.next * self.t_end <= t:
             self.next += 0.1
-        print(
-            f"  case {self.label}: t_hat = {t:.0f}/{self.t_end:.0f} "
-            f"({100 * t / self.t_end:.0f} %, {time.perf_counter() - self.t0:.1f} s)",
-            file=sys.stderr,
-            flush=True,
+        sys.stderr.write(
+            f"\r  case {self.label}: t_hat = {t:.0f}/{self.t_end:.0f} "
+            f"({100 * t / self.t_end:.0f} %, {time.perf_counter() - self.t0:.1f} s)"
         )
+        sys.stderr.flush()
+
+    def done(self) -> None:
+        if self.show and self.next > 0.1:
+            sys.stderr.write("\n")
 
 
-def simulate_scene(scene: Scene, force_model=None, force_orientation=None, quiet=False):
+def simulate_scene(
+    scene: Scene,
+    force_model=None,
+    force_orientation=None,
+    quiet=False,
+    progress: Callable[[str, float], None] | None = None,
+):
     """Run every case of a simulate scene; returns ``(choice, [(case, setup, traj, derived,
     summary)])``."""
     choice = reduction.choose(scene, force_model, force_orientation)
@@ -61,96 +88,16 @@ def simulate_scene(scene: Scene, force_model=None, force_orientation=None, quiet
     out = []
     for case in scene.cases:
         setup = reduction.build_setup(scene, choice, case.schedule.pre)
-        prog = Progress(case.label, case.schedule.t_end, quiet)
+        prog = Progress(case.label, case.schedule.t_end, quiet, progress)
         tr, wall = run_timed(setup, case.schedule, prog)
+        prog.done()
         d = results.derived(setup, tr, case.schedule)
         summ = results.case_summary(setup, tr, case.schedule, d, case.label, wall)
         out.append((case, setup, tr, d, summ))
     return choice, out
 
 
-def write_simulation(scene: Scene, choice, runs, out_dir: Path) -> dict:
-    """summary.json, timeseries.csv (and fields.csv for layered runs) and PNG plots."""
-    P = scene.parameters
-    summary = {
-        "scene": scene.name,
-        "description": scene.description,
-        "model": choice.model,
-        "orientation": choice.orientation,
-        "model_reason": choice.reason,
-        "cells": runs[0][1].cells,
-        "parameters": {k: P[k] for k in SUMMARY_KEYS},
-        "solver": dict(scene.solver),
-        "tau_cr_s": runs[0][1].tau_scale,
-        "steady_state": _steady_info(scene, runs[0][0].schedule.pre),
-        "jam_criterion": (
-            f"a cell is jammed when its shear rate is <= "
-            f"{scene.solver['jam_rate_fraction']:g} x the steady rate before the "
-            "reversal; it is then frozen exactly"
-        ),
-        "cases": [r[4] for r in runs],
-    }
-    write_json(out_dir / "summary.json", summary)
-    rows = []
-    for case, _setup, _tr, d, _ in runs:
-        for k in range(len(d["t"])):
-            rows.append(
-                [
-                    case.label,
-                    float(d["t"][k]),
-                    float(d["level"][k]),
-                    float(d["shear_rate"][k]),
-                    float(d["gamma"][k]),
-                    float(d["A_p"][k]),
-                    float(d["tau_cr_ratio"][k]),
-                    float(d["jammed_fraction"][k]),
-                ]
-            )
-    write_csv(
-        out_dir / "timeseries.csv",
-        [
-            "case",
-            "t_hat",
-            "tau_b_ratio",
-            "shear_rate",
-            "gamma",
-            "A_p",
-            "tau_cr_ratio",
-            "jammed_fraction",
-        ],
-        rows,
-    )
-    results.plot_rate_strain(
-        out_dir / "rate_strain.png",
-        [(r[0].label, r[3]) for r in runs],
-        f"{scene.name}: {scene.description}"[:110],
-    )
-    if choice.model == "layered":
-        y = reduction.cell_centres(runs[0][1].cells)
-        frows = []
-        for case, setup, _tr, d, _ in runs:
-            for k in range(len(d["t"])):
-                for i in range(setup.cells):
-                    frows.append(
-                        [
-                            case.label,
-                            float(d["t"][k]),
-                            float(y[i]),
-                            float(d["field_rate"][k, i]),
-                            float(d["field_A_p"][k, i]),
-                        ]
-                    )
-            results.plot_fields(
-                out_dir / f"fields_{_safe(case.label)}.png",
-                d,
-                y,
-                f"{scene.name}, case {case.label}",
-            )
-        write_csv(out_dir / "fields.csv", ["case", "t_hat", "y_over_H", "shear_rate", "A_p"], frows)
-    return summary
-
-
-def _steady_info(scene: Scene, pre: float) -> dict:
+def steady_info(scene: Scene, pre: float) -> dict:
     """The pre-reversal steady state (Newton) with its stability eigenvalues (per unit strain)."""
     from jamctl.model import strain
 
@@ -163,10 +110,6 @@ def _steady_info(scene: Scene, pre: float) -> dict:
         "eigenvalues": [[float(e.real), float(e.imag)] for e in eig],
         "stable": bool(np.all(eig.real < 0)),
     }
-
-
-def _safe(label: str) -> str:
-    return "".join(c if c.isalnum() or c in "-_." else "_" for c in label)
 
 
 def run_scene(
@@ -183,11 +126,13 @@ def run_scene(
 
         with staged_output(out) as stage:
             return run_critical_scene(scene, stage, quiet=quiet)
-    choice, runs = simulate_scene(scene, force_model, force_orientation, quiet)
+    from jamctl.api import simulate
+
+    result = simulate(scene, model=force_model, orientation=force_orientation, quiet=quiet)
     with staged_output(out) as stage:
-        summary = write_simulation(scene, choice, runs, stage)
+        result.save(stage)
     if not quiet:
-        for c in summary["cases"]:
+        for c in result.summary["cases"]:
             print(
                 f"  {c['label']:>8}: jammed={c['jammed']!s:5} t_jam={_f(c['t_jam'])} "
                 f"gamma_jam={_f(c['gamma_jam'])} gamma_cr={_f(c['gamma_cr'])} "
@@ -195,7 +140,7 @@ def run_scene(
                 f"({c['wall_s']:.2f} s)",
                 file=sys.stderr,
             )
-    return summary
+    return result.summary
 
 
 def _f(v):

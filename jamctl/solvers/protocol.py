@@ -33,6 +33,7 @@ import numpy as np
 
 from jamctl.discretise import layer as dae
 from jamctl.discretise.setup import Setup
+from jamctl.io import validate as v
 from jamctl.io.scene import Scene, SceneError, merge_table
 from jamctl.io.schedule import Schedule
 from jamctl.model import equations as model
@@ -111,36 +112,32 @@ def problem_from_scene(scene: Scene, method: str | None = None) -> Problem:
     if method:
         spec["method"] = method
     key = lambda k: f"{scene.path}: protocol.{k}"
-    if spec["start"] not in ("steady", "jammed", "run"):
-        raise SceneError(f"{key('start')}: {spec['start']!r}; allowed: steady, jammed, run")
-    if spec["objective"] not in OBJECTIVES:
-        raise SceneError(
-            f"{key('objective')}: {spec['objective']!r}; allowed: {', '.join(OBJECTIVES)}"
-        )
-    if spec["method"] not in METHODS:
-        raise SceneError(f"{key('method')}: {spec['method']!r}; allowed: {', '.join(METHODS)}")
+    where = str(scene.path)
+    v.choice("protocol.start", spec["start"], ("steady", "jammed", "run"), where)
+    v.choice("protocol.objective", spec["objective"], OBJECTIVES, where)
+    v.choice("protocol.method", spec["method"], METHODS, where)
     for k in ("goal_strain", "T_max", "level_max", "rate_max", "start_level"):
-        if not isinstance(spec[k], (int, float)) or isinstance(spec[k], bool) or spec[k] <= 0:
-            raise SceneError(f"{key(k)}: must be a number > 0")
+        v.number(f"protocol.{k}", spec[k], v.POSITIVE, where)
     for k in ("margin", "smoothness", "level_min", "verify_slack"):
-        if not isinstance(spec[k], (int, float)) or isinstance(spec[k], bool) or spec[k] < 0:
-            raise SceneError(f"{key(k)}: must be a number >= 0")
-    if not isinstance(spec["intervals"], int) or not 4 <= spec["intervals"] <= 400:
-        raise SceneError(f"{key('intervals')}: must be an integer in [4, 400]")
+        v.number(f"protocol.{k}", spec[k], v.NON_NEGATIVE, where)
+    if spec["goal_orientation_tol"] is not None:
+        v.number("protocol.goal_orientation_tol", spec["goal_orientation_tol"], v.POSITIVE, where)
+    v.number("protocol.intervals", spec["intervals"], v.Range(4, 400, integer=True), where)
+    v.number("protocol.degree", spec["degree"], v.Range(1, 9, integer=True), where)
     T = spec["final_time"]
     if T == "free":
         T = None
-    elif not isinstance(T, (int, float)) or isinstance(T, bool) or T <= 0:
-        raise SceneError(f'{key("final_time")}: must be a number > 0 or "free"')
+    elif isinstance(T, str):
+        raise SceneError(
+            f'{key("final_time")}: {T!r} is not allowed; allowed: a finite number > 0 or "free"'
+        )
+    else:
+        v.number("protocol.final_time", T, v.POSITIVE, where)
     if spec["objective"] == "time" and T is not None:
         raise SceneError(f"{key('objective')}: 'time' needs final_time = \"free\"")
     ls = spec["level_start"]
-    if ls is not None and (
-        not isinstance(ls, (int, float))
-        or isinstance(ls, bool)
-        or not spec["level_min"] <= ls <= spec["level_max"]
-    ):
-        raise SceneError(f"{key('level_start')}: must be a number in [level_min, level_max]")
+    if ls is not None:
+        v.number("protocol.level_start", ls, v.Range(spec["level_min"], spec["level_max"]), where)
     if spec["level_min"] >= spec["level_max"]:
         raise SceneError(f"{key('level_min')}: must be below protocol.level_max")
     P = scene.parameters
@@ -263,8 +260,6 @@ def _goal_strain(spec, rg, mu_s, coupling, a0, s, key) -> float:
     tol = spec["goal_orientation_tol"]
     if tol is None:
         return float(spec["goal_strain"])
-    if not isinstance(tol, (int, float)) or tol <= 0:
-        raise SceneError(f"{key('goal_orientation_tol')}: must be a number > 0")
     a_s = strain.steady_state(rg, s)
     gam, X = strain.trajectory(a0, s, 60.0, rg, mu_s, coupling, npts=6000)
     dist = np.max(np.abs(X - a_s), axis=1)
@@ -705,10 +700,9 @@ def run_protocol(scene: Scene, out, method: str | None = None, quiet: bool = Fal
 
 
 def _plot(path, prob, res, ver, base, scene):
-    from jamctl.solvers.summary import pyplot
+    from jamctl.io import plots
 
-    plt = pyplot()
-    fig, ax = plt.subplots(3, 1, figsize=(7, 8), sharex=True)
+    fig, ax = plots.subplots(3, 1, figsize=(7, 8), sharex=True)
     ax[0].plot(res["times"], res["levels"], "o-", ms=3, label="optimal")
     for k, b in base.items():
         ax[0].axhline(b["level"], ls="--", lw=0.8, label=f"{k} ({b['level']:.3f})")
@@ -725,6 +719,4 @@ def _plot(path, prob, res, ver, base, scene):
         f"{scene.name}: {prob.objective} = {res['value']:.5g}, verified = {ver['verified']}",
         fontsize=9,
     )
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    plots.save(fig, path)

@@ -1,0 +1,394 @@
+"""The public Python API: what notebooks, users and the CLI call.
+
+Each function runs one step of the pipeline scene -> model -> reduction -> solver -> result and
+returns a result object (:mod:`jamctl.results`). Keyword overrides are the scene keys of the
+``[parameters]`` and ``[solver]`` tables (``rg=0.5``, ``accuracy="fast"``, ``cells=128``); every
+value passes the same validation as a scene file.
+"""
+
+from __future__ import annotations
+
+import shutil
+import tempfile
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from jamctl.errors import InputError
+from jamctl.io import plots
+from jamctl.io.scene import Scene
+from jamctl.io.scene import load_scene as _load_scene_file
+from jamctl.results import CaseResult, SimulationResult, load_result
+
+__all__ = [
+    "load_scene",
+    "simulate",
+    "critical_shear",
+    "phase_diagram",
+    "design_protocol",
+    "export",
+    "load_result",
+    "CriticalShear",
+    "JobResult",
+]
+
+
+def load_scene(path: str | Path, **overrides: Any) -> Scene:
+    """Read and validate a scene file; keyword overrides as ``--set`` (``rg=0.5``)."""
+    return _load_scene_file(path, list(overrides.items()))
+
+
+def simulate(
+    scene: Scene | str | Path,
+    *,
+    model: str | None = None,
+    orientation: str | None = None,
+    quiet: bool = True,
+    progress: Callable[[str, float], None] | None = None,
+) -> SimulationResult:
+    """Integrate every case of a ``kind = "simulate"`` scene (IDAS) and return the result.
+
+    ``model`` / ``orientation`` force a reduction (``homogeneous``/``layered``,
+    ``planar``/``full``; refused if not exact). ``quiet=False`` prints the model choice and a
+    progress line on a terminal; ``progress(label, t_hat)`` is called as each case advances."""
+    from jamctl.discretise.reduction import cell_centres
+    from jamctl.jobs.simulate import SUMMARY_KEYS, simulate_scene, steady_info
+
+    scene = _as_scene(scene)
+    if scene.kind != "simulate":
+        raise InputError(
+            f"{scene.path}: kind: {scene.kind!r}; simulate needs "
+            'kind = "simulate" (use critical_shear / design_protocol)'
+        )
+    choice, runs = simulate_scene(scene, model, orientation, quiet, progress)
+    cases = []
+    for case, setup, _tr, d, summ in runs:
+        layered = choice.model == "layered"
+        cases.append(
+            CaseResult(
+                label=case.label,
+                t_hat=d["t"],
+                level=d["level"],
+                gamma=d["gamma"],
+                shear_rate=d["shear_rate"],
+                A_p=d["A_p"],
+                tau_cr_ratio=d["tau_cr_ratio"],
+                jammed_fraction=d["jammed_fraction"],
+                A=_mean_tensor(d["orientation"], setup.reduction),
+                summary=summ,
+                y=cell_centres(setup.cells) if layered else None,
+                field_shear_rate=d["field_rate"] if layered else None,
+                field_A_p=d["field_A_p"] if layered else None,
+            )
+        )
+    P = scene.parameters
+    summary = {
+        "scene": scene.name,
+        "description": scene.description,
+        "model": choice.model,
+        "orientation": choice.orientation,
+        "model_reason": choice.reason,
+        "cells": runs[0][1].cells,
+        "parameters": {k: P[k] for k in SUMMARY_KEYS},
+        "solver": dict(scene.solver),
+        "tau_cr_s": runs[0][1].tau_scale,
+        "steady_state": steady_info(scene, runs[0][0].schedule.pre),
+        "jam_criterion": (
+            f"a cell is jammed when its shear rate is <= "
+            f"{scene.solver['jam_rate_fraction']:g} x the steady rate before the "
+            "reversal; it is then frozen exactly"
+        ),
+        "cases": [r[4] for r in runs],
+    }
+    return SimulationResult(
+        scene=scene.name,
+        description=scene.description,
+        model=choice.model,
+        orientation=choice.orientation,
+        model_reason=choice.reason,
+        cases=tuple(cases),
+        summary=summary,
+    )
+
+
+def _mean_tensor(orientation: np.ndarray, reduction: str) -> np.ndarray:
+    """Layer-mean 3x3 tensors (K, 3, 3) from per-cell vectors (K, N, n) of a reduction."""
+    a = orientation.mean(axis=1)
+    A = np.zeros((len(a), 3, 3))
+    if reduction == "planar":
+        A[:, 0, 0], A[:, 1, 1], A[:, 0, 1] = a[:, 0], a[:, 1], a[:, 2]
+        A[:, 2, 2] = 1.0 - a[:, 0] - a[:, 1]
+    else:
+        A[:, 0, 0], A[:, 1, 1], A[:, 2, 2] = a[:, 0], a[:, 1], a[:, 2]
+        A[:, 0, 1], A[:, 0, 2], A[:, 1, 2] = a[:, 3], a[:, 4], a[:, 5]
+    A[:, 1, 0], A[:, 2, 0], A[:, 2, 1] = A[:, 0, 1], A[:, 0, 2], A[:, 1, 2]
+    return A
+
+
+def _as_scene(scene: Scene | str | Path) -> Scene:
+    return scene if isinstance(scene, Scene) else load_scene(scene)
+
+
+# ---- strain space ------------------------------------------------------------------------------
+@dataclass(frozen=True, eq=False)
+class CriticalShear:
+    """Critical shear of one grain shape after a reversal from steady shear (strain space).
+
+    Ratios are ``tau_cr / tau_cr^s`` (Eq. 7 over its steady value); strains are after the
+    reversal. ``gamma_cr[level]`` is the first strain where ``tau_cr`` reaches ``level
+    tau_cr^s`` (``0.0``: jams at once; ``None``: never)."""
+
+    rg: float
+    tau_cr_max_ratio: float
+    gamma_at_max: float
+    tau_cr_min_ratio: float | None
+    gamma_at_min: float | None
+    tau_cr_0_ratio: float  #: just after the reversal (the pressure jump)
+    gamma_cr: dict[float, float | None]
+    steady_A: np.ndarray  #: steady orientation before the reversal, 3x3
+    steady_stable: bool
+    normal_stress_coupling: bool
+    mu_s: float
+    record: dict = field(repr=False)  #: the ``jamctl critical --json`` object
+    _reversal: Any = field(repr=False, default=None)
+
+    def curve(self, gamma: Sequence[float] | np.ndarray) -> np.ndarray:
+        """``tau_cr / tau_cr^s`` at the strains ``gamma`` (>= 0), integrated by CVODES."""
+        g = np.atleast_1d(np.asarray(gamma, float))
+        if np.any(~np.isfinite(g)) or np.any(g < 0):
+            raise InputError("curve: gamma: allowed: finite strains >= 0")
+        R = self._reversal
+        out = np.empty_like(g)
+        order = np.argsort(g)
+        a, g_prev = R.a0, 0.0
+        for k in order:
+            a = R.state(g[k], a_from=a, gamma_from=g_prev)
+            g_prev = g[k]
+            out[k] = R.ratio(a)
+        return out
+
+    def plot(self, gamma_end: float = 20.0):
+        """Fig. 2-like: ``tau_cr / tau_cr^s`` against strain, with the levels and extrema."""
+        gam = np.linspace(0.0, gamma_end, 400)
+        fig, ax = plots.subplots(figsize=(7, 4.5))
+        ax.plot(gam, self.curve(gam), color="C0", label=f"r_g = {self.rg:g}")
+        ax.plot(
+            [self.gamma_at_max],
+            [self.tau_cr_max_ratio],
+            "v",
+            color="C3",
+            label=f"max {self.tau_cr_max_ratio:.4f}",
+        )
+        for (lv, g), st in zip(self.gamma_cr.items(), plots.styles()):
+            ax.axhline(lv, color="grey", ls=st["ls"], lw=0.8)
+            if g is not None:
+                ax.plot([g], [lv], "o", color=st["color"], label=f"gamma_cr({lv:g}) = {g:.4f}")
+        ax.set_xlabel(r"shear strain after the reversal $\gamma$")
+        ax.set_ylabel(r"critical shear $\tau_{cr}/\tau_{cr}^s$ (Eq. 7)")
+        ax.set_title(
+            plots.wrap(
+                f"r_g = {self.rg:g}, normal_stress_coupling = "
+                f"{str(self.normal_stress_coupling).lower()}"
+            ),
+            fontsize=9,
+        )
+        ax.legend(fontsize=8)
+        return fig
+
+    def to_dict(self) -> dict:
+        return dict(self.record)
+
+
+def critical_shear(
+    rg: float | Sequence[float],
+    levels: Sequence[float] = (),
+    *,
+    mu_s: float = 0.38,
+    normal_stress_coupling: bool = True,
+    tol: float = 1e-12,
+    method: str = "newton",
+) -> CriticalShear | tuple[CriticalShear, ...]:
+    """tau_cr^max, tau_cr^min and gamma_cr(levels) of shape(s) ``rg`` (a tuple for a list)."""
+    from jamctl.io import validate as v
+    from jamctl.jobs.critical import critical_record
+    from jamctl.solvers.critical import Reversal
+
+    many = not np.isscalar(rg)
+    rgs = [v.number("rg", r, v.OPEN_UNIT) for r in (rg if many else [rg])]
+    levels = [v.number("levels", lv, v.POSITIVE) for lv in levels]
+    mu_s = v.number("mu_s", mu_s, v.POSITIVE)
+    tol = v.number("tol", tol, v.Range(1e-14, 1e-2))
+    normal_stress_coupling = v.boolean("normal_stress_coupling", normal_stress_coupling)
+    v.choice("method", method, ("newton", "nlp"))
+    out = []
+    for r in rgs:
+        R = Reversal(r, mu_s, normal_stress_coupling, tol=tol)
+        rec = critical_record(r, levels, mu_s, normal_stress_coupling, tol, method, reversal=R)
+        out.append(
+            CriticalShear(
+                rg=r,
+                tau_cr_max_ratio=rec["tau_cr_max_ratio"],
+                gamma_at_max=rec["gamma_at_max"],
+                tau_cr_min_ratio=rec["tau_cr_min_ratio"],
+                gamma_at_min=rec["gamma_at_min"],
+                tau_cr_0_ratio=rec["tau_cr_0_ratio"],
+                gamma_cr={float(lv): rec["gamma_cr"][f"{lv:g}"] for lv in levels},
+                steady_A=np.array(rec["steady_A"]),
+                steady_stable=rec["steady_stable"],
+                normal_stress_coupling=normal_stress_coupling,
+                mu_s=mu_s,
+                record=rec,
+                _reversal=R,
+            )
+        )
+    return tuple(out) if many else out[0]
+
+
+# ---- jobs that write files ---------------------------------------------------------------------
+@dataclass(frozen=True, eq=False)
+class JobResult:
+    """The result of a job whose native output is a set of files (phase diagram, protocol,
+    export): ``data`` is its JSON summary, ``files`` the file contents by name."""
+
+    kind: str
+    data: dict
+    files: dict[str, bytes] = field(repr=False)
+
+    def __getitem__(self, key: str):
+        return self.data[key]
+
+    def to_dict(self) -> dict:
+        return dict(self.data)
+
+    def save(self, out: str | Path) -> Path:
+        """Write every file of the job into the directory ``out``."""
+        out = Path(out)
+        out.mkdir(parents=True, exist_ok=True)
+        for name, blob in self.files.items():
+            (out / name).write_bytes(blob)
+        return out
+
+    def plot(self, name: str | None = None):
+        """The job's figure ``name`` (default: the first PNG) as a ``Figure``."""
+        import io
+
+        from matplotlib.image import imread
+
+        pngs = [n for n in self.files if n.endswith(".png")]
+        name = name or pngs[0]
+        if name not in self.files:
+            raise KeyError(f"no figure {name!r}; figures: {', '.join(pngs)}")
+        img = imread(io.BytesIO(self.files[name]), format="png")
+        h, w = img.shape[:2]
+        fig, ax = plots.subplots(figsize=(w / plots.DPI, h / plots.DPI))
+        ax.imshow(img)
+        ax.set_axis_off()
+        return fig
+
+
+def _job(kind: str, run: Callable[[Path], dict]) -> JobResult:
+    """Run a file-writing job in a private folder and keep its files in memory."""
+    tmp = Path(tempfile.mkdtemp(prefix="jamctl-"))
+    try:
+        data = run(tmp)
+        files = {p.name: p.read_bytes() for p in sorted(tmp.iterdir()) if p.is_file()}
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    return JobResult(kind=kind, data=data, files=files)
+
+
+def phase_diagram(
+    *,
+    rg_min: float = 0.05,
+    rg_max: float = 0.95,
+    points: int = 46,
+    level_min: float = 1.0,
+    level_max: float = 1.3,
+    level_points: int = 31,
+    gamma0_max: float = 8.0,
+    gamma0_points: int = 17,
+    mu_s: float = 0.38,
+    normal_stress_coupling: bool = True,
+    executor: str = "serial",
+    scheduler: str | None = None,
+    workers: int | None = None,
+    quiet: bool = True,
+) -> JobResult:
+    """Jam/flow phase diagram over (r_g, level) and the pre-shear threshold (CSV, PNG, JSON)."""
+    from jamctl.io import validate as v
+    from jamctl.jobs.critical import phase_diagram as job
+    from jamctl.solvers.phase import Settings
+
+    a = v.phase_arguments(
+        rg_min=rg_min,
+        rg_max=rg_max,
+        points=points,
+        level_min=level_min,
+        level_max=level_max,
+        level_points=level_points,
+        gamma0_max=gamma0_max,
+        gamma0_points=gamma0_points,
+        mu_s=mu_s,
+        workers=workers,
+    )
+    st = Settings(a["mu_s"], v.boolean("normal_stress_coupling", normal_stress_coupling))
+    v.choice("executor", executor, ("serial", "processes", "dask"))
+    return _job(
+        "phase_diagram",
+        lambda out: job(
+            out,
+            a["rg_min"],
+            a["rg_max"],
+            a["points"],
+            a["level_min"],
+            a["level_max"],
+            a["level_points"],
+            a["gamma0_max"],
+            a["gamma0_points"],
+            st,
+            executor,
+            scheduler,
+            a["workers"],
+            quiet,
+        ),
+    )
+
+
+def design_protocol(
+    scene: Scene | str | Path, *, method: str | None = None, quiet: bool = True
+) -> JobResult:
+    """Design and verify a traction protocol for a ``kind = "protocol"`` scene."""
+    from jamctl.solvers.protocol import run_protocol
+
+    scene = _as_scene(scene)
+    if scene.kind != "protocol":
+        raise InputError(
+            f'{scene.path}: kind: {scene.kind!r}; design_protocol needs kind = "protocol"'
+        )
+    return _job("protocol", lambda out: run_protocol(scene, out, method, quiet))
+
+
+def export(
+    scene: Scene | str | Path,
+    out: str | Path | None = None,
+    *,
+    formats: Sequence[str] = ("casadi", "c"),
+    check: bool = False,
+    model: str | None = None,
+    orientation: str | None = None,
+) -> JobResult:
+    """Export the model's functions and exact Jacobians (CasADi files, C, manifest); written
+    to ``out`` when given (``data`` is the manifest)."""
+    from jamctl.io.export import FORMATS, run_export
+
+    scene = _as_scene(scene)
+    bad = [f for f in formats if f not in FORMATS] or ([] if formats else ["(none)"])
+    if bad:
+        raise InputError(f"export: formats: {bad[0]!r}; allowed: {', '.join(FORMATS)}")
+    res = _job("export", lambda d: run_export(scene, d, list(formats), check, model, orientation))
+    if out is not None:
+        res.save(out)
+    return res

@@ -1,0 +1,124 @@
+"""The one validation layer: every number, flag and choice from a scene file, ``--set``, a CLI
+flag or an API keyword goes through these functions.
+
+A failure raises :class:`~jamctl.errors.InputError` with one line ``WHERE: KEY: what is wrong;
+allowed: <in words>`` (``WHERE`` is the file, or absent for flags and keywords). NaN and +-inf
+are never allowed; ranges are stated in words ("a finite number > 0").
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+from jamctl.errors import InputError
+
+
+@dataclass(frozen=True)
+class Range:
+    """Allowed values of a number: bounds (None = unbounded), open or closed, integer or not."""
+
+    lo: float | None = None
+    hi: float | None = None
+    lo_open: bool = False
+    hi_open: bool = False
+    integer: bool = False
+
+    def contains(self, v: float) -> bool:
+        if self.lo is not None and (v <= self.lo if self.lo_open else v < self.lo):
+            return False
+        return not (self.hi is not None and (v >= self.hi if self.hi_open else v > self.hi))
+
+    def words(self) -> str:
+        what = "an integer" if self.integer else "a finite number"
+        lo, hi = self.lo, self.hi
+        if lo is not None and hi is not None:
+            return (
+                f"{what} in {'(' if self.lo_open else '['}{lo:g}, "
+                f"{hi:g}{')' if self.hi_open else ']'}"
+            )
+        if lo is not None:
+            return f"{what} {'>' if self.lo_open else '>='} {lo:g}"
+        if hi is not None:
+            return f"{what} {'<' if self.hi_open else '<='} {hi:g}"
+        return what
+
+
+ANY = Range()
+POSITIVE = Range(0, None, lo_open=True)
+NON_NEGATIVE = Range(0)
+OPEN_UNIT = Range(-1, 1, True, True)
+UNIT_INTERVAL = Range(0, 1)
+COUNT = Range(1, None, integer=True)
+
+
+def _fail(where: str | None, key: str, msg: str) -> InputError:
+    return InputError(f"{where}: {key}: {msg}" if where else f"{key}: {msg}")
+
+
+def number(key: str, v: Any, rng: Range = ANY, where: str | None = None) -> float | int:
+    """A finite number (an ``int`` if ``rng.integer``) inside ``rng``; returns it."""
+    ok = isinstance(v, int) if rng.integer else isinstance(v, (int, float))
+    if isinstance(v, bool) or not ok:
+        raise _fail(where, key, f"{v!r} is not {rng.words()}")
+    if not math.isfinite(v):
+        raise _fail(where, key, f"{v!r} is not allowed; allowed: {rng.words()}")
+    if not rng.contains(v):
+        raise _fail(where, key, f"{v!r} is out of range; allowed: {rng.words()}")
+    return v
+
+
+def boolean(key: str, v: Any, where: str | None = None) -> bool:
+    if not isinstance(v, bool):
+        raise _fail(where, key, f"{v!r} is not allowed; allowed: true or false")
+    return v
+
+
+def choice(key: str, v: Any, allowed, where: str | None = None):
+    if v not in allowed:
+        raise _fail(where, key, f"{v!r} is not allowed; allowed: {', '.join(map(str, allowed))}")
+    return v
+
+
+def number_list(key: str, text: str, rng: Range = ANY) -> list[float]:
+    """A comma-separated list of numbers from a CLI flag (at least one)."""
+    parts = [p.strip() for p in str(text).split(",")]
+    if not text or not all(parts):
+        raise _fail(
+            None,
+            key,
+            f"{text!r} is not allowed; allowed: a comma-separated list of "
+            f"numbers, each {rng.words()}",
+        )
+    out = []
+    for p in parts:
+        try:
+            val = float(p)
+        except ValueError:
+            raise _fail(None, key, f"{p!r} is not a number; allowed: {rng.words()}") from None
+        out.append(number(key, val, rng))
+    return out
+
+
+def out_dir(key: str, v: Any) -> str:
+    """A non-empty output directory path."""
+    if not isinstance(v, str) or not v.strip():
+        raise _fail(None, key, f"{v!r} is not allowed; allowed: a non-empty directory path")
+    return v
+
+
+def phase_arguments(**a) -> dict:
+    """The phase-diagram settings (flags or keywords), checked together."""
+    number("rg_min", a["rg_min"], OPEN_UNIT)
+    number("rg_max", a["rg_max"], Range(a["rg_min"], 1, True, True))
+    number("points", a["points"], Range(2, None, integer=True))
+    number("level_min", a["level_min"], POSITIVE)
+    number("level_max", a["level_max"], Range(a["level_min"], None, lo_open=True))
+    number("level_points", a["level_points"], Range(2, None, integer=True))
+    number("gamma0_max", a["gamma0_max"], NON_NEGATIVE)
+    number("gamma0_points", a["gamma0_points"], COUNT)
+    number("mu_s", a["mu_s"], POSITIVE)
+    if a["workers"] is not None:
+        number("workers", a["workers"], COUNT)
+    return a

@@ -1,0 +1,323 @@
+"""Result objects of the public API: typed, frozen, with arrays, ``.plot()``, ``.save(dir)`` and
+``.to_dict()``; :func:`load_result` reads a saved result back.
+
+Conventions (as in the files): strain and rates are positive in the direction of the traction
+applied right after ``t_hat = 0``; rates are ``d gamma / d t_hat``; tractions are levels
+``tau_b / tau_cr^s`` (signed); stresses in units of ``sigma_n``. ``save`` writes exactly what the
+CLI writes (the CLI calls it), numbers in CSV as the shortest text that reads back to the same
+float, so a saved result loads back bit for bit.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from jamctl.errors import InputError
+from jamctl.io import plots
+from jamctl.io.output import write_csv, write_json
+
+#: timeseries.csv columns (A_ij: the layer-mean orientation tensor).
+TIMESERIES = (
+    "case",
+    "t_hat",
+    "tau_b_ratio",
+    "shear_rate",
+    "gamma",
+    "A_p",
+    "tau_cr_ratio",
+    "jammed_fraction",
+    "A_xx",
+    "A_yy",
+    "A_zz",
+    "A_xy",
+    "A_xz",
+    "A_yz",
+)
+_A_INDEX = ((0, 0), (1, 1), (2, 2), (0, 1), (0, 2), (1, 2))
+
+
+@dataclass(frozen=True, eq=False)
+class CaseResult:
+    """One loading case of a simulation: recorded arrays (one row per output time; both sides of
+    a jump are recorded) and its summary (``summary.json`` ``cases[i]``)."""
+
+    label: str
+    t_hat: np.ndarray  #: time t_hat, (K,)
+    level: np.ndarray  #: traction tau_b / tau_cr^s, signed, (K,)
+    gamma: np.ndarray  #: overall shear strain, (K,)
+    shear_rate: np.ndarray  #: overall shear rate d gamma / d t_hat, (K,)
+    A_p: np.ndarray  #: layer-mean shear ordering A_xx + A_yy, (K,)
+    tau_cr_ratio: np.ndarray  #: layer-mean tau_cr / tau_cr^s (Eq. 7), (K,)
+    jammed_fraction: np.ndarray  #: fraction of cells jammed, (K,)
+    A: np.ndarray  #: layer-mean orientation tensor, (K, 3, 3)
+    summary: dict  #: the case's summary entry (jammed, t_jam, gamma_jam, gamma_cr, ...)
+    y: np.ndarray | None = None  #: layered: cell centres y/H, (N,)
+    field_shear_rate: np.ndarray | None = None  #: layered: local rate, (K, N)
+    field_A_p: np.ndarray | None = None  #: layered: local A_p, (K, N)
+
+    # the summary's scalars as attributes
+    @property
+    def jammed(self) -> bool:
+        return bool(self.summary["jammed"])
+
+    @property
+    def t_jam(self) -> float | None:
+        return self.summary["t_jam"]
+
+    @property
+    def gamma_jam(self) -> float | None:
+        return self.summary["gamma_jam"]
+
+    @property
+    def gamma_cr(self) -> float | None:
+        return self.summary["gamma_cr"]
+
+    @property
+    def t_unjam(self) -> float | None:
+        return self.summary["t_unjam"]
+
+    @property
+    def t_recover(self) -> float | None:
+        return self.summary["t_recover"]
+
+    @property
+    def events(self) -> list[dict]:
+        return self.summary["events"]
+
+    @property
+    def layered(self) -> bool:
+        return self.y is not None
+
+    def plot(self):
+        """Shear rate and strain against t_hat (a ``matplotlib.figure.Figure``)."""
+        return plots.rate_strain([self], f"case {self.label}")
+
+    def plot_fields(self):
+        """Layered cases: local shear rate and A_p over (t_hat, y/H)."""
+        self._need_layered()
+        return plots.fields(self, f"case {self.label}: local fields")
+
+    def to_xarray(self):
+        """Layered fields as an ``xarray.Dataset`` (dims ``t_hat``, ``y``; extra ``xarray``).
+
+        A jump (a reversal, a jam) is recorded on both sides, so a ``t_hat`` value may repeat."""
+        self._need_layered()
+        try:
+            import xarray as xr
+        except ImportError:
+            raise InputError(
+                "to_xarray: needs the optional extra: pip install 'jamctl[xarray]'"
+            ) from None
+        return xr.Dataset(
+            {
+                "shear_rate": (
+                    ("t_hat", "y"),
+                    self.field_shear_rate,
+                    {"long_name": "dgamma/dt_hat"},
+                ),
+                "A_p": (("t_hat", "y"), self.field_A_p, {"long_name": "shear ordering"}),
+                "level": (("t_hat",), self.level, {"long_name": "tau_b / tau_cr^s"}),
+                "gamma": (("t_hat",), self.gamma),
+            },
+            coords={"t_hat": self.t_hat, "y": self.y},
+            attrs={"case": self.label, "y_units": "y/H"},
+        )
+
+    def to_dict(self) -> dict:
+        """The summary and every array (as lists): JSON-ready."""
+        out = dict(self.summary)
+        for k in (
+            "t_hat",
+            "level",
+            "gamma",
+            "shear_rate",
+            "A_p",
+            "tau_cr_ratio",
+            "jammed_fraction",
+            "A",
+            "y",
+            "field_shear_rate",
+            "field_A_p",
+        ):
+            v = getattr(self, k)
+            out[k] = None if v is None else np.asarray(v).tolist()
+        return out
+
+    def _need_layered(self):
+        if self.y is None:
+            raise InputError(f"case {self.label}: no fields: the run used the homogeneous model")
+
+
+@dataclass(frozen=True, eq=False)
+class SimulationResult:
+    """All cases of a simulate scene; ``result["1.1"]`` is a :class:`CaseResult`."""
+
+    scene: str
+    description: str
+    model: str  #: homogeneous | layered
+    orientation: str  #: planar | full
+    model_reason: str  #: why this reduction is exact for the scene
+    cases: tuple[CaseResult, ...]
+    summary: dict = field(repr=False)  #: the whole summary.json
+
+    def __getitem__(self, key: str | int) -> CaseResult:
+        if isinstance(key, int):
+            return self.cases[key]
+        for c in self.cases:
+            if c.label == key:
+                return c
+        raise KeyError(f"no case {key!r}; cases: {', '.join(self.labels)}")
+
+    def __iter__(self):
+        return iter(self.cases)
+
+    def __len__(self) -> int:
+        return len(self.cases)
+
+    @property
+    def labels(self) -> list[str]:
+        return [c.label for c in self.cases]
+
+    def plot(self):
+        """Fig. 4-like: every case's shear rate and strain against t_hat."""
+        return plots.rate_strain(self.cases, f"{self.scene}: {self.description}")
+
+    def to_dict(self) -> dict:
+        return json.loads(json.dumps(self.summary))
+
+    def save(self, out: str | Path) -> Path:
+        """Write ``summary.json``, ``timeseries.csv``, ``rate_strain.png`` and, for layered runs,
+        ``fields.csv`` (+ ``fields_<case>.nc`` where xarray is installed) and ``fields_<case>.png``
+        into the directory ``out`` (created; its files of the same names are replaced)."""
+        out = Path(out)
+        out.mkdir(parents=True, exist_ok=True)
+        write_json(out / "summary.json", self.summary)
+        rows = []
+        for c in self.cases:
+            comps = [c.A[:, i, j] for i, j in _A_INDEX]
+            for k in range(len(c.t_hat)):
+                rows.append(
+                    [
+                        c.label,
+                        c.t_hat[k],
+                        c.level[k],
+                        c.shear_rate[k],
+                        c.gamma[k],
+                        c.A_p[k],
+                        c.tau_cr_ratio[k],
+                        c.jammed_fraction[k],
+                        *(a[k] for a in comps),
+                    ]
+                )
+        write_csv(out / "timeseries.csv", list(TIMESERIES), rows)
+        plots.save(self.plot(), out / "rate_strain.png")
+        if self.model == "layered":
+            frows = []
+            for c in self.cases:
+                for k in range(len(c.t_hat)):
+                    for i in range(len(c.y)):
+                        frows.append(
+                            [
+                                c.label,
+                                c.t_hat[k],
+                                c.y[i],
+                                c.field_shear_rate[k, i],
+                                c.field_A_p[k, i],
+                            ]
+                        )
+                title = f"{self.scene}, case {c.label}"
+                plots.save(plots.fields(c, title), out / f"fields_{_safe(c.label)}.png")
+                _maybe_netcdf(c, out / f"fields_{_safe(c.label)}.nc")
+            write_csv(out / "fields.csv", ["case", "t_hat", "y_over_H", "shear_rate", "A_p"], frows)
+        return out
+
+
+def _maybe_netcdf(case: CaseResult, path: Path) -> None:
+    """netCDF of the fields where the optional xarray extra is installed (CSV is the default)."""
+    try:
+        import xarray  # noqa: F401
+    except ImportError:
+        return
+    case.to_xarray().to_netcdf(path, engine="scipy")
+
+
+def _safe(label: str) -> str:
+    return "".join(c if c.isalnum() or c in "-_." else "_" for c in label)
+
+
+# ---- reading back -------------------------------------------------------------------------------
+def _read_csv(path: Path) -> tuple[list[str], list[list[str]]]:
+    with open(path, newline="") as fh:
+        rows = list(csv.reader(fh))
+    return rows[0], rows[1:]
+
+
+def load_result(path: str | Path) -> SimulationResult:
+    """Read a result directory written by ``SimulationResult.save`` (or ``jamctl run``)."""
+    path = Path(path)
+    summary_file = path / "summary.json"
+    if not summary_file.is_file():
+        raise InputError(
+            f"{path}: summary.json: not found; allowed: a directory written by "
+            "jamctl run or SimulationResult.save"
+        )
+    summary = json.loads(summary_file.read_text())
+    if "cases" not in summary or "model" not in summary:
+        raise InputError(
+            f"{summary_file}: cases: not a simulation summary (load_result reads "
+            "the output of simulate scenes)"
+        )
+    head, rows = _read_csv(path / "timeseries.csv")
+    col = {h: i for i, h in enumerate(head)}
+    fields: dict[str, list] = {}
+    if summary["model"] == "layered":
+        _, frows = _read_csv(path / "fields.csv")
+        for r in frows:
+            fields.setdefault(r[0], []).append([float(v) for v in r[1:]])
+    cases = []
+    for cs in summary["cases"]:
+        mine = np.array([[float(v) for v in r[1:]] for r in rows if r[0] == cs["label"]])
+        get = {h: mine[:, col[h] - 1] for h in TIMESERIES[1:]}
+        A = np.zeros((len(mine), 3, 3))
+        for (i, j), name in zip(_A_INDEX, ("A_xx", "A_yy", "A_zz", "A_xy", "A_xz", "A_yz")):
+            A[:, i, j] = A[:, j, i] = get[name]
+        extra: dict[str, Any] = {}
+        if cs["label"] in fields:
+            F = np.array(fields[cs["label"]])
+            y = np.unique(F[:, 1])
+            K = len(mine)
+            extra = {
+                "y": y,
+                "field_shear_rate": F[:, 2].reshape(K, len(y)),
+                "field_A_p": F[:, 3].reshape(K, len(y)),
+            }
+        cases.append(
+            CaseResult(
+                label=cs["label"],
+                t_hat=get["t_hat"],
+                level=get["tau_b_ratio"],
+                gamma=get["gamma"],
+                shear_rate=get["shear_rate"],
+                A_p=get["A_p"],
+                tau_cr_ratio=get["tau_cr_ratio"],
+                jammed_fraction=get["jammed_fraction"],
+                A=A,
+                summary=cs,
+                **extra,
+            )
+        )
+    return SimulationResult(
+        scene=summary["scene"],
+        description=summary["description"],
+        model=summary["model"],
+        orientation=summary["orientation"],
+        model_reason=summary["model_reason"],
+        cases=tuple(cases),
+        summary=summary,
+    )

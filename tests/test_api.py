@@ -1,0 +1,161 @@
+"""The public API: the README/issue example, result objects, save/load round trip, and the CLI
+outputs unchanged by the redesign (summaries of the pre-redesign CLI kept in tests/data)."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from matplotlib.figure import Figure
+
+import jamctl
+
+ROOT = Path(__file__).resolve().parents[1]
+PROBLEMS = ROOT / "problems"
+REFERENCE = Path(__file__).parent / "data" / "reference"
+
+
+def test_api_example(tmp_path):
+    scene = jamctl.load_scene(PROBLEMS / "fig4_double_reversal.toml", rg=0.5, accuracy="fast")
+    assert scene.parameters["rg"] == 0.5 and scene.solver["reltol"] == 1e-5
+    result = jamctl.simulate(scene)
+    assert isinstance(result, jamctl.SimulationResult)
+    assert "uniform" in result.model_reason and result.model == "homogeneous"
+    case = result["1.1"]
+    assert isinstance(case, jamctl.CaseResult) and result[0] is case
+    assert case.jammed and case.t_jam > 0 and 0 < case.gamma_jam <= case.gamma_cr
+    assert case.t_hat.shape == case.gamma.shape == case.shear_rate.shape
+    assert case.A.shape == (len(case.t_hat), 3, 3)
+    assert np.allclose(np.trace(case.A, axis1=1, axis2=2), 1.0, atol=1e-9)
+    assert np.allclose(case.A[:, 0, 0] + case.A[:, 1, 1], case.A_p, atol=1e-12)
+    assert isinstance(result.plot(), Figure)
+    with pytest.raises(KeyError, match="1.1, 1.13"):
+        result["9"]
+    crit = jamctl.critical_shear(rg=0.6, levels=(1.1, 1.13), normal_stress_coupling=False)
+    assert isinstance(crit, jamctl.CriticalShear)
+    # the curve passes through the reported maximum and the level crossings (second method:
+    # the curve is a forward integration, the extrema and crossings Newton solves)
+    g = [crit.gamma_at_max, crit.gamma_cr[1.1], crit.gamma_cr[1.13]]
+    assert np.allclose(crit.curve(g), [crit.tau_cr_max_ratio, 1.1, 1.13], rtol=1e-9)
+    assert isinstance(crit.plot(), Figure)
+    assert crit.to_dict()["gamma_cr"]["1.1"] == crit.gamma_cr[1.1]
+
+
+def test_save_load_round_trip(tmp_path):
+    res = jamctl.simulate(
+        jamctl.load_scene(PROBLEMS / "fig4_double_reversal.toml", accuracy="fast")
+    )
+    res.save(tmp_path / "r")
+    back = jamctl.load_result(tmp_path / "r")
+    assert back.labels == res.labels and back.to_dict() == res.to_dict()
+    for a, b in zip(res, back):
+        for k in ("t_hat", "level", "gamma", "shear_rate", "A_p", "tau_cr_ratio", "A"):
+            assert np.array_equal(getattr(a, k), getattr(b, k)), k
+    assert (tmp_path / "r" / "rate_strain.png").stat().st_size > 1000
+
+
+def test_layered_fields_and_xarray(tmp_path):
+    scene = jamctl.load_scene(PROBLEMS / "layered_disordered_band.toml", cells=8, accuracy="fast")
+    res = jamctl.simulate(scene)
+    case = res[0]
+    assert res.model == "layered" and case.layered
+    ds = case.to_xarray()
+    assert ds["shear_rate"].dims == ("t_hat", "y") and ds.sizes["y"] == 8
+    # the overall rate is the mean of the local rates (MODEL.md)
+    assert np.allclose(case.field_shear_rate.mean(axis=1), case.shear_rate, rtol=1e-12)
+    res.save(tmp_path / "b")
+    back = jamctl.load_result(tmp_path / "b")
+    assert np.array_equal(back[0].field_A_p, case.field_A_p)
+    assert np.array_equal(back[0].y, case.y)
+    assert (tmp_path / "b" / f"fields_{case.label}.nc").is_file()
+    assert isinstance(case.plot_fields(), Figure)
+
+
+def _without_walls(obj):
+    if isinstance(obj, dict):
+        return {k: _without_walls(v) for k, v in obj.items() if k != "wall_s"}
+    if isinstance(obj, list):
+        return [_without_walls(v) for v in obj]
+    return obj
+
+
+def _close(a, b, path=""):
+    if isinstance(a, dict):
+        assert set(a) == set(b), path
+        for k in a:
+            _close(a[k], b[k], f"{path}.{k}")
+    elif isinstance(a, list):
+        assert len(a) == len(b), path
+        for i, (x, y) in enumerate(zip(a, b)):
+            _close(x, y, f"{path}[{i}]")
+    elif isinstance(a, float) and isinstance(b, (int, float)):
+        assert abs(a - b) <= 1e-12 * max(1.0, abs(b)), (path, a, b)
+    else:
+        assert a == b, (path, a, b)
+
+
+@pytest.mark.parametrize(
+    "scene, ref, extra",
+    [
+        ("fig4_double_reversal", "fig4_double_reversal", []),
+        ("fig5_no_jam", "fig5_no_jam", []),
+        ("layered_disordered_band", "layered_band_16", ["--set", "cells=16"]),
+    ],
+)
+def test_cli_outputs_unchanged(tmp_path, scene, ref, extra):
+    out = tmp_path / "o"
+    r = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "jamctl.cli",
+            "run",
+            str(PROBLEMS / f"{scene}.toml"),
+            "--out",
+            str(out),
+            "--quiet",
+            *extra,
+        ],
+        capture_output=True,
+        text=True,
+    )
+    assert r.returncode == 0, r.stderr
+    new = _without_walls(json.loads((out / "summary.json").read_text()))
+    old = _without_walls(json.loads((REFERENCE / f"{ref}.json").read_text()))
+    _close(new, old)
+
+
+def test_critical_json_unchanged():
+    r = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "jamctl.cli",
+            "critical",
+            "--rg",
+            "0.6,-0.5",
+            "--levels",
+            "1.1,1.13",
+            "--json",
+        ],
+        capture_output=True,
+        text=True,
+    )
+    assert r.returncode == 0, r.stderr
+    _close(json.loads(r.stdout), json.loads((REFERENCE / "critical_0.6_-0.5.json").read_text()))
+
+
+def test_bench_scenes_are_the_bundled_ones():
+    shipped = ROOT / "jamctl" / "bench" / "scenes"
+    for f in shipped.glob("*.toml"):
+        assert f.read_text() == (PROBLEMS / f.name).read_text(), f.name
+
+
+def test_lint_and_format_clean():
+    for cmd in (["check", "jamctl", "tests"], ["format", "--check", "jamctl", "tests"]):
+        r = subprocess.run(
+            [sys.executable, "-m", "ruff", *cmd], cwd=ROOT, capture_output=True, text=True
+        )
+        assert r.returncode == 0, r.stdout + r.stderr

@@ -48,12 +48,14 @@ def simulate(
     orientation: str | None = None,
     quiet: bool = True,
     progress: Callable[[str, float], None] | None = None,
+    force: bool = False,
 ) -> SimulationResult:
     """Integrate every case of a ``kind = "simulate"`` scene (IDAS) and return the result.
 
     ``model`` / ``orientation`` force a reduction (``homogeneous``/``layered``,
     ``planar``/``full``; refused if not exact). ``quiet=False`` prints the model choice and a
-    progress line on a terminal; ``progress(label, t_hat)`` is called as each case advances."""
+    progress line on a terminal; ``progress(label, t_hat)`` is called as each case advances.
+    A job beyond the work bounds (:mod:`jamctl.io.bounds`) is refused unless ``force``."""
     from jamctl.discretise.reduction import cell_centres
     from jamctl.jobs.simulate import SUMMARY_KEYS, simulate_scene, steady_info
 
@@ -63,7 +65,7 @@ def simulate(
             f"{scene.path}: kind: {scene.kind!r}; simulate needs "
             'kind = "simulate" (use critical_shear / design_protocol)'
         )
-    choice, runs = simulate_scene(scene, model, orientation, quiet, progress)
+    choice, runs = simulate_scene(scene, model, orientation, quiet, progress, force)
     cases = []
     for case, setup, _tr, d, summ in runs:
         layered = choice.model == "layered"
@@ -263,13 +265,15 @@ class JobResult:
     def to_dict(self) -> dict:
         return dict(self.data)
 
-    def save(self, out: str | Path) -> Path:
-        """Write every file of the job into the directory ``out``."""
-        out = Path(out)
-        out.mkdir(parents=True, exist_ok=True)
-        for name, blob in self.files.items():
-            (out / name).write_bytes(blob)
-        return out
+    def save(self, out: str | Path, overwrite: bool = False) -> Path:
+        """Write every file of the job into the directory ``out`` (the rule of
+        :mod:`jamctl.io.output`: replaced as a whole; a foreign directory needs ``overwrite``)."""
+        from jamctl.io.output import staged_output
+
+        with staged_output(out, overwrite, self.kind) as stage:
+            for name, blob in self.files.items():
+                (stage / name).write_bytes(blob)
+        return Path(out)
 
     def plot(self, name: str | None = None):
         """The job's figure ``name`` (default: the first PNG) as a ``Figure``."""
@@ -294,7 +298,11 @@ def _job(kind: str, run: Callable[[Path], dict]) -> JobResult:
     tmp = Path(tempfile.mkdtemp(prefix="jamctl-"))
     try:
         data = run(tmp)
-        files = {p.name: p.read_bytes() for p in sorted(tmp.iterdir()) if p.is_file()}
+        files = {
+            p.name: p.read_bytes()
+            for p in sorted(tmp.iterdir())
+            if p.is_file() and p.name != ".jamctl-output"
+        }
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
     return JobResult(kind=kind, data=data, files=files)

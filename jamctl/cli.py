@@ -1,171 +1,416 @@
-"""The ``jamctl`` command."""
+"""The ``jamctl`` command: a thin layer over the public API (:mod:`jamctl.api`).
+
+Every flag is checked by the one validation layer (:mod:`jamctl.io.validate`) before any work;
+``--out`` follows the rule of :mod:`jamctl.io.output`. Exit statuses: 0 success, 2 bad input or
+infeasible problem, 3 solver failure, 4 a check or verification failed, 130/143 interrupted
+(SIGINT/SIGTERM).
+"""
 
 from __future__ import annotations
 
 import argparse
+import re
 import sys
 
-from jamctl.io.scene import SceneError, load_scene, parse_override
-from jamctl.model.strain import SolverError
-from jamctl.solvers.sweep import ExecutorError
+from jamctl import interrupt
+from jamctl.errors import InputError, JamctlError
+
+EPILOG = (
+    "Exit status: 0 success; 2 bad input, refused --out, work bound or infeasible problem; "
+    "3 solver failure; 4 a check or verification failed; 130 interrupted (Ctrl-C), 143 "
+    "terminated (SIGTERM). --out: a new or empty directory, or one jamctl wrote, is replaced as "
+    "a whole on success; anything else needs --overwrite."
+)
+SET_HELP = (
+    "override a [parameters] or [solver] key of the scene, e.g. rg=0.5, cells=128, "
+    "normal_stress_coupling=false (repeatable; same checks as the scene file)"
+)
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse with one-line errors (``jamctl: error: ...``, exit 2) instead of usage dumps."""
+
+    def error(self, message: str):
+        self.exit(2, f"jamctl: error: {self.prog}: {message} (see {self.prog} --help)\n")
+
+
+def _add_out(p: argparse.ArgumentParser, what: str) -> None:
+    p.add_argument("--out", required=True, metavar="DIR", help=f"output directory for {what}")
+    p.add_argument(
+        "--overwrite",
+        action="store_true",
+        help="replace --out even if it is a non-empty directory jamctl did not write",
+    )
+
+
+def _add_quiet(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--quiet",
+        action="store_true",
+        help="print nothing but errors (default: progress and "
+        "a summary on stderr; progress lines only on a terminal)",
+    )
+
+
+def _add_reduction(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--model",
+        choices=("auto", "homogeneous", "layered"),
+        default=None,
+        help="force the spatial model (default: the scene's solver.model, auto = the least "
+        "exact one); a model that is not exact for the scene is refused",
+    )
+    p.add_argument(
+        "--orientation",
+        choices=("auto", "planar", "full"),
+        default=None,
+        help="force the orientation unknowns: planar (3) or full (6); default: solver.orientation",
+    )
 
 
 def _parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(
+    ap = _Parser(
         prog="jamctl",
-        description="Orientation-induced strain hardening, jamming and unjamming "
-        "of axisymmetric grains (Amereh & Nadler). Scenes are TOML files (problems/); every "
-        "key is described in README.md. Exit status: 2 bad input or infeasible problem, "
-        "3 solver failure, 4 a check or verification failed.",
+        description="Orientation-induced strain hardening, jamming and unjamming of "
+        "axisymmetric grains (Amereh & Nadler). Scenes are TOML files (problems/); every key is "
+        "described in README.md. Tractions are levels |tau_b|/tau_cr^s, time is "
+        "t_hat = t sqrt(sigma_n/rho_s)/H, stresses are in units of sigma_n.",
+        epilog=EPILOG,
     )
     sub = ap.add_subparsers(dest="cmd", required=True)
-    r = sub.add_parser("run", help="run a scene file and write result files")
-    r.add_argument("scene")
-    r.add_argument("--out", required=True, help="output directory")
-    r.add_argument(
-        "--set",
-        action="append",
-        default=[],
-        metavar="KEY=VALUE",
-        help="override a parameter or solver setting (repeatable)",
-    )
-    r.add_argument("--model", choices=("auto", "homogeneous", "layered"), default=None)
-    r.add_argument("--orientation", choices=("auto", "planar", "full"), default=None)
+
+    r = sub.add_parser("run", help="run a scene file and write its result files", epilog=EPILOG)
+    r.add_argument("scene", help="scene file (TOML), kind simulate, critical or protocol")
+    _add_out(r, "summary.json, CSV and PNG files")
+    r.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help=SET_HELP)
+    _add_reduction(r)
     r.add_argument(
         "--accuracy",
         choices=("fast", "default", "precise"),
         default=None,
-        help="accuracy preset (same as --set accuracy=...)",
+        help="accuracy preset: tolerances, output step, cells and strain tolerance together "
+        "(same as --set accuracy=...; default: the scene's, else default)",
     )
-    r.add_argument("--quiet", action="store_true")
+    r.add_argument(
+        "--force",
+        action="store_true",
+        help="run even if the job exceeds the work bounds (estimated > 30 min, > 8 GiB or > 2e6 "
+        "output points per case)",
+    )
+    _add_quiet(r)
 
-    c = sub.add_parser("critical", help="tau_cr^max, tau_cr^min and gamma_cr for grain shapes")
-    c.add_argument("--rg", required=True, help="aspect ratio(s), comma separated, in (-1, 1)")
-    c.add_argument("--levels", default="", help="|tau_b|/tau_cr^s levels for gamma_cr")
+    c = sub.add_parser(
+        "critical", help="tau_cr^max, tau_cr^min and gamma_cr for grain shapes", epilog=EPILOG
+    )
+    c.add_argument(
+        "--rg",
+        required=True,
+        help="aspect ratio(s) r_g = (l - d)/(l + d), comma separated, each in (-1, 1); "
+        "negative = oblate (e.g. --rg -0.5,0.6)",
+    )
+    c.add_argument(
+        "--levels",
+        default=None,
+        help="traction levels |tau_b|/tau_cr^s (> 0, comma separated) at which to report the "
+        "strain gamma_cr where the layer jams (default: none)",
+    )
     c.add_argument(
         "--set",
         action="append",
         default=[],
         metavar="KEY=VALUE",
-        help="mu_s or normal_stress_coupling (other keys do not enter)",
+        help="mu_s (static friction, > 0; default 0.38) or normal_stress_coupling (true/false; "
+        "default true); other keys do not enter the strain-space answer and are refused",
     )
-    c.add_argument("--tol", type=float, default=1e-12, help="relative tolerance (>= 1e-14)")
+    c.add_argument(
+        "--tol",
+        type=float,
+        default=1e-12,
+        help="relative tolerance of the strain-space solves, in [1e-14, 1e-2] (default 1e-12)",
+    )
     c.add_argument(
         "--method",
         choices=("newton", "nlp"),
         default="newton",
-        help="tau_cr^max by Newton on dtau_cr/dgamma or by IPOPT",
+        help="tau_cr^max by Newton on dtau_cr/dgamma = 0 (default) or as an NLP by IPOPT",
     )
-    c.add_argument("--json", action="store_true", help="print a JSON list")
+    c.add_argument("--json", action="store_true", help="print a JSON list instead of a table")
 
-    p = sub.add_parser("phase-diagram", help="jam/flow phase diagrams (CSV + PNG)")
-    p.add_argument("--rg-min", type=float, default=0.05)
-    p.add_argument("--rg-max", type=float, default=0.95)
-    p.add_argument("--points", type=int, default=46, help="r_g points")
-    p.add_argument("--level-min", type=float, default=1.0)
-    p.add_argument("--level-max", type=float, default=1.3)
-    p.add_argument("--level-points", type=int, default=31)
-    p.add_argument("--gamma0-max", type=float, default=8.0, help="largest pre-shear")
-    p.add_argument("--gamma0-points", type=int, default=17)
-    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
-    p.add_argument("--executor", choices=("serial", "processes", "dask"), default="serial")
-    p.add_argument("--scheduler", default=None, help="Dask scheduler address tcp://HOST:PORT")
-    p.add_argument("--workers", type=int, default=None)
-    p.add_argument("--out", required=True)
-    p.add_argument("--quiet", action="store_true")
+    p = sub.add_parser("phase-diagram", help="jam/flow phase diagrams (CSV + PNG)", epilog=EPILOG)
+    p.add_argument(
+        "--rg-min", type=float, default=0.05, help="smallest r_g, in (-1, 1) (default 0.05)"
+    )
+    p.add_argument(
+        "--rg-max", type=float, default=0.95, help="largest r_g, in (rg-min, 1) (default 0.95)"
+    )
+    p.add_argument("--points", type=int, default=46, help="r_g points, >= 2 (default 46)")
+    p.add_argument(
+        "--level-min",
+        type=float,
+        default=1.0,
+        help="lowest level |tau_b|/tau_cr^s of the map, > 0 (default 1.0)",
+    )
+    p.add_argument(
+        "--level-max", type=float, default=1.3, help="highest level, > level-min (default 1.3)"
+    )
+    p.add_argument("--level-points", type=int, default=31, help="levels, >= 2 (default 31)")
+    p.add_argument(
+        "--gamma0-max",
+        type=float,
+        default=8.0,
+        help="largest pre-shear strain gamma_0 from isotropy, >= 0 (default 8)",
+    )
+    p.add_argument(
+        "--gamma0-points", type=int, default=17, help="pre-shear strains, >= 1 (default 17)"
+    )
+    p.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="mu_s or normal_stress_coupling, as for critical",
+    )
+    p.add_argument(
+        "--executor",
+        choices=("serial", "processes", "dask"),
+        default="serial",
+        help="where the sweep runs: this process (default), local processes, or Dask",
+    )
+    p.add_argument(
+        "--scheduler",
+        default=None,
+        metavar="tcp://HOST:PORT",
+        help="Dask scheduler address (default: a local cluster on 127.0.0.1)",
+    )
+    p.add_argument(
+        "--workers", type=int, default=None, help="worker processes, >= 1 (default: one per core)"
+    )
+    _add_out(p, "phase_boundary.csv, phase_map.csv, preshear_threshold.csv and PNGs")
+    p.add_argument(
+        "--force",
+        action="store_true",
+        help="run even if the sweep exceeds the work bound (1e5 solves)",
+    )
+    _add_quiet(p)
 
-    pr = sub.add_parser("protocol", help="design a traction schedule (optimal control)")
-    pr.add_argument("scene")
-    pr.add_argument("--out", required=True)
-    pr.add_argument("--method", choices=("collocation", "multiple-shooting"), default=None)
-    pr.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
-    pr.add_argument("--quiet", action="store_true")
+    pr = sub.add_parser(
+        "protocol", help="design a traction schedule (optimal control)", epilog=EPILOG
+    )
+    pr.add_argument("scene", help='scene file with kind = "protocol"')
+    _add_out(pr, "protocol.json, protocol.csv and protocol.png")
+    pr.add_argument(
+        "--method",
+        choices=("collocation", "multiple-shooting"),
+        default=None,
+        help="transcription (default: the scene's protocol.method, else collocation)",
+    )
+    pr.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help=SET_HELP)
+    _add_quiet(pr)
 
-    e = sub.add_parser("export", help="export functions and exact Jacobians (CasADi, C)")
-    e.add_argument("scene")
-    e.add_argument("--out", required=True)
-    e.add_argument("--format", default="casadi,c", help="comma list of: casadi, c")
-    e.add_argument("--check", action="store_true", help="verify the exported code")
-    e.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
-    e.add_argument("--model", choices=("auto", "homogeneous", "layered"), default=None)
-    e.add_argument("--orientation", choices=("auto", "planar", "full"), default=None)
+    e = sub.add_parser(
+        "export", help="export functions and exact Jacobians (CasADi, C)", epilog=EPILOG
+    )
+    e.add_argument("scene", help="scene file whose model (cells, orientation, beta) is exported")
+    _add_out(e, "the exported functions, C code and manifest.json")
+    e.add_argument("--format", default="casadi,c", help="comma list of: casadi, c (default both)")
+    e.add_argument(
+        "--check",
+        action="store_true",
+        help="reload and evaluate every exported function against the in-process "
+        "model and finite differences (exit 4 if it fails)",
+    )
+    e.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help=SET_HELP)
+    _add_reduction(e)
 
     b = sub.add_parser(
         "bench",
         help="work-precision study (default) or the critical-shear "
         "benchmark, against SciPy baselines (medians, ratios)",
+        epilog=EPILOG,
     )
     b.add_argument(
-        "suite", nargs="?", choices=("work-precision", "critical"), default="work-precision"
+        "suite",
+        nargs="?",
+        choices=("work-precision", "critical"),
+        default="work-precision",
+        help="which benchmark (default work-precision)",
     )
-    b.add_argument("--quick", action="store_true", help="the short study (under two minutes)")
-    b.add_argument("--shapes", type=int, default=200)
-    b.add_argument("--repeats", type=int, default=3)
-    b.add_argument("--out", required=True)
-    b.add_argument("--quiet", action="store_true")
+    b.add_argument(
+        "--quick",
+        action="store_true",
+        help="the short work-precision study (~15 s instead of ~25 s)",
+    )
+    b.add_argument(
+        "--shapes",
+        type=int,
+        default=200,
+        help="critical suite: shapes r_g in [0.05, 0.95], >= 2 (default 200)",
+    )
+    b.add_argument(
+        "--repeats",
+        type=int,
+        default=3,
+        help="timed repeats per measurement (the median is reported), >= 1 (default 3)",
+    )
+    _add_out(b, "work_precision.csv / bench_critical.json, summary.json and PNG")
+    _add_quiet(b)
     return ap
 
 
-def _floats(text: str, what: str) -> list[float]:
-    try:
-        return [float(v) for v in text.split(",") if v.strip()]
-    except ValueError:
-        raise SceneError(f"{what}: {text!r} is not a comma-separated list of numbers") from None
+#: Flags that take a value which may start with "-" (a negative number or list of them).
+_VALUE_FLAGS = (
+    "--rg",
+    "--levels",
+    "--rg-min",
+    "--rg-max",
+    "--level-min",
+    "--level-max",
+    "--gamma0-max",
+    "--tol",
+    "--set",
+    "--points",
+    "--level-points",
+    "--gamma0-points",
+    "--workers",
+    "--shapes",
+    "--repeats",
+)
+_NUMERIC = re.compile(r"^-[\d.]")
+
+
+def _join_negative_values(argv: list[str]) -> list[str]:
+    """``--rg -0.5,0.6`` -> ``--rg=-0.5,0.6`` (argparse would read -0.5,0.6 as an option)."""
+    out, k = [], 0
+    while k < len(argv):
+        a = argv[k]
+        if a in _VALUE_FLAGS and k + 1 < len(argv) and _NUMERIC.match(argv[k + 1]):
+            out.append(f"{a}={argv[k + 1]}")
+            k += 2
+        else:
+            out.append(a)
+            k += 1
+    return out
+
+
+def _overrides(sets: list[str]) -> list[tuple[str, object]]:
+    from jamctl.io.scene import parse_override
+
+    return [parse_override(s) for s in sets]
 
 
 def _strain_settings(sets: list[str]) -> tuple[float, bool]:
-    """mu_s and normal_stress_coupling from --set (validated like a scene)."""
-    from jamctl.io.scene import DEFAULT_PARAMETERS, validate_parameters
+    """mu_s and normal_stress_coupling from --set; any other key is refused (it does not enter
+    the strain-space answer)."""
+    from jamctl.io import validate as v
 
-    P = dict(DEFAULT_PARAMETERS)
-    for key, value in map(parse_override, sets):
-        if key not in P:
-            raise SceneError(f"--set {key}: unknown key; allowed: {', '.join(sorted(P))}")
-        P[key] = value
-    validate_parameters("--set", P)
-    return P["mu_s"], P["normal_stress_coupling"]
+    mu_s, coupling = 0.38, True
+    for key, value in _overrides(sets):
+        if key == "mu_s":
+            mu_s = v.number("--set mu_s", value, v.POSITIVE)
+        elif key == "normal_stress_coupling":
+            coupling = v.boolean("--set normal_stress_coupling", value)
+        else:
+            raise InputError(
+                f"--set {key}: does not enter this command (shapes are --rg); "
+                "allowed: mu_s, normal_stress_coupling"
+            )
+    return mu_s, coupling
 
 
-def _critical(args) -> None:
+def _run(args) -> int:
+    from jamctl.io.output import check_target
+    from jamctl.io.scene import load_scene
+    from jamctl.jobs.simulate import run_scene
+
+    check_target(args.out, args.overwrite)
+    sets = _overrides(args.set)
+    if args.accuracy:
+        sets.append(("accuracy", args.accuracy))
+    scene = load_scene(args.scene, sets)
+    if scene.kind != "simulate":
+        for flag in ("model", "orientation", "accuracy"):
+            if getattr(args, flag):
+                raise InputError(
+                    f"{args.scene}: --{flag}: does not apply to a kind = "
+                    f'"{scene.kind}" scene; allowed: only with kind = "simulate"'
+                )
+        if args.force:
+            raise InputError(f'{args.scene}: --force: applies to kind = "simulate" only')
+    summary = run_scene(
+        scene, args.out, args.model, args.orientation, args.quiet, args.overwrite, args.force
+    )
+    if scene.kind == "protocol":
+        return _protocol_status(summary)
+    return 0
+
+
+def _critical(args) -> int:
     import json
 
-    from jamctl.jobs.critical import critical_record
+    from jamctl.api import critical_shear
+    from jamctl.io import validate as v
 
-    rgs = _floats(args.rg, "--rg")
-    levels = _floats(args.levels, "--levels")
-    for r in rgs:
-        if not -1 < r < 1:
-            raise SceneError(f"--rg: {r} is outside the allowed range (-1, 1)")
-    if not 1e-14 <= args.tol < 1e-2:
-        raise SceneError(f"--tol: {args.tol} is outside the allowed range [1e-14, 1e-2)")
+    rgs = v.number_list("--rg", args.rg, v.OPEN_UNIT)
+    levels = [] if args.levels is None else v.number_list("--levels", args.levels, v.POSITIVE)
+    tol = v.number("--tol", args.tol, v.Range(1e-14, 1e-2))
     mu_s, coupling = _strain_settings(args.set)
-    recs = [critical_record(r, levels, mu_s, coupling, args.tol, args.method) for r in rgs]
+    res = critical_shear(
+        rgs, levels, mu_s=mu_s, normal_stress_coupling=coupling, tol=tol, method=args.method
+    )
+    recs = [c.to_dict() for c in res]
     if args.json:
         print(json.dumps(recs, indent=1, allow_nan=False))
-        return
+        return 0
     print(f"{'rg':>7} {'tau_max':>9} {'g_max':>8} {'tau_min':>9} {'g_min':>8}  gamma_cr")
     for r in recs:
-        f = lambda v: "    null" if v is None else f"{v:8.5f}"
+        f = lambda x: "    null" if x is None else f"{x:8.5f}"
         gc = ", ".join(
-            f"{k}: {'null' if v is None else f'{v:.5f}'}" for k, v in r["gamma_cr"].items()
+            f"{k}: {'null' if x is None else f'{x:.5f}'}" for k, x in r["gamma_cr"].items()
         )
         print(
             f"{r['rg']:7.3f} {f(r['tau_cr_max_ratio'])} {f(r['gamma_at_max'])} "
             f"{f(r['tau_cr_min_ratio'])} {f(r['gamma_at_min'])}  {gc}"
         )
+    return 0
 
 
-def _protocol(args) -> int:
-    from jamctl.io.output import staged_output
-    from jamctl.solvers.protocol import run_protocol
+def _phase(args) -> int:
+    from jamctl.api import phase_diagram
+    from jamctl.io import bounds
+    from jamctl.io.output import check_target
 
-    scene = load_scene(args.scene, [parse_override(s) for s in args.set])
-    if scene.kind != "protocol":
-        raise SceneError(
-            f'{args.scene}: kind: {scene.kind!r}; jamctl protocol needs kind = "protocol"'
-        )
-    with staged_output(args.out) as stage:
-        res = run_protocol(scene, stage, args.method, args.quiet)
+    check_target(args.out, args.overwrite)
+    mu_s, coupling = _strain_settings(args.set)
+    solves = args.points * max(args.level_points, 1) + args.points * max(args.gamma0_points, 1)
+    bounds.count(
+        "phase-diagram",
+        "solves (points x level-points + points x gamma0-points)",
+        solves,
+        1e5,
+        "--points, --level-points or --gamma0-points",
+        args.force,
+    )
+    res = phase_diagram(
+        rg_min=args.rg_min,
+        rg_max=args.rg_max,
+        points=args.points,
+        level_min=args.level_min,
+        level_max=args.level_max,
+        level_points=args.level_points,
+        gamma0_max=args.gamma0_max,
+        gamma0_points=args.gamma0_points,
+        mu_s=mu_s,
+        normal_stress_coupling=coupling,
+        executor=args.executor,
+        scheduler=args.scheduler,
+        workers=args.workers,
+        quiet=args.quiet,
+    )
+    res.save(args.out, args.overwrite)
+    return 0
+
+
+def _protocol_status(res: dict) -> int:
     if res["solver"]["status"] != "Solve_Succeeded":
         print(f"jamctl: solver failure: IPOPT {res['solver']['status']}", file=sys.stderr)
         return 3
@@ -179,24 +424,49 @@ def _protocol(args) -> int:
     return 0
 
 
-def _export(args) -> int:
-    from jamctl.io.export import FORMATS, run_export
-    from jamctl.io.output import staged_output
+def _protocol(args) -> int:
+    from jamctl.api import design_protocol
+    from jamctl.io.output import check_target
+    from jamctl.io.scene import load_scene
 
-    fmts = [f.strip() for f in args.format.split(",") if f.strip()]
+    check_target(args.out, args.overwrite)
+    scene = load_scene(args.scene, _overrides(args.set))
+    if scene.kind != "protocol":
+        raise InputError(
+            f'{args.scene}: kind: {scene.kind!r}; jamctl protocol needs kind = "protocol"'
+        )
+    res = design_protocol(scene, method=args.method, quiet=args.quiet)
+    res.save(args.out, args.overwrite)
+    return _protocol_status(res.data)
+
+
+def _export(args) -> int:
+    from jamctl.api import export
+    from jamctl.io.export import FORMATS
+    from jamctl.io.output import check_target
+    from jamctl.io.scene import load_scene
+
+    check_target(args.out, args.overwrite)
+    fmts = [f.strip() for f in args.format.split(",")]
     bad = [f for f in fmts if f not in FORMATS]
     if bad or not fmts:
-        raise SceneError(f"--format {args.format}: allowed: {', '.join(FORMATS)}")
-    scene = load_scene(args.scene, [parse_override(s) for s in args.set])
-    with staged_output(args.out) as stage:
-        man = run_export(scene, stage, fmts, args.check, args.model, args.orientation)
+        raise InputError(
+            f"--format: {args.format!r} is not allowed; allowed: a comma list of "
+            f"{', '.join(FORMATS)}"
+        )
+    scene = load_scene(args.scene, _overrides(args.set))
+    res = export(
+        scene, formats=fmts, check=args.check, model=args.model, orientation=args.orientation
+    )
+    res.save(args.out, args.overwrite)
+    man = res.data
     print(f"jamctl: exported {len(man['functions'])} functions to {args.out}", file=sys.stderr)
     if args.check:
         c = man["check"]
         print(
-            f"  check: {'passed' if c['passed'] else 'FAILED'}: loaded {c['max_rel_diff_loaded']}"
-            f", compiled {c['max_rel_diff_compiled']}, vs finite differences "
-            f"{c['max_rel_diff_fd']:.1e}, non-finite {c['nonfinite']} "
+            f"  check: {'passed' if c['passed'] else 'FAILED'}: loaded "
+            f"{c['max_rel_diff_loaded']}, compiled {c['max_rel_diff_compiled']}, vs finite "
+            f"differences {c['max_rel_diff_fd']:.1e}, non-finite {c['nonfinite']} "
             f"({c['evaluations']} evaluations)",
             file=sys.stderr,
         )
@@ -205,23 +475,26 @@ def _export(args) -> int:
     return 0
 
 
-def _bench(args) -> None:
-    from jamctl.bench.critical import bench_critical
-    from jamctl.io.output import staged_output, write_json
+def _bench(args) -> int:
+    import json
 
+    from jamctl.io import validate as v
+    from jamctl.io.output import check_target, staged_output, write_json
+
+    check_target(args.out, args.overwrite)
+    v.number("--repeats", args.repeats, v.Range(1, 100, integer=True))
     if args.suite == "work-precision":
-        import json
-
         from jamctl.bench.workprecision import run_bench
 
-        with staged_output(args.out) as stage:
+        with staged_output(args.out, args.overwrite, "bench") as stage:
             res = run_bench(stage, args.quick, args.repeats, args.quiet)
         print(json.dumps(res, indent=1))
-        return
-    if args.shapes < 2 or args.repeats < 1:
-        raise SceneError("--shapes/--repeats: need shapes >= 2 and repeats >= 1")
+        return 0
+    from jamctl.bench.critical import bench_critical
+
+    v.number("--shapes", args.shapes, v.Range(2, 100000, integer=True))
     res = bench_critical(args.shapes, args.repeats, quiet=args.quiet)
-    with staged_output(args.out) as stage:
+    with staged_output(args.out, args.overwrite, "bench") as stage:
         write_json(stage / "bench_critical.json", res)
     m = res["median_s"]
     print(
@@ -232,67 +505,43 @@ def _bench(args) -> None:
         e = res["error_vs_reference"][who]
         print(
             f"  {who:6} max rel. error: "
-            + ", ".join(f"{q} {v['max_rel_error']:.1e}" for q, v in e.items())
+            + ", ".join(f"{q} {x['max_rel_error']:.1e}" for q, x in e.items())
         )
+    return 0
 
 
-def _phase(args) -> None:
-    from jamctl.io.output import staged_output
-    from jamctl.jobs.critical import phase_diagram
-    from jamctl.solvers.phase import Settings
-
-    mu_s, coupling = _strain_settings(args.set)
-    if not (-1 < args.rg_min < args.rg_max < 1) or args.points < 2:
-        raise SceneError("--rg-min/--rg-max/--points: need -1 < rg-min < rg-max < 1, points >= 2")
-    if not (0 < args.level_min < args.level_max) or args.level_points < 2:
-        raise SceneError("--level-min/--level-max: need 0 < level-min < level-max")
-    with staged_output(args.out) as stage:
-        phase_diagram(
-            stage,
-            args.rg_min,
-            args.rg_max,
-            args.points,
-            args.level_min,
-            args.level_max,
-            args.level_points,
-            args.gamma0_max,
-            args.gamma0_points,
-            Settings(mu_s, coupling),
-            args.executor,
-            args.scheduler,
-            args.workers,
-            args.quiet,
-        )
+COMMANDS = {
+    "run": _run,
+    "critical": _critical,
+    "phase-diagram": _phase,
+    "bench": _bench,
+    "export": _export,
+    "protocol": _protocol,
+}
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = _parser().parse_args(argv)
-    try:
-        if args.cmd == "run":
-            from jamctl.jobs.simulate import run_scene
+    args = _parser().parse_args(_join_negative_values(sys.argv[1:] if argv is None else argv))
+    interrupt.install()
+    from jamctl.io.progress import setup_cli_logging
 
-            sets = [parse_override(s) for s in args.set]
-            if args.accuracy:
-                sets.append(("accuracy", args.accuracy))
-            scene = load_scene(args.scene, sets)
-            run_scene(scene, args.out, args.model, args.orientation, args.quiet)
-        elif args.cmd == "critical":
-            _critical(args)
-        elif args.cmd == "phase-diagram":
-            _phase(args)
-        elif args.cmd == "bench":
-            _bench(args)
-        elif args.cmd == "export":
-            return _export(args)
-        elif args.cmd == "protocol":
-            return _protocol(args)
-    except (SceneError, ExecutorError) as e:
-        print(f"jamctl: error: {e}", file=sys.stderr)
-        return 2
-    except SolverError as e:
-        print(f"jamctl: solver failure: {e}", file=sys.stderr)
-        return 3
-    return 0
+    setup_cli_logging(getattr(args, "quiet", False))
+    try:
+        return interrupt.run_interruptible(lambda: COMMANDS[args.cmd](args))
+    except interrupt.Interrupted as e:
+        print("jamctl: interrupted", file=sys.stderr)
+        return e.exit_status
+    except KeyboardInterrupt:
+        print("jamctl: interrupted", file=sys.stderr)
+        return 130
+    except JamctlError as e:
+        kind = {2: "error", 3: "solver failure", 4: "check failed"}.get(e.exit_status, "error")
+        print(f"jamctl: {kind}: {_one_line(e)}", file=sys.stderr)
+        return e.exit_status
+
+
+def _one_line(e: Exception) -> str:
+    return " ".join(str(e).split())
 
 
 if __name__ == "__main__":

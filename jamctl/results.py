@@ -20,7 +20,7 @@ import numpy as np
 
 from jamctl.errors import InputError
 from jamctl.io import plots
-from jamctl.io.output import write_csv, write_json
+from jamctl.io.output import staged_output, write_csv, write_json
 
 #: timeseries.csv columns (A_ij: the layer-mean orientation tensor).
 TIMESERIES = (
@@ -191,12 +191,16 @@ class SimulationResult:
     def to_dict(self) -> dict:
         return json.loads(json.dumps(self.summary))
 
-    def save(self, out: str | Path) -> Path:
+    def save(self, out: str | Path, overwrite: bool = False) -> Path:
         """Write ``summary.json``, ``timeseries.csv``, ``rate_strain.png`` and, for layered runs,
         ``fields.csv`` (+ ``fields_<case>.nc`` where xarray is installed) and ``fields_<case>.png``
-        into the directory ``out`` (created; its files of the same names are replaced)."""
-        out = Path(out)
-        out.mkdir(parents=True, exist_ok=True)
+        into the directory ``out``, by the rule of :mod:`jamctl.io.output` (a new or empty
+        directory, or one jamctl wrote, is replaced as a whole; else ``overwrite`` is needed)."""
+        with staged_output(out, overwrite, "simulate") as stage:
+            self._write(stage)
+        return Path(out)
+
+    def _write(self, out: Path) -> None:
         write_json(out / "summary.json", self.summary)
         rows = []
         for c in self.cases:

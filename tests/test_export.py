@@ -69,7 +69,7 @@ def test_manifest_lists_every_function_and_file(exported):
         "dA_dgamma",
         "dF_da",
     } <= names
-    assert set(man["files"]) == {p.name for p in out.iterdir()}
+    assert set(man["files"]) == {p.name for p in out.iterdir()} - {".jamctl-output"}
     assert man["casadi"] == ca.__version__ and man["cells"] == 6
     assert man["parameter_order"]["stress.params"] == ["rg", "mu_s", "mu_1", "beta", "d", "rho_s"]
 

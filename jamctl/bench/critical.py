@@ -19,6 +19,7 @@ from scipy.integrate import solve_ivp
 from scipy.optimize import brentq, minimize_scalar, root
 
 from jamctl.bench import baselines
+from jamctl.io.progress import log
 from jamctl.solvers.critical import Reversal
 
 QUANTITIES = ("tau_cr_max_ratio", "gamma_at_max", "gamma_cr_a", "gamma_cr_b")
@@ -127,8 +128,8 @@ def bench_critical(
 ) -> dict:
     """Time jamctl and the SciPy baseline on the same shapes; errors against a tight reference."""
     rgs = list(np.linspace(0.05, 0.95, shapes))
-    log = (lambda *a: None) if quiet else (lambda *a: print(*a, file=sys.stderr, flush=True))
-    log(f"  reference (jamctl tol 1e-14) for {shapes} shapes ...")
+    say = (lambda *a: None) if quiet else (lambda *a: log.info(" ".join(map(str, a))))
+    say(f"  reference (jamctl tol 1e-14) for {shapes} shapes ...")
     ref = _sweep_jamctl(rgs, levels, 1e-14)
     check = [scipy_critical(r, levels, rtol=1e-13) for r in rgs[:: max(1, shapes // 10)]]
     ref_check = _errors(check, ref[:: max(1, shapes // 10)])
@@ -140,7 +141,7 @@ def bench_critical(
         t0 = time.perf_counter()
         base = [scipy_critical(r, levels, rtol=1e-12) for r in rgs]
         times["scipy"].append(time.perf_counter() - t0)
-        log(
+        say(
             f"  repeat {k + 1}/{repeats}: jamctl {times['jamctl'][-1]:.3f} s, "
             f"scipy {times['scipy'][-1]:.3f} s"
         )

@@ -8,7 +8,6 @@ exponents) and log-log work-precision plots.
 from __future__ import annotations
 
 import statistics
-import sys
 import time
 from pathlib import Path
 
@@ -19,6 +18,7 @@ from jamctl.bench.baselines import LayerODE
 from jamctl.discretise import layer as dae
 from jamctl.discretise.reduction import build_setup, choose
 from jamctl.io.output import write_csv, write_json
+from jamctl.io.progress import log
 from jamctl.io.scene import load_scene
 from jamctl.io.schedule import Schedule
 from jamctl.model import strain
@@ -46,11 +46,7 @@ def timed(fn, repeats: int):
 
 
 def _log(quiet):
-    return (
-        (lambda *a: None)
-        if quiet
-        else (lambda *a: print("  " + " ".join(map(str, a)), file=sys.stderr, flush=True))
-    )
+    return (lambda *a: None) if quiet else (lambda *a: log.info("  " + " ".join(map(str, a))))
 
 
 # --------------------------------------------------------------------------------------------

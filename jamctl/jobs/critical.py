@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -10,6 +9,7 @@ import numpy as np
 from jamctl.io import plots
 from jamctl.io import validate as v
 from jamctl.io.output import write_csv, write_json
+from jamctl.io.progress import log
 from jamctl.io.scene import Scene, SceneError, merge_table
 from jamctl.model import equations as model
 from jamctl.model import strain
@@ -102,10 +102,9 @@ def run_critical_scene(scene: Scene, out: Path, quiet: bool = False) -> dict:
             ax2[0, j].plot(gam, tau, label=f"r_g = {rg:g}")
             ax3[0, j].plot(gam, Ap, label=f"r_g = {rg:g}")
             if not quiet:
-                print(
+                log.info(
                     f"  rg={rg:g} coupling={coupling}: tau_cr^max/tau_cr^s = "
-                    f"{rec['tau_cr_max_ratio']:.4f} at gamma = {rec['gamma_at_max']:.4f}",
-                    file=sys.stderr,
+                    f"{rec['tau_cr_max_ratio']:.4f} at gamma = {rec['gamma_at_max']:.4f}"
                 )
         for ax, lab in ((ax2[0, j], r"$\tau_{cr}/\tau_{cr}^s$"), (ax3[0, j], r"$A_p/A_p^s$")):
             ax.set_xlabel(r"$\gamma$")

@@ -6,21 +6,17 @@ reports progress (a line on a terminal only: nothing is written to logs or pipes
 
 from __future__ import annotations
 
-import logging
-import sys
-import time
 from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 
 from jamctl.discretise import reduction
-from jamctl.io.output import staged_output
+from jamctl.io.output import check_target, staged_output
+from jamctl.io.progress import ProgressLine, log
 from jamctl.io.scene import Scene
 from jamctl.solvers import summary as results
 from jamctl.solvers.simulate import run_timed
-
-log = logging.getLogger("jamctl")
 
 SUMMARY_KEYS = (
     "rg",
@@ -35,8 +31,8 @@ SUMMARY_KEYS = (
 
 
 class Progress:
-    """Progress of one case: a ``\\r`` line on a terminal (stderr is a TTY) every ~10 % once the
-    case has run for 2 s, saying how far it is; nothing when stderr is a file or a pipe."""
+    """Progress of one case in t_hat: a terminal-only line (see :mod:`jamctl.io.progress`) and an
+    optional ``callback(label, t_hat)``."""
 
     def __init__(
         self,
@@ -45,29 +41,16 @@ class Progress:
         quiet: bool = False,
         callback: Callable[[str, float], None] | None = None,
     ):
-        self.label, self.t_end, self.callback = label, t_end, callback
-        self.show = not quiet and sys.stderr.isatty()
-        self.next = 0.1
-        self.t0 = time.perf_counter()
+        self.label, self.callback = label, callback
+        self.line = ProgressLine(t_end, f"case {label}: t_hat", quiet, delay=2.0)
 
     def __call__(self, t: float) -> None:
         if self.callback is not None:
             self.callback(self.label, t)
-        if not self.show or t < self.next * self.t_end:
-            return
-        if time.perf_counter() - self.t0 < 2.0:  # short runs stay silent
-            return
-        while self.next * self.t_end <= t:
-            self.next += 0.1
-        sys.stderr.write(
-            f"\r  case {self.label}: t_hat = {t:.0f}/{self.t_end:.0f} "
-            f"({100 * t / self.t_end:.0f} %, {time.perf_counter() - self.t0:.1f} s)"
-        )
-        sys.stderr.flush()
+        self.line.set(t)
 
     def done(self) -> None:
-        if self.show and self.next > 0.1:
-            sys.stderr.write("\n")
+        self.line.close()
 
 
 def simulate_scene(
@@ -76,14 +59,19 @@ def simulate_scene(
     force_orientation=None,
     quiet=False,
     progress: Callable[[str, float], None] | None = None,
+    force: bool = False,
 ):
     """Run every case of a simulate scene; returns ``(choice, [(case, setup, traj, derived,
-    summary)])``."""
+    summary)])``. The work is bounded first (:mod:`jamctl.io.bounds`; ``force`` skips that)."""
+    from jamctl.io import bounds
+    from jamctl.model import equations
+
     choice = reduction.choose(scene, force_model, force_orientation)
+    cells = 1 if choice.model == "homogeneous" else scene.parameters["cells"]
+    bounds.simulation(scene, cells, equations.state_size(choice.orientation), force)
     if not quiet:
-        print(
-            f"jamctl: {scene.name}: model {choice.model} ({choice.orientation}): {choice.reason}",
-            file=sys.stderr,
+        log.info(
+            f"jamctl: {scene.name}: model {choice.model} ({choice.orientation}): {choice.reason}"
         )
     out = []
     for case in scene.cases:
@@ -113,32 +101,40 @@ def steady_info(scene: Scene, pre: float) -> dict:
 
 
 def run_scene(
-    scene: Scene, out: str | Path, force_model=None, force_orientation=None, quiet=False
+    scene: Scene,
+    out: str | Path,
+    force_model=None,
+    force_orientation=None,
+    quiet=False,
+    overwrite: bool = False,
+    force: bool = False,
 ) -> dict:
-    """Run a scene and write its result files into ``out`` (atomically)."""
+    """Run a scene and write its result files into ``out`` (the rule of
+    :mod:`jamctl.io.output`, checked before any work)."""
+    check_target(out, overwrite)
     if scene.kind == "protocol":
         from jamctl.solvers.protocol import run_protocol
 
-        with staged_output(out) as stage:
+        with staged_output(out, overwrite, "protocol") as stage:
             return run_protocol(scene, stage, quiet=quiet)
     if scene.kind == "critical":
         from jamctl.jobs.critical import run_critical_scene
 
-        with staged_output(out) as stage:
+        with staged_output(out, overwrite, "critical") as stage:
             return run_critical_scene(scene, stage, quiet=quiet)
     from jamctl.api import simulate
 
-    result = simulate(scene, model=force_model, orientation=force_orientation, quiet=quiet)
-    with staged_output(out) as stage:
-        result.save(stage)
+    result = simulate(
+        scene, model=force_model, orientation=force_orientation, quiet=quiet, force=force
+    )
+    result.save(out, overwrite)
     if not quiet:
         for c in result.summary["cases"]:
-            print(
+            log.info(
                 f"  {c['label']:>8}: jammed={c['jammed']!s:5} t_jam={_f(c['t_jam'])} "
                 f"gamma_jam={_f(c['gamma_jam'])} gamma_cr={_f(c['gamma_cr'])} "
                 f"t_unjam={_f(c['t_unjam'])} t_recover={_f(c['t_recover'])} "
-                f"({c['wall_s']:.2f} s)",
-                file=sys.stderr,
+                f"({c['wall_s']:.2f} s)"
             )
     return result.summary
 

@@ -31,9 +31,11 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
+from jamctl import interrupt
 from jamctl.discretise import layer as dae
 from jamctl.discretise.setup import Setup
 from jamctl.io import validate as v
+from jamctl.io.progress import log
 from jamctl.io.scene import Scene, SceneError, merge_table
 from jamctl.io.schedule import Schedule
 from jamctl.model import equations as model
@@ -512,7 +514,8 @@ def solve(prob: Problem, warm: dict | None = None) -> dict:
     try:
         sol = opti.solve()
         status = "Solve_Succeeded"
-    except RuntimeError:
+    except RuntimeError as err:
+        interrupt.check(err)
         sol = opti.debug
         status = opti.stats().get("return_status", "failed")
     wall = time.perf_counter() - t0
@@ -637,7 +640,6 @@ def verify(prob: Problem, times, levels, points_per_interval: int = 20) -> dict:
 # --------------------------------------------------------------------------------------------
 def run_protocol(scene: Scene, out, method: str | None = None, quiet: bool = False) -> dict:
     """``jamctl protocol``: protocol.json, protocol.csv (schedule + simulated response), PNG."""
-    import sys
 
     from jamctl.io.output import write_csv, write_json
 
@@ -689,12 +691,11 @@ def run_protocol(scene: Scene, out, method: str | None = None, quiet: bool = Fal
     )
     _plot(out / "protocol.png", prob, res, ver, base, scene)
     if not quiet:
-        print(
+        log.info(
             f"  {prob.objective} = {res['value']:.6g} ({prob.method}, {res['status']}, "
             f"{res['iterations']} iterations, {res['wall_s']:.2f} s); baselines: "
             + ", ".join(f"{k} {v:.6g}" for k, v in result["baselines"].items())
-            + f"; verified {ver['verified']} (min margin {ver['min_margin']:.4f})",
-            file=sys.stderr,
+            + f"; verified {ver['verified']} (min margin {ver['min_margin']:.4f})"
         )
     return result
 

@@ -20,6 +20,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.optimize import brentq
 
+from jamctl import interrupt
 from jamctl.discretise import layer as daemod
 from jamctl.discretise.setup import Setup
 from jamctl.io.schedule import Schedule, Segment
@@ -140,6 +141,7 @@ class Simulator:
         try:
             r = self.F(x0=x[:-1], z0=z0, p=P)
         except RuntimeError as err:
+            interrupt.check(err)
             raise _StepFailed(str(err).splitlines()[-1][:200]) from None
         xf = np.r_[np.array(r["xf"]).ravel(), x[-1] + float(r["qf"])]
         zf = np.array(r["zf"]).ravel()
@@ -164,7 +166,8 @@ class Simulator:
             Q = np.array(r["qf"]).ravel()
             if not (np.all(np.isfinite(X)) and np.all(np.isfinite(Z))):
                 raise RuntimeError("non-finite state")
-        except RuntimeError:
+        except RuntimeError as err:
+            interrupt.check(err)
             out, t = [], ta
             while t < tb - 1e-12 * max(1.0, tb):
                 xn, om, t = self._robust_step(
@@ -214,6 +217,7 @@ class Simulator:
             self._record(tr, seg.t0, seg.v0, x, s, flow)
             t = seg.t0
             while t < seg.t1 - 1e-12 * max(1.0, seg.t1):
+                interrupt.check()
                 t_next = min(seg.t1, t + CHUNK * S.output_dt)
                 t_unjam = self._next_unjam(x, seg, s, flow, t, t_next)
                 if t_unjam is not None:

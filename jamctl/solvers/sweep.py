@@ -7,38 +7,14 @@ whatever runs them (warm starts inside a chunk follow the same path everywhere).
 
 from __future__ import annotations
 
-import sys
-import time
 from collections.abc import Callable, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from multiprocessing import get_context
 
 from jamctl.errors import ExecutorError
+from jamctl.io.progress import ProgressLine
 
 EXECUTORS = ("serial", "processes", "dask")
-
-
-class ProgressBar:
-    """A text progress bar on stderr (silent when ``quiet``)."""
-
-    def __init__(self, total: int, label: str, quiet: bool = False):
-        self.total, self.label, self.quiet, self.done = total, label, quiet, 0
-        self.t0 = time.perf_counter()
-
-    def update(self, n: int = 1) -> None:
-        self.done += n
-        if self.quiet:
-            return
-        width = 30
-        fill = int(width * self.done / max(self.total, 1))
-        end = "\n" if self.done >= self.total else "\r"
-        print(
-            f"  {self.label} [{'#' * fill}{'.' * (width - fill)}] {self.done}/{self.total} "
-            f"({time.perf_counter() - self.t0:.1f} s)",
-            end=end,
-            file=sys.stderr,
-            flush=True,
-        )
 
 
 def chunked(items: Sequence, size: int) -> list[list]:
@@ -59,7 +35,7 @@ def run_sweep(
     if executor not in EXECUTORS:
         raise ExecutorError(f"--executor {executor}: allowed: {', '.join(EXECUTORS)}")
     chunks = chunked(items, chunk)
-    bar = ProgressBar(len(chunks), label, quiet)
+    bar = ProgressLine(len(chunks), label, quiet, unit=" chunks")
     out: list = [None] * len(chunks)
     if executor == "serial":
         for k, c in enumerate(chunks):
@@ -73,6 +49,7 @@ def run_sweep(
                 bar.update()
     else:
         out = _run_dask(func, chunks, scheduler, workers, bar)
+    bar.close()
     return [r for part in out for r in part]
 
 

@@ -1,0 +1,93 @@
+"""Ctrl-C (SIGINT) and SIGTERM: stop promptly, never swallowed by a solver retry.
+
+The CLI runs each command in a worker thread (:func:`run_interruptible`) while the main thread
+waits and owns the signal handlers, so a signal is seen at once even while the worker is inside a
+long CasADi/IDAS call. The worker stops at its next check point (:func:`check`: every solver
+retry, every integration chunk, every progress update) and unwinds, removing its staging folder;
+if it has not stopped within :data:`GRACE` seconds, the main thread removes the staging folders
+itself (:func:`jamctl.io.output.abandon_stages`); then the process exits at once. One line
+``jamctl: interrupted`` is printed and the exit status is 128 + the signal (130, 143); an
+earlier result at ``--out`` is never touched.
+
+CasADi turns an exception raised inside its C code into a ``RuntimeError``; every place that
+retries a solve after a ``RuntimeError`` calls :func:`check` first, which re-raises the
+interruption instead of retrying (also when no handler is installed, e.g. in a notebook, by the
+error's own text).
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import sys
+import threading
+import time
+from collections.abc import Callable
+
+GRACE = 1.0  #: seconds the worker gets to unwind after a signal
+_received: int | None = None
+
+
+class Interrupted(KeyboardInterrupt):
+    """The user interrupted the job; ``exit_status`` is 128 + the signal number."""
+
+    def __init__(self, signum: int = signal.SIGINT):
+        super().__init__(f"interrupted by signal {signum}")
+        self.signum = signum
+        self.exit_status = 128 + signum
+
+
+def _handler(signum, frame):
+    global _received
+    first = _received is None
+    _received = signum
+    if first:
+        raise Interrupted(signum)
+
+
+def install() -> None:
+    """Route SIGINT and SIGTERM to :class:`Interrupted` (call from the main thread)."""
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, _handler)
+
+
+def check(err: BaseException | None = None) -> None:
+    """Raise :class:`Interrupted` if a signal arrived, or if ``err`` (a solver's RuntimeError)
+    is CasADi's wrapping of a KeyboardInterrupt."""
+    if _received is not None:
+        raise Interrupted(_received)
+    if err is not None and "KeyboardInterrupt" in str(err):
+        raise Interrupted(signal.SIGINT)
+
+
+def run_interruptible(fn: Callable[[], int]) -> int:
+    """Run ``fn`` in a worker thread; return its exit status, or 128 + signal if interrupted."""
+    from jamctl.io.output import abandon_stages
+
+    box: dict = {}
+
+    def target():
+        try:
+            box["rc"] = fn()
+        except BaseException as e:  # handed to the main thread as it is
+            box["exc"] = e
+
+    worker = threading.Thread(target=target, name="jamctl-job", daemon=True)
+    worker.start()
+    try:
+        while worker.is_alive():
+            worker.join(0.05)
+    except Interrupted as e:
+        deadline = time.monotonic() + GRACE
+        while worker.is_alive() and time.monotonic() < deadline:
+            worker.join(0.05)
+        if worker.is_alive():  # still inside a C call: clean up for it
+            abandon_stages()
+        print("jamctl: interrupted", file=sys.stderr, flush=True)
+        sys.stdout.flush()
+        # leave without interpreter finalisation: CasADi objects of an unwound or abandoned
+        # solve are not safe to destroy from here (seen: SIGSEGV/SIGABRT at exit)
+        os._exit(e.exit_status)
+    if "exc" in box:
+        raise box["exc"]
+    return box["rc"]

@@ -1,0 +1,71 @@
+"""One way of reporting progress: messages through ``logging`` (logger ``jamctl``), and a progress
+line that is drawn only on a terminal (stderr a TTY), never into logs or pipes. Every progress
+line says how far the work is (done/total, percent, elapsed)."""
+
+from __future__ import annotations
+
+import logging
+import sys
+import time
+
+from jamctl import interrupt
+
+log = logging.getLogger("jamctl")
+
+
+def setup_cli_logging(quiet: bool) -> None:
+    """CLI: messages to stderr as plain lines (WARNING only when ``quiet``)."""
+    if not log.handlers:
+        h = logging.StreamHandler(sys.stderr)
+        h.setFormatter(logging.Formatter("%(message)s"))
+        log.addHandler(h)
+    log.setLevel(logging.WARNING if quiet else logging.INFO)
+    log.propagate = False
+
+
+class ProgressLine:
+    """``label: done/total (percent, elapsed s)`` redrawn in place on a terminal only.
+
+    Drawn at most every ``interval`` seconds and only after ``delay`` seconds of work (short jobs
+    stay silent); :meth:`close` ends the line."""
+
+    def __init__(
+        self,
+        total: float,
+        label: str,
+        quiet: bool = False,
+        unit: str = "",
+        delay: float = 1.0,
+        interval: float = 0.2,
+    ):
+        self.total, self.label, self.unit = total, label, unit
+        self.show = not quiet and sys.stderr.isatty()
+        self.delay, self.interval = delay, interval
+        self.t0 = time.perf_counter()
+        self.last = -1e9
+        self.drawn = False
+        self.done = 0.0
+
+    def update(self, n: float = 1.0) -> None:
+        self.set(self.done + n)
+
+    def set(self, done: float) -> None:
+        interrupt.check()  # a signal swallowed inside C code still stops the job here
+        self.done = done
+        now = time.perf_counter()
+        if not self.show or now - self.t0 < self.delay or now - self.last < self.interval:
+            return
+        self.last = now
+        pct = 100.0 * done / self.total if self.total else 100.0
+        sys.stderr.write(
+            f"\r  {self.label}: {done:.4g}/{self.total:.4g}{self.unit} "
+            f"({pct:.0f} %, {now - self.t0:.1f} s)\033[K"
+        )
+        sys.stderr.flush()
+        self.drawn = True
+
+    def close(self) -> None:
+        if self.drawn:
+            sys.stderr.write("\n")
+            sys.stderr.flush()
+            self.drawn = False

@@ -22,6 +22,8 @@ _API = {
     "export": "jamctl.api",
     "CriticalShear": "jamctl.api",
     "JobResult": "jamctl.api",
+    "work_precision": "jamctl.api",
+    "LETTER": "jamctl.api",
     "load_result": "jamctl.results",
     "SimulationResult": "jamctl.results",
     "CaseResult": "jamctl.results",

@@ -21,9 +21,12 @@ from jamctl.errors import InputError
 from jamctl.io import plots
 from jamctl.io.scene import Scene
 from jamctl.io.scene import load_scene as _load_scene_file
+from jamctl.jobs.critical import LETTER
 from jamctl.results import CaseResult, SimulationResult, load_result
 
 __all__ = [
+    "LETTER",
+    "work_precision",
     "load_scene",
     "simulate",
     "critical_shear",
@@ -36,9 +39,11 @@ __all__ = [
 ]
 
 
-def load_scene(path: str | Path, **overrides: Any) -> Scene:
-    """Read and validate a scene file; keyword overrides as ``--set`` (``rg=0.5``)."""
-    return _load_scene_file(path, list(overrides.items()))
+def load_scene(path: str | Path, overrides: dict[str, Any] | None = None, **keys: Any) -> Scene:
+    """Read and validate a scene file, with overrides as ``--set``: keywords for
+    ``[parameters]``/``[solver]`` keys (``rg=0.5, accuracy="fast"``) and ``overrides`` for
+    any table's key by its dotted name (``{"protocol.level_max": 1.15}``)."""
+    return _load_scene_file(path, [*(overrides or {}).items(), *keys.items()])
 
 
 def simulate(
@@ -172,6 +177,16 @@ class CriticalShear:
             out[k] = R.ratio(a)
         return out
 
+    def curves(self, gamma_end: float = 20.0, points: int = 400):
+        """Figs. 2 and 3 for this shape: ``(gamma, tau_cr/tau_cr^s, A_p/A_p^s)`` on a uniform
+        strain grid (one CVODES path with dense output)."""
+        from jamctl.io import validate as v
+
+        v.number("gamma_end", gamma_end, v.POSITIVE)
+        v.number("points", points, v.Range(2, 10**6, integer=True))
+        gam, tau, ap, _ = self._reversal.curves(gamma_end, points)
+        return np.asarray(gam), np.asarray(tau), np.asarray(ap)
+
     def plot(self, gamma_end: float = 20.0):
         """Fig. 2-like: ``tau_cr / tau_cr^s`` against strain, with the levels and extrema."""
         gam = np.linspace(0.0, gamma_end, 400)
@@ -275,6 +290,24 @@ class JobResult:
                 (stage / name).write_bytes(blob)
         return Path(out)
 
+    def table(self, name: str) -> dict[str, np.ndarray]:
+        """A CSV file of the job as columns (numbers as float arrays, empty cells as NaN)."""
+        import csv
+        import io
+
+        if name not in self.files:
+            csvs = [n for n in self.files if n.endswith(".csv")]
+            raise KeyError(f"no table {name!r}; tables: {', '.join(csvs)}")
+        rows = list(csv.reader(io.StringIO(self.files[name].decode())))
+        cols = {}
+        for k, head in enumerate(rows[0]):
+            vals = [r[k] for r in rows[1:]]
+            try:
+                cols[head] = np.array([float(x) if x != "" else np.nan for x in vals])
+            except ValueError:
+                cols[head] = np.array(vals)
+        return cols
+
     def plot(self, name: str | None = None):
         """The job's figure ``name`` (default: the first PNG) as a ``Figure``."""
         import io
@@ -377,6 +410,15 @@ def design_protocol(
             f'{scene.path}: kind: {scene.kind!r}; design_protocol needs kind = "protocol"'
         )
     return _job("protocol", lambda out: run_protocol(scene, out, method, quiet))
+
+
+def work_precision(*, quick: bool = True, repeats: int = 1, quiet: bool = True) -> JobResult:
+    """The work-precision study of ``jamctl bench`` (``data`` is its summary.json)."""
+    from jamctl.bench.workprecision import run_bench
+    from jamctl.io import validate as v
+
+    v.number("repeats", repeats, v.Range(1, 100, integer=True))
+    return _job("bench", lambda out: run_bench(out, quick, repeats, quiet))
 
 
 def export(

@@ -521,7 +521,10 @@ COMMANDS = {
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = _parser().parse_args(_join_negative_values(sys.argv[1:] if argv is None else argv))
+    try:
+        args = _parser().parse_args(_join_negative_values(sys.argv[1:] if argv is None else argv))
+    except SystemExit as e:  # --help (0) or a one-line usage error (2)
+        return int(e.code or 0)
     interrupt.install()
     from jamctl.io.progress import setup_cli_logging
 

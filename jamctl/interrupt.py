@@ -65,29 +65,38 @@ def run_interruptible(fn: Callable[[], int]) -> int:
     from jamctl.io.output import abandon_stages
 
     box: dict = {}
+    done = threading.Event()
 
     def target():
         try:
             box["rc"] = fn()
         except BaseException as e:  # handed to the main thread as it is
             box["exc"] = e
+        finally:
+            done.set()
 
+    # Waiting is polled with sleep, not Thread.join: a KeyboardInterrupt inside join() marks a
+    # running thread as stopped (CPython 3.11, threading._wait_for_tstate_lock).
     worker = threading.Thread(target=target, name="jamctl-job", daemon=True)
     worker.start()
     try:
-        while worker.is_alive():
-            worker.join(0.05)
-    except Interrupted as e:
+        while not done.is_set():
+            time.sleep(0.02)
+    except KeyboardInterrupt as e:  # ours, or a library's default handler (plain SIGINT)
+        global _received
+        if _received is None:
+            _received = getattr(e, "signum", signal.SIGINT)
+        status = getattr(e, "exit_status", 128 + signal.SIGINT)
         deadline = time.monotonic() + GRACE
-        while worker.is_alive() and time.monotonic() < deadline:
-            worker.join(0.05)
-        if worker.is_alive():  # still inside a C call: clean up for it
+        while not done.is_set() and time.monotonic() < deadline:
+            time.sleep(0.02)
+        if not done.is_set():  # still inside a C call: clean up for it
             abandon_stages()
         print("jamctl: interrupted", file=sys.stderr, flush=True)
         sys.stdout.flush()
         # leave without interpreter finalisation: CasADi objects of an unwound or abandoned
         # solve are not safe to destroy from here (seen: SIGSEGV/SIGABRT at exit)
-        os._exit(e.exit_status)
+        os._exit(status)
     if "exc" in box:
         raise box["exc"]
     return box["rc"]

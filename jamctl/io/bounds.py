@@ -13,7 +13,10 @@ from jamctl.errors import InputError
 MAX_SECONDS = 1800.0  #: refuse a job estimated to take longer than this (30 min)
 MAX_BYTES = 8 * 2**30  #: ... or to hold more recorded results than this in memory (8 GiB)
 MAX_OUTPUTS = 2_000_000  #: ... or to record more output points per case than this
-SECONDS_PER_CELL_POINT = 2e-6  #: cost model: (outputs + t_hat span) x cells x this
+MAX_CELLS = 4096  #: finer grids than this are refused (grid error at 1024 cells is ~1e-7)
+SECONDS_PER_CELL_POINT = 2e-6  #: cost model: (outputs + t_hat span) x cells x this ...
+SECONDS_PER_CELL_SETUP = 4e-3  #: ... + cells x this (symbolic set-up; measured 2.5e-5 s per
+#: cell and output at 1e5 cells, where the set-up and the sparse factorisation dominate)
 
 
 def _refuse(where: str, what: str, keys: str) -> InputError:
@@ -26,6 +29,7 @@ def _refuse(where: str, what: str, keys: str) -> InputError:
 def simulation(scene, cells: int, unknowns_per_cell: int, force: bool = False) -> dict:
     """Estimate (and bound) every case of a simulate scene: output points, memory, time."""
     dt = scene.solver["output_dt"]
+    grid(scene, cells, force)
     worst = {"outputs": 0.0, "bytes": 0.0, "seconds": 0.0}
     for case in scene.cases:
         span = case.schedule.t_end - min(0.0, case.schedule.points[0][0])
@@ -65,6 +69,18 @@ def simulation(scene, cells: int, unknowns_per_cell: int, force: bool = False) -
                 "parameters.cells or loading.t_end",
             )
     return worst
+
+
+def grid(scene, n: int, force: bool = False) -> None:
+    """Refuse a layered grid finer than :data:`MAX_CELLS` (unless ``force``)."""
+    if n > MAX_CELLS and not force:
+        raise _refuse(
+            str(scene.path),
+            f"{n} cells (at most {MAX_CELLS}: the grid error is "
+            f"second order, ~1e-7 at 1024 cells; ~{n * SECONDS_PER_CELL_SETUP:.3g} s "
+            "of set-up alone)",
+            "parameters.cells",
+        )
 
 
 def count(where: str, what: str, n: float, limit: float, keys: str, force: bool = False) -> None:

@@ -13,10 +13,22 @@ from jamctl import interrupt
 log = logging.getLogger("jamctl")
 
 
+class _StderrHandler(logging.StreamHandler):
+    """Writes to whatever ``sys.stderr`` is at the time of the message."""
+
+    @property
+    def stream(self):
+        return sys.stderr
+
+    @stream.setter
+    def stream(self, value):
+        pass
+
+
 def setup_cli_logging(quiet: bool) -> None:
     """CLI: messages to stderr as plain lines (WARNING only when ``quiet``)."""
-    if not log.handlers:
-        h = logging.StreamHandler(sys.stderr)
+    if not any(isinstance(h, _StderrHandler) for h in log.handlers):
+        h = _StderrHandler()
         h.setFormatter(logging.Formatter("%(message)s"))
         log.addHandler(h)
     log.setLevel(logging.WARNING if quiet else logging.INFO)

@@ -76,6 +76,7 @@ TABLES = {
 }
 TOP_KEYS = {"description", "kind", "cases", "critical", "protocol", *TABLES}
 KINDS = ("simulate", "critical", "protocol")
+MAX_SCENE_BYTES = 2**20  #: a scene file is settings, not data
 
 
 @dataclass
@@ -213,21 +214,47 @@ def parse_override(text: str) -> tuple[str, Any]:
 def load_scene(path: str | Path, overrides: list[tuple[str, Any]] = ()) -> Scene:
     """Read, merge defaults, apply ``--set`` overrides and validate a scene file."""
     path = Path(path)
+    if path.is_dir():
+        raise SceneError(f"{path}: file: is a directory; allowed: a scene file (TOML)")
     if not path.is_file():
         raise SceneError(f"{path}: file: no such scene file")
+    if path.stat().st_size > MAX_SCENE_BYTES:
+        raise SceneError(
+            f"{path}: file: {path.stat().st_size} bytes; allowed: a scene file of "
+            f"at most {MAX_SCENE_BYTES // 2**20} MiB (data belongs in CSV files)"
+        )
     try:
         raw = tomllib.loads(path.read_text())
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
-        raise SceneError(f"{path}: file: not valid TOML ({e})") from None
+        raise SceneError(f"{path}: file: not valid TOML ({' '.join(str(e).split())})") from None
+    except RecursionError:
+        raise SceneError(
+            f"{path}: file: nested too deeply; allowed: the tables of a scene (README)"
+        ) from None
     unknown = sorted(set(raw) - TOP_KEYS)
     if unknown:
         raise _err(path, unknown[0], f"unknown key; allowed: {', '.join(sorted(TOP_KEYS))}")
     if not isinstance(raw.get("description"), str) or not raw["description"].strip():
         raise _err(path, "description", "a one-line description string is required")
     kind = _choice(path, "kind", raw.get("kind", "simulate"), KINDS)
+    plain = []
+    for key, value in overrides:  # "table.key" overrides go into the file's own tables
+        table, dot, sub = key.partition(".")
+        if not dot:
+            plain.append((key, value))
+        elif table in {*TABLES, "critical", "protocol"} and sub and "." not in sub:
+            tab = raw.setdefault(table, {})
+            if not isinstance(tab, dict):
+                raise _err(path, table, "must be a table")
+            tab[sub] = value
+        else:
+            raise SceneError(
+                f"{path}: --set {key}: unknown table; allowed: "
+                f"{', '.join(sorted({*TABLES, 'critical', 'protocol'}))}"
+            )
     tables = {name: merge_table(path, name, raw.get(name, {}), d) for name, d in TABLES.items()}
     given = {k for n in ("parameters", "solver") for k in raw.get(n, {})}
-    for key, value in overrides:
+    for key, value in plain:
         owners = [n for n, d in TABLES.items() if key in d and n != "loading"]
         if not owners:
             allowed = sorted(k for n, d in TABLES.items() if n != "loading" for k in d)

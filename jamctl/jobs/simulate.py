@@ -66,6 +66,9 @@ def simulate_scene(
     from jamctl.io import bounds
     from jamctl.model import equations
 
+    want = force_model or scene.solver["model"]
+    if want == "layered" or (want == "auto" and not reduction.is_uniform(scene)):
+        bounds.grid(scene, scene.parameters["cells"], force)  # before any per-cell work
     choice = reduction.choose(scene, force_model, force_orientation)
     cells = 1 if choice.model == "homogeneous" else scene.parameters["cells"]
     bounds.simulation(scene, cells, equations.state_size(choice.orientation), force)

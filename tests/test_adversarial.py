@@ -1,0 +1,370 @@
+"""Adversarial input across all six commands: each case asserts the exit status, exactly one line
+on stderr, no traceback, no output directory created or changed, no file of the user's deleted.
+
+Cases run ``jamctl.cli.main`` in process (the same code path as the command; a few also as a real
+process) so that 60+ cases take seconds.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from jamctl.cli import main
+
+ROOT = Path(__file__).resolve().parents[1]
+PROBLEMS = ROOT / "problems"
+
+SIM = """description = "adversarial"
+[parameters]
+{params}
+[solver]
+{solver}
+[loading]
+levels = {levels}
+reversal_times = {times}
+t_end = {t_end}
+"""
+
+
+def sim(params="", solver="", levels="[1.1]", times="[0.0]", t_end="100.0") -> str:
+    return SIM.format(params=params, solver=solver, levels=levels, times=times, t_end=t_end)
+
+
+def protocol(**keys) -> str:
+    text = (PROBLEMS / "protocol_least_work.toml").read_text()
+    lines = []
+    for line in text.splitlines():
+        k = line.split("=")[0].strip()
+        if k in keys:
+            continue
+        lines.append(line)
+    lines += [f"{k} = {v}" for k, v in keys.items()]
+    return "\n".join(lines) + "\n"
+
+
+CASES = {
+    # ---- run: non-finite and out-of-range scene values -----------------------------------
+    "t_end inf": (sim(t_end="inf"), [], "loading.t_end"),
+    "t_end nan": (sim(t_end="nan"), [], "loading.t_end"),
+    "mu_1 inf": (sim(params="mu_1 = inf"), [], "parameters.mu_1"),
+    "H_over_d -inf": (sim(params="H_over_d = -inf"), [], "parameters.H_over_d"),
+    "beta nan": (sim(params="beta = nan"), [], "parameters.beta"),
+    "mu_s zero": (sim(params="mu_s = 0.0"), [], "parameters.mu_s"),
+    "alpha inf": (sim(params="alpha = inf"), [], "parameters.alpha"),
+    "rg one": (sim(params="rg = 1.0"), [], "parameters.rg"),
+    "sigma_n negative": (sim(params="sigma_n = -1.0"), [], "parameters.sigma_n"),
+    "cells float": (sim(params="cells = 1.5"), [], "parameters.cells"),
+    "coupling string": (
+        sim(params='normal_stress_coupling = "yes"'),
+        [],
+        "parameters.normal_stress_coupling",
+    ),
+    "reltol inf": (sim(solver="reltol = inf"), [], "solver.reltol"),
+    "abstol nan": (sim(solver="abstol = nan"), [], "solver.abstol"),
+    "output_dt zero": (sim(solver="output_dt = 0.0"), [], "solver.output_dt"),
+    "jam fraction inf": (sim(solver="jam_rate_fraction = inf"), [], "solver.jam_rate_fraction"),
+    "strain_tol nan": (sim(solver="strain_tol = nan"), [], "solver.strain_tol"),
+    "level inf": (sim(levels="[inf]"), [], "loading.levels[0]"),
+    "level nan": (sim(levels="[1.1, nan]"), [], "loading.levels[1]"),
+    "reversal nan": (sim(times="[nan]"), [], "loading.reversal_times[0]"),
+    "schedule t inf": (
+        'description = "x"\n[[cases]]\npre = -1.1\nschedule = [[0.0, 1.1], [inf, 1.1]]\n',
+        [],
+        "cases[0].schedule[1].t_hat",
+    ),
+    "schedule level nan": (
+        'description = "x"\n[[cases]]\npre = -1.1\nschedule = [[0.0, nan], [10.0, 1.1]]\n',
+        [],
+        "cases[0].schedule[0].level",
+    ),
+    "unknown key": (sim(params="rgg = 0.5"), [], "parameters.rgg"),
+    "accuracy bad": (sim(solver='accuracy = "ultra"'), [], "solver.accuracy"),
+    # ---- run: work bounds ----------------------------------------------------------------
+    "t_end 1e300": (sim(t_end="1e300"), [], "work bound"),
+    "output_dt 1e-300": (sim(solver="output_dt = 1e-300"), [], "work bound"),
+    "cells 100000": (
+        sim(params="cells = 100000") + "[initial]\nband_width = 0.2\nband_disorder = 0.5\n",
+        [],
+        "work bound",
+    ),
+    # ---- run: --set and flags --------------------------------------------------------------
+    "set rg nan": (sim(), ["--set", "rg=nan"], "parameters.rg"),
+    "set mu_1 inf": (sim(), ["--set", "mu_1=inf"], "parameters.mu_1"),
+    "set cells 0": (sim(), ["--set", "cells=0"], "parameters.cells"),
+    "set unknown": (sim(), ["--set", "bogus=1"], "--set bogus"),
+    "set no equals": (sim(), ["--set", "rg"], "--set rg"),
+    "model on critical": (
+        'description = "c"\nkind = "critical"\n',
+        ["--model", "layered"],
+        "--model",
+    ),
+    "force on protocol": (protocol(), ["--force"], "--force"),
+    "unknown flag": (sim(), ["--bogus"], "unrecognized"),
+}
+
+
+@pytest.fixture(autouse=True)
+def _restore_signals():
+    saved = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
+    yield
+    for s, h in saved.items():
+        signal.signal(s, h)
+
+
+def _snapshot(d: Path) -> dict:
+    return {str(p.relative_to(d)): p.stat().st_mtime_ns for p in d.rglob("*")}
+
+
+def _check(capsys, argv, cwd: Path, status: int, needle: str):
+    before = _snapshot(cwd)
+    rc = main(argv)
+    err = capsys.readouterr().err
+    lines = [ln for ln in err.splitlines() if ln.strip()]
+    assert rc == status, err
+    assert len(lines) == 1, err
+    assert "Traceback" not in err
+    assert needle in lines[0], lines[0]
+    assert _snapshot(cwd) == before  # nothing created, changed or deleted (no staging debris)
+    return lines[0]
+
+
+@pytest.mark.parametrize("name", list(CASES))
+def test_run_rejects(name, tmp_path, capsys):
+    text, extra, needle = CASES[name]
+    scene = tmp_path / "scene.toml"
+    scene.write_text(text)
+    _check(capsys, ["run", str(scene), "--out", str(tmp_path / "o"), *extra], tmp_path, 2, needle)
+
+
+SCENE = str(PROBLEMS / "fig4_double_reversal.toml")
+FLAG_CASES = {
+    "critical levels inf": (["critical", "--rg", "0.6", "--levels", "inf"], "--levels"),
+    "critical levels nan": (["critical", "--rg", "0.6", "--levels", "1.1,nan"], "--levels"),
+    "critical levels zero": (["critical", "--rg", "0.6", "--levels", "0"], "--levels"),
+    "critical levels negative": (["critical", "--rg", "0.6", "--levels", "-1"], "--levels"),
+    "critical levels empty item": (["critical", "--rg", "0.6", "--levels", "1.1,"], "--levels"),
+    "critical rg empty": (["critical", "--rg", ""], "--rg"),
+    "critical rg 1.5": (["critical", "--rg", "1.5"], "--rg"),
+    "critical rg word": (["critical", "--rg", "abc"], "--rg"),
+    "critical rg inf": (["critical", "--rg", "-inf"], "--rg"),
+    "critical set rg": (["critical", "--rg", "0.6", "--set", "rg=0.5"], "--set rg"),
+    "critical set mu_s nan": (["critical", "--rg", "0.6", "--set", "mu_s=nan"], "mu_s"),
+    "critical tol nan": (["critical", "--rg", "0.6", "--tol", "nan"], "--tol"),
+    "critical tol big": (["critical", "--rg", "0.6", "--tol", "0.5"], "--tol"),
+    "phase gamma0-points 0": (["phase-diagram", "--gamma0-points", "0"], "gamma0_points"),
+    "phase gamma0-max -5": (["phase-diagram", "--gamma0-max", "-5"], "gamma0_max"),
+    "phase workers 0": (["phase-diagram", "--workers", "0"], "workers"),
+    "phase points 1": (["phase-diagram", "--points", "1"], "points"),
+    "phase level-min nan": (["phase-diagram", "--level-min", "nan"], "level_min"),
+    "phase rg order": (["phase-diagram", "--rg-min", "0.9", "--rg-max", "0.1"], "rg_max"),
+    "phase points huge": (["phase-diagram", "--points", "100000"], "work bound"),
+    "phase set rg": (["phase-diagram", "--set", "rg=0.2"], "--set rg"),
+    "bench repeats 0": (["bench", "--repeats", "0"], "--repeats"),
+    "bench shapes 1": (["bench", "critical", "--shapes", "1"], "--shapes"),
+    "bench repeats word": (["bench", "--repeats", "x"], "--repeats"),
+    "export format": (["export", SCENE, "--format", "fortran"], "--format"),
+    "export set cells 0": (["export", SCENE, "--set", "cells=0"], "parameters.cells"),
+    "export missing scene": (["export", "nope.toml"], "no such scene file"),
+    "protocol on simulate scene": (["protocol", SCENE], "kind"),
+}
+
+
+@pytest.mark.parametrize("name", list(FLAG_CASES))
+def test_flags_rejected(name, tmp_path, capsys):
+    argv, needle = FLAG_CASES[name]
+    if argv[0] != "critical":
+        argv = [*argv, "--out", str(tmp_path / "o")]
+    _check(capsys, argv, tmp_path, 2, needle)
+
+
+PROTOCOL_CASES = {
+    "margin inf": ({"margin": "inf"}, "protocol.margin"),
+    "rate_max nan": ({"rate_max": "nan"}, "protocol.rate_max"),
+    "final_time inf": ({"final_time": "inf"}, "protocol.final_time"),
+    "final_time word": ({"final_time": '"soon"'}, "protocol.final_time"),
+    "goal_strain negative": ({"goal_strain": "-1.0"}, "protocol.goal_strain"),
+    "level_max nan": ({"level_max": "nan"}, "protocol.level_max"),
+    "intervals float": ({"intervals": "40.5"}, "protocol.intervals"),
+}
+
+
+@pytest.mark.parametrize("name", list(PROTOCOL_CASES))
+def test_protocol_rejects(name, tmp_path, capsys):
+    keys, needle = PROTOCOL_CASES[name]
+    scene = tmp_path / "p.toml"
+    scene.write_text(protocol(**keys))
+    _check(capsys, ["protocol", str(scene), "--out", str(tmp_path / "o")], tmp_path, 2, needle)
+
+
+# ---- files ------------------------------------------------------------------------------------
+def test_scene_is_directory(tmp_path, capsys):
+    (tmp_path / "d.toml").mkdir()
+    _check(
+        capsys,
+        ["run", str(tmp_path / "d.toml"), "--out", str(tmp_path / "o")],
+        tmp_path,
+        2,
+        "is a directory",
+    )
+
+
+def test_scene_empty(tmp_path, capsys):
+    (tmp_path / "e.toml").write_text("")
+    _check(
+        capsys,
+        ["run", str(tmp_path / "e.toml"), "--out", str(tmp_path / "o")],
+        tmp_path,
+        2,
+        "description",
+    )
+
+
+def test_scene_huge(tmp_path, capsys):
+    (tmp_path / "h.toml").write_text('description = "x"\n' + "# pad\n" * 400000)
+    _check(
+        capsys, ["run", str(tmp_path / "h.toml"), "--out", str(tmp_path / "o")], tmp_path, 2, "MiB"
+    )
+
+
+def test_scene_deeply_nested(tmp_path, capsys):
+    (tmp_path / "n.toml").write_text('description = "x"\nparameters = ' + "[" * 5000 + "]" * 5000)
+    _check(
+        capsys,
+        ["run", str(tmp_path / "n.toml"), "--out", str(tmp_path / "o")],
+        tmp_path,
+        2,
+        "n.toml",
+    )
+
+
+def test_scene_not_utf8(tmp_path, capsys):
+    (tmp_path / "b.toml").write_bytes(b'description = "\xff\xfe"\n')
+    _check(
+        capsys,
+        ["run", str(tmp_path / "b.toml"), "--out", str(tmp_path / "o")],
+        tmp_path,
+        2,
+        "not valid TOML",
+    )
+
+
+# ---- --out targets ----------------------------------------------------------------------------
+def test_out_is_a_file(tmp_path, capsys):
+    (tmp_path / "f").write_text("mine")
+    _check(capsys, ["run", SCENE, "--out", str(tmp_path / "f")], tmp_path, 2, "is a file")
+    assert (tmp_path / "f").read_text() == "mine"
+
+
+def test_out_under_a_file(tmp_path, capsys):
+    (tmp_path / "f").write_text("mine")
+    _check(capsys, ["run", SCENE, "--out", str(tmp_path / "f" / "sub")], tmp_path, 2, "is a file")
+
+
+def test_out_foreign_directory_refused(tmp_path, capsys):
+    own = tmp_path / "thesis"
+    own.mkdir()
+    (own / "chapter1.tex").write_text("precious")
+    _check(capsys, ["run", SCENE, "--out", str(own)], tmp_path, 2, "--overwrite")
+    assert (own / "chapter1.tex").read_text() == "precious"
+
+
+def test_out_empty_string(tmp_path, capsys):
+    _check(capsys, ["run", SCENE, "--out", ""], tmp_path, 2, "--out")
+
+
+def test_out_not_writable(tmp_path, capsys, monkeypatch):
+    # as root a read-only mode does not stop writes, so the access check itself is exercised
+    monkeypatch.setattr(os, "access", lambda p, mode: False)
+    _check(capsys, ["run", SCENE, "--out", str(tmp_path / "o")], tmp_path, 2, "not writable")
+
+
+def test_out_rule_replaces_own_result_as_a_whole(tmp_path, capsys):
+    out = tmp_path / "dir with spaces ünïcode" / "deeper"
+    argv = ["run", SCENE, "--out", str(out), "--quiet", "--accuracy", "fast"]
+    assert main(argv) == 0
+    assert (out / ".jamctl-output").is_file() and (out / "summary.json").is_file()
+    (out / "stale_from_another_job.csv").write_text("old")
+    assert main(argv) == 0  # a directory jamctl wrote is replaced as a whole
+    assert not (out / "stale_from_another_job.csv").exists()
+    assert oct((out / "summary.json").stat().st_mode & 0o777) == oct(0o666 & ~_umask())
+    assert oct(out.stat().st_mode & 0o777) == oct(0o777 & ~_umask())
+    assert [p.name for p in out.parent.iterdir()] == ["deeper"]  # no staging debris
+    foreign = tmp_path / "foreign"
+    foreign.mkdir()
+    (foreign / "x.txt").write_text("x")
+    assert (
+        main(["run", SCENE, "--out", str(foreign), "--quiet", "--accuracy", "fast", "--overwrite"])
+        == 0
+    )
+    assert not (foreign / "x.txt").exists() and (foreign / "summary.json").exists()
+    capsys.readouterr()
+
+
+def _umask() -> int:
+    m = os.umask(0)
+    os.umask(m)
+    return m
+
+
+def test_negative_rg_parses_as_a_value(capsys):
+    assert main(["critical", "--rg", "-0.5,0.6", "--levels", "1.1", "--json"]) == 0
+    assert '"rg": -0.5' in capsys.readouterr().out
+
+
+def test_real_process_one_line_no_traceback(tmp_path):
+    scene = tmp_path / "s.toml"
+    scene.write_text(sim(t_end="inf"))
+    r = subprocess.run(
+        [sys.executable, "-m", "jamctl.cli", "run", str(scene), "--out", str(tmp_path / "o")],
+        capture_output=True,
+        text=True,
+    )
+    assert r.returncode == 2 and r.stderr.count("\n") == 1 and "loading.t_end" in r.stderr
+    assert not (tmp_path / "o").exists()
+
+
+# ---- interruption ------------------------------------------------------------------------------
+@pytest.mark.parametrize("sig, status", [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
+@pytest.mark.parametrize("cmd", ["run", "bench"])
+def test_interrupt_leaves_previous_out_untouched(tmp_path, sig, status, cmd):
+    out = tmp_path / "out"
+    first = ["run", SCENE, "--out", str(out), "--quiet", "--accuracy", "fast"]
+    assert subprocess.run([sys.executable, "-m", "jamctl.cli", *first]).returncode == 0
+    before = {p.name: p.read_bytes() for p in out.iterdir()}
+    if cmd == "run":  # a layered run of several seconds
+        argv = [
+            "run",
+            str(PROBLEMS / "layered_disordered_band.toml"),
+            "--out",
+            str(out),
+            "--set",
+            "cells=512",
+            "--set",
+            "reltol=1e-10",
+        ]
+    else:
+        argv = ["bench", "--quick", "--out", str(out)]
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "jamctl.cli", *argv],
+        stderr=subprocess.PIPE,
+        stdout=subprocess.DEVNULL,
+        text=True,
+    )
+    import time
+
+    time.sleep(2.5)
+    assert proc.poll() is None, "the job finished before the signal: make it longer"
+    t0 = time.monotonic()
+    proc.send_signal(sig)
+    err = proc.communicate(timeout=30)[1]
+    assert time.monotonic() - t0 < 1.5  # promptly
+    assert proc.returncode == status, err
+    assert err.strip().splitlines()[-1] == "jamctl: interrupted"
+    assert {p.name: p.read_bytes() for p in out.iterdir()} == before
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["out"]  # nothing new, no staging

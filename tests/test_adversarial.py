@@ -344,7 +344,7 @@ def test_interrupt_leaves_previous_out_untouched(tmp_path, sig, status, cmd):
             "--out",
             str(out),
             "--set",
-            "cells=512",
+            "cells=2048",
             "--set",
             "reltol=1e-10",
         ]

@@ -234,3 +234,18 @@ def test_immediate_jam_below_the_post_reversal_threshold():
     setup = build_setup(scene, choice, -1.02)
     tr = Simulator(setup).run(scene.cases[0].schedule)
     assert tr.events[0][:2] == (0.0, "jam") and tr.events[1][:2] == (100.0, "unjam")
+
+
+def test_illinois_root_finder():
+    """The event locator's root finder: a closed-form root, and a sentinel jump (IDAS failing
+    past the jamming point returns -1) that must still be bracketed to the true crossing."""
+    import math
+
+    from jamctl.solvers.roots import illinois
+
+    r = illinois(lambda t: math.cos(t), 0.0, 3.0, xtol=1e-14)
+    assert abs(r - math.pi / 2) < 2e-14 and math.cos(r) <= 0
+    jump = lambda t: 1.0 - t / 0.7 if t < 0.9 else -1.0  # root 0.7, sentinel past 0.9
+    assert abs(illinois(jump, 0.0, 5.0, xtol=1e-13) - 0.7) < 1e-12
+    with pytest.raises(Exception, match="not bracketed"):
+        illinois(lambda t: 1.0, 0.0, 1.0, xtol=1e-12)

@@ -21,6 +21,30 @@ def shape_functions(rg):
     )
 
 
+def strain_rate(a, s, lam, psi):
+    """Eq. (2) per unit strain, planar ``a = [A_xx, A_yy, A_xy]`` (last axis), Jeffery sign:
+    ``dA/dgamma = W A - A W + lam [A D + D A - 2 (A:D) A] - psi (A - I/3)`` with
+    ``D = s (e_x e_y + e_y e_x)/2``, ``W = s (e_x e_y - e_y e_x)/2``. The one NumPy reference
+    of Eq. (2): the layer baseline and the critical-shear baseline both use it."""
+    a = np.asarray(a, float)
+    axx, ayy, axy = a[..., 0], a[..., 1], a[..., 2]
+    AD = s * axy  # A:D
+    wxx, wyy, wxy = s * axy, -s * axy, 0.5 * s * (ayy - axx)  # W A - A W
+    dxx, dyy, dxy = s * axy, s * axy, 0.5 * s * (axx + ayy)  # A D + D A
+    fxx = wxx + lam * (dxx - 2 * AD * axx) - psi * (axx - 1 / 3)
+    fyy = wyy + lam * (dyy - 2 * AD * ayy) - psi * (ayy - 1 / 3)
+    fxy = wxy + lam * (dxy - 2 * AD * axy) - psi * axy
+    return np.stack([fxx, fyy, fxy], axis=-1)
+
+
+def critical_shear(a, s, eta, mu_s, coupling):
+    """Eq. (7) in units of sigma_n, planar ``a``: ``p_cr mu_s (1 - eta A_p)`` with
+    ``p_cr = 1/(1 + c (2/3) eta mu_s s A_xy)`` from sigma_yy = -sigma_n (c = 1 coupled)."""
+    a = np.asarray(a, float)
+    p = 1.0 / (1.0 + (1.0 if coupling else 0.0) * (2 / 3) * eta * mu_s * s * a[..., 2])
+    return p * mu_s * (1 - eta * (a[..., 0] + a[..., 1]))
+
+
 class LayerODE:
     """Planar layer of N cells under constant traction ``tau_abs`` (sigma_n units), sign ``s``."""
 
@@ -45,17 +69,7 @@ class LayerODE:
 
     def local(self, a):
         """dA/dgamma per cell (Eq. 2, Jeffery sign), planar components."""
-        axx, ayy, axy = a[:, 0], a[:, 1], a[:, 2]
-        s, lam, psi = self.s, self.lam, self.psi
-        AD = s * axy  # A:D with D = s (e_x e_y + e_y e_x)/2
-        # W A - A W with W = s (e_x e_y - e_y e_x)/2
-        wxx, wyy, wxy = s * axy, -s * axy, 0.5 * s * (ayy - axx)
-        # A D + D A
-        dxx, dyy, dxy = s * axy, s * axy, 0.5 * s * (axx + ayy)
-        fxx = wxx + lam * (dxx - 2 * AD * axx) - psi * (axx - 1 / 3)
-        fyy = wyy + lam * (dyy - 2 * AD * ayy) - psi * (ayy - 1 / 3)
-        fxy = wxy + lam * (dxy - 2 * AD * axy) - psi * axy
-        return np.stack([fxx, fyy, fxy], axis=1)
+        return strain_rate(a, self.s, self.lam, self.psi)
 
     def __call__(self, t, y):
         self.nfev += 1

@@ -33,17 +33,11 @@ def _shape(rg):
 
 
 def _rate(a, s, lam, psi):
-    A = np.array([[a[0], a[2], 0.0], [a[2], a[1], 0.0], [0.0, 0.0, 1 - a[0] - a[1]]])
-    L = np.zeros((3, 3))
-    L[0, 1] = s
-    D, W = 0.5 * (L + L.T), 0.5 * (L - L.T)
-    Ad = W @ A - A @ W + lam * (A @ D + D @ A - 2 * np.sum(A * D) * A) - psi * (A - np.eye(3) / 3)
-    return np.array([Ad[0, 0], Ad[1, 1], Ad[0, 1]])
+    return baselines.strain_rate(a, s, lam, psi)
 
 
 def _tau(a, s, eta, mu_s, coupling):
-    p = 1.0 / (1.0 + coupling * (2 / 3) * eta * mu_s * s * a[2])
-    return p * mu_s * (1 - eta * (a[0] + a[1]))
+    return float(baselines.critical_shear(a, s, eta, mu_s, coupling))
 
 
 def scipy_critical(rg, levels, mu_s=0.38, coupling=True, rtol=1e-12, gamma_end=14.0):

@@ -123,8 +123,28 @@ def cell_equations(
 
 
 @cache
+def cell_function(reduction: str, beta: float) -> ca.Function:
+    """One cell's local physics (:func:`cell_equations`) as an SX Function, built once and
+    mapped over the cells of every layer: inputs ``a, p, u, tau_abs, s, flow, lambda, psi, eta,
+    mu_s, mu_1, H_over_d, coupling``; outputs ``omega, adot, alg``."""
+    n = model.state_size(reduction)
+    a = ca.SX.sym("a", n)
+    p, u, tau, s, flow, lam, psi, eta, mu_s, mu_1, Hd, cpl = (
+        ca.SX.sym(k)
+        for k in ("p", "u", "tau", "s", "flow", "lam", "psi", "eta", "mu_s", "mu_1", "Hd", "cpl")
+    )
+    om, ad, al = cell_equations(
+        a, p, u, tau, s, flow, (lam, psi, eta), mu_s, mu_1, Hd, cpl, reduction, beta
+    )
+    return ca.Function(
+        "cell", [a, p, u, tau, s, flow, lam, psi, eta, mu_s, mu_1, Hd, cpl], [om, ad, al]
+    )
+
+
+@cache
 def layer_dae(cells: int, reduction: str, beta: float) -> LayerDAE:
-    """Build the N-cell DAE (N = 1: homogeneous)."""
+    """Build the N-cell DAE (N = 1: homogeneous) from one cell's function mapped over the cells
+    (no Python loop per cell), plus the orientational flux between neighbours."""
     N, n = cells, model.state_size(reduction)
     x = ca.SX.sym("x", N * n)
     z = ca.SX.sym("z", 2 * N)
@@ -136,46 +156,31 @@ def layer_dae(cells: int, reduction: str, beta: float) -> LayerDAE:
     sigma = ca.SX.sym("sigma")  # scaled time: traction is linear in it
     tau_abs = tau0 + (tau1 - tau0) * sigma
 
-    omegas, adots, algs = [], [], []
-    a = [x[i * n : (i + 1) * n] for i in range(N)]
-    for i in range(N):
-        om, ad, al = cell_equations(
-            a[i],
-            z[2 * i],
-            z[2 * i + 1],
-            tau_abs,
-            s,
-            flow[i],
-            (lam[i], psi[i], eta[i]),
-            mu_s,
-            mu_1,
-            H_over_d,
-            coupling,
-            reduction,
-            beta,
-        )
-        omegas.append(om)
-        adots.append(ad)
-        algs.append(al)
+    Acells = ca.reshape(x, n, N)  # column i: cell i
+    Z = ca.reshape(z, 2, N)  # rows p, u
+    om, adot, alg = cell_function(reduction, float(beta)).map(N)(
+        Acells, Z[0, :], Z[1, :], tau_abs, s, flow.T, lam.T, psi.T, eta.T,
+        mu_s, mu_1, H_over_d, coupling,
+    )  # fmt: skip
     # orientational diffusion div(alpha D' grad A), finite volumes on y_hat in [-1, 1];
     # alpha is in units of d^2, so alpha/H^2 = alpha (d/H)^2; zero flux at y = +-H (Eq. 4)
     dy = 2.0 / N
     kappa = alpha / H_over_d**2
-    flux = [0 * a[0]]
-    for f in range(N - 1):
-        w = flow[f] * flow[f + 1] * 0.5 * (omegas[f] + omegas[f + 1])
-        flux.append(kappa * w * (a[f + 1] - a[f]) / dy)
-    flux.append(0 * a[0])
-    ode = [T * (adots[i] + (flux[i + 1] - flux[i]) / dy) for i in range(N)]
+    div = ca.SX.zeros(n, N)
+    if N > 1:
+        w = flow[:-1].T * flow[1:].T * 0.5 * (om[:-1] + om[1:])  # face rates (1 x N-1)
+        flux = kappa * ca.repmat(w, n, 1) * (Acells[:, 1:] - Acells[:, :-1]) / dy
+        zero = ca.SX.zeros(n, 1)
+        div = (ca.horzcat(flux, zero) - ca.horzcat(zero, flux)) / dy
+    ode = ca.vec(T * (adot + div))
     # common subexpressions (each cell's rate and its products) evaluated once: 15 % fewer
     # instructions in the residual (28929 -> 24579 at N = 256)
-    ode, alg, quad = ca.cse(
-        [ca.vertcat(*ode), ca.vertcat(*algs), T * s * ca.sum1(ca.vertcat(*omegas)) / N]
-    )
+    ode, alg, quad = ca.cse([ode, ca.vec(alg), T * s * ca.sum2(om) / N])
+    omegas = om.T
     # sigma enters only through the traction ramp: an explicit time variable
     dae = {"t": sigma, "x": x, "z": z, "p": P, "ode": ode, "alg": alg, "quad": quad}
     rates = ca.Function(
-        "cell_rates", [x, z, P, sigma], [ca.vertcat(*omegas)], ["x", "z", "P", "sigma"], ["omega"]
+        "cell_rates", [x, z, P, sigma], [omegas], ["x", "z", "P", "sigma"], ["omega"]
     )
     residual = ca.Function(
         "residual",

@@ -31,6 +31,7 @@ MARKER = ".jamctl-output"
 _ACTIVE: dict[Path, list[Path]] = {}
 #: Held while a finished result is moved into place (an interruption waits for it).
 _COMMIT = threading.Lock()
+_ABANDONED = False
 
 
 def check_target(out: str | Path, overwrite: bool = False) -> Path:
@@ -80,6 +81,8 @@ def staged_output(out: str | Path, overwrite: bool = False, job: str = "jamctl")
         yield stage
         (stage / MARKER).write_text(json.dumps({"written_by": job}) + "\n")
         with _COMMIT:
+            if _ABANDONED:  # interrupted: the main thread has removed the staging folders
+                raise KeyboardInterrupt
             if out.exists():
                 old = Path(tempfile.mkdtemp(prefix=f".{out.name}.old-", dir=out.parent))
                 old.rmdir()
@@ -105,15 +108,20 @@ def _remove(stage: Path, created: list[Path]) -> None:
 
 def abandon_stages() -> None:
     """Remove every staging folder in use (and the parents created for it): called when a job
-    is interrupted inside a C call and cannot unwind itself. Waits for a result being moved
-    into place to finish (so ``--out`` holds either the old or the new result, whole)."""
-    if _COMMIT.acquire(timeout=5.0):
-        try:
-            for stage, created in list(_ACTIVE.items()):
-                _remove(stage, created)
-                _ACTIVE.pop(stage, None)
-        finally:
-            _COMMIT.release()
+    is interrupted inside a C call and cannot unwind itself, just before the process exits.
+    A result being moved into place is let finish (so ``--out`` holds either the old or the new
+    result, whole); no result is moved into place afterwards."""
+    global _ABANDONED
+    if not _COMMIT.acquire(timeout=5.0):
+        return
+    _ABANDONED = True  # the lock is kept: the process exits next
+    for stage, created in list(_ACTIVE.items()):
+        for _ in range(5):  # the job may still be writing into it
+            shutil.rmtree(stage, ignore_errors=True)
+            if not stage.exists():
+                break
+        _remove(stage, created)
+        _ACTIVE.pop(stage, None)
 
 
 def write_json(path: Path, obj) -> None:

@@ -7,8 +7,8 @@ reversal). Physically the rate vanishes only when ``|tau_b| <= tau_cr`` (Eq. 7),
 A jammed cell is frozen exactly (``u = 0``, no orientation change, no orientational flux), and
 flows again when the traction would drive it faster than ``eps * omega_ref`` (one threshold both
 ways, so no chattering). Events are located without IDAS events (casadi issue 4393): after each
-output step the cell rates are checked, and a crossing is located by Brent's method on the length
-of a re-integrated step.
+output step the cell rates are checked, and a crossing is located by the Illinois method
+(:mod:`jamctl.solvers.roots`) on the length of a re-integrated step.
 """
 
 from __future__ import annotations
@@ -18,7 +18,6 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.optimize import brentq
 
 from jamctl import interrupt
 from jamctl.discretise import layer as daemod
@@ -26,6 +25,7 @@ from jamctl.discretise.setup import Setup
 from jamctl.io.schedule import Schedule, Segment
 from jamctl.model import equations as model
 from jamctl.model.strain import SolverError
+from jamctl.solvers.roots import illinois
 
 
 @dataclass
@@ -53,28 +53,32 @@ class Simulator:
     """Integrates one :class:`Setup` through a :class:`Schedule`."""
 
     def __init__(self, setup: Setup):
-        self.S = setup
-        self.L = daemod.layer_dae(setup.cells, setup.reduction, setup.beta)
-        self.F = daemod.segment_integrator(
-            setup.cells, setup.reduction, setup.beta, setup.reltol, setup.abstol
-        )
-        self.G = daemod.segment_integrator(
+        self.setup = setup
+        self.layer = daemod.layer_dae(setup.cells, setup.reduction, setup.beta)
+        self.chunk_idas = daemod.segment_integrator(
             setup.cells, setup.reduction, setup.beta, setup.reltol, setup.abstol, CHUNK
         )
         self.rates_chunk = daemod.mapped_rates(setup.cells, setup.reduction, setup.beta, CHUNK)
-        self.constants = self.L.constants(
+        self.constants = self.layer.constants(
             setup.rg, setup.mu_s, setup.mu_1, setup.H_over_d, setup.alpha, setup.coupling
         )
         self.n = model.state_size(setup.reduction)
         self.threshold = setup.jam_rate_fraction * setup.omega_ref
 
+    @property
+    def step_idas(self):
+        """IDAS with one output per call (short intervals, event location): built on first use
+        (cached per layer and tolerance), so runs that never need it do not pay for it."""
+        S = self.setup
+        return daemod.segment_integrator(S.cells, S.reduction, S.beta, S.reltol, S.abstol)
+
     # ---- cell-local closed forms ------------------------------------------------------------
     def _cells(self, x):
-        return x[:-1].reshape(self.S.cells, self.n)
+        return x[:-1].reshape(self.setup.cells, self.n)
 
     def _closed(self, x, tau_abs, s):
         """Closed-form ``(p, u, omega)`` arrays of all cells at traction(s) ``tau_abs``."""
-        S = self.S
+        S = self.setup
         return daemod.closed_form_cells(
             self._cells(x),
             tau_abs,
@@ -90,7 +94,7 @@ class Simulator:
 
     def _z_guess(self, x, tau_abs, s, flow):
         p, u, _ = self._closed(x, np.where(flow > 0, tau_abs, 0.0), s)  # jammed: u = 0, p at rest
-        z = np.empty(2 * self.S.cells)
+        z = np.empty(2 * self.setup.cells)
         z[0::2], z[1::2] = p, u
         return z
 
@@ -98,7 +102,7 @@ class Simulator:
         """Cells that flow at traction ``tau_abs``; a jammed cell (``flow[i] == 0``) must beat the
         threshold by the relative margin ``UNJAM_MARGIN`` (a cell jammed at the threshold and
         reloaded to the same critical shear stays jammed instead of chattering)."""
-        thr = np.full(self.S.cells, self.threshold)
+        thr = np.full(self.setup.cells, self.threshold)
         if flow is not None:
             thr[flow == 0] *= 1 + UNJAM_MARGIN
         return (self._closed(x, tau_abs, s)[2] > thr).astype(float)
@@ -115,7 +119,7 @@ class Simulator:
         def above(tau):
             return self._closed(x, np.where(jammed, tau, 0.0), s)[2] > thr
 
-        lo, hi = np.zeros(self.S.cells), np.ones(self.S.cells)
+        lo, hi = np.zeros(self.setup.cells), np.ones(self.setup.cells)
         while True:
             grow = jammed & ~above(hi) & (hi <= 1e8)
             if not grow.any():
@@ -131,15 +135,15 @@ class Simulator:
     # ---- one IDAS step ----------------------------------------------------------------------
     def _inputs(self, x, seg: Segment, s, flow, ta, tb):
         """IDAS parameters of the interval [ta, tb] (traction linear on it) and z start."""
-        S = self.S
+        S = self.setup
         tau_a, tau_b = abs(seg.level(ta)) * S.tau_scale, abs(seg.level(tb)) * S.tau_scale
-        P = self.L.param_vector(tb - ta, tau_a, tau_b, s, flow, constants=self.constants)
+        P = self.layer.param_vector(tb - ta, tau_a, tau_b, s, flow, constants=self.constants)
         return P, self._z_guess(x, tau_a, s, flow)
 
     def _step(self, x, seg: Segment, s, flow, ta, tb):
         P, z0 = self._inputs(x, seg, s, flow, ta, tb)
         try:
-            r = self.F(x0=x[:-1], z0=z0, p=P)
+            r = self.step_idas(x0=x[:-1], z0=z0, p=P)
         except RuntimeError as err:
             interrupt.check(err)
             raise _StepFailed(str(err).splitlines()[-1][:200]) from None
@@ -147,7 +151,7 @@ class Simulator:
         zf = np.array(r["zf"]).ravel()
         if not (np.all(np.isfinite(xf)) and np.all(np.isfinite(zf))):
             raise _StepFailed("non-finite state")
-        omega = np.array(self.L.rates(xf[:-1], zf, P, 1.0)).ravel()
+        omega = np.array(self.layer.rates(xf[:-1], zf, P, 1.0)).ravel()
         return xf, omega
 
     def _chunk(self, x, seg, s, flow, ta, tb):
@@ -155,13 +159,13 @@ class Simulator:
 
         An interval no longer than ``output_dt`` is one single-output call (output points force
         IDAS to stop). On IDAS failure the interval is walked with single, halving steps."""
-        S = self.S
+        S = self.setup
         if tb - ta <= S.output_dt * (1 + 1e-9):
             xn, om, t = self._robust_step(x, seg, s, flow, ta, tb)  # t < tb after halving:
             return [(t, xn, om)]  # the caller goes on
         P, z0 = self._inputs(x, seg, s, flow, ta, tb)
         try:
-            r = self.G(x0=x[:-1], z0=z0, p=P)
+            r = self.chunk_idas(x0=x[:-1], z0=z0, p=P)
             X, Z = np.array(r["xf"]), np.array(r["zf"])
             Q = np.array(r["qf"]).ravel()
             if not (np.all(np.isfinite(X)) and np.all(np.isfinite(Z))):
@@ -203,7 +207,7 @@ class Simulator:
     def run(
         self, schedule: Schedule, progress: Callable[[float], None] | None = None
     ) -> Trajectory:
-        S = self.S
+        S = self.setup
         x = np.concatenate([np.asarray(S.a0, float).ravel(), [0.0]])
         s_prev = float(np.sign(schedule.pre))
         flow = self._would_flow(x, abs(schedule.pre) * S.tau_scale, s_prev)
@@ -265,7 +269,7 @@ class Simulator:
         """Earliest time in (ta, tb] at which a ramp lets a jammed cell flow (None if none)."""
         if np.all(flow > 0) or abs(seg.v1) <= abs(seg.v0):
             return None
-        lv = self._unjam_tractions(x, s, flow == 0) / self.S.tau_scale
+        lv = self._unjam_tractions(x, s, flow == 0) / self.setup.tau_scale
         # |level(t)| = lv on the ramp
         tt = seg.t0 + (seg.t1 - seg.t0) * (lv - abs(seg.v0)) / (abs(seg.v1) - abs(seg.v0))
         tt = tt[(ta < tt) & (tt <= tb)]
@@ -285,7 +289,7 @@ class Simulator:
                 return -1.0
             return np.min(om[flow > 0]) / self.threshold - 1.0
 
-        tj = brentq(f, ta, tb, xtol=1e-10 * max(1.0, tb), rtol=1e-12)
+        tj = illinois(f, ta, tb, xtol=1e-12 * max(1.0, tb), rtol=0.0)
         xj, om = self._step(x, seg, s, flow, ta, tj)
         return tj, xj, om
 
@@ -299,7 +303,7 @@ class Simulator:
 
     def _record(self, tr, t, level, x, s, flow, omega=None):
         if omega is None:
-            S = self.S
+            S = self.setup
             omega = self._closed(x, np.where(flow > 0, abs(level) * S.tau_scale, 0.0), s)[2]
         tr.t.append(t)
         tr.level.append(level)

@@ -73,9 +73,13 @@ def test_layered_fields_and_xarray(tmp_path):
     assert isinstance(case.plot_fields(), Figure)
 
 
+#: Summary fields added since the reference was written (issue: gamma_cr says why it is null).
+NEW_FIELDS = {"wall_s", "gamma_cr_note"}
+
+
 def _without_walls(obj):
     if isinstance(obj, dict):
-        return {k: _without_walls(v) for k, v in obj.items() if k != "wall_s"}
+        return {k: _without_walls(v) for k, v in obj.items() if k not in NEW_FIELDS}
     if isinstance(obj, list):
         return [_without_walls(v) for v in obj]
     return obj

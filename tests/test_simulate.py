@@ -249,3 +249,24 @@ def test_illinois_root_finder():
     assert abs(illinois(jump, 0.0, 5.0, xtol=1e-13) - 0.7) < 1e-12
     with pytest.raises(Exception, match="not bracketed"):
         illinois(lambda t: 1.0, 0.0, 1.0, xtol=1e-12)
+
+
+def test_gamma_cr_is_for_the_traction_at_the_jam(write_scene):
+    """A varying schedule reports no gamma_cr of its first level beside a gamma_jam of another:
+    null with the reason; a constant traction reports gamma_cr of that traction."""
+    import jamctl
+
+    path = write_scene(
+        'description = "ramp down into a jam"\n'
+        '[[cases]]\nlabel = "ramp"\npre = -1.3\n'
+        "schedule = [[0.0, 1.3], [50.0, 1.1], [800.0, 1.1]]\n"
+        '[[cases]]\nlabel = "constant"\npre = -1.1\nschedule = [[0.0, 1.1], [800.0, 1.1]]\n'
+    )
+    res = jamctl.simulate(jamctl.load_scene(path, accuracy="fast"))
+    ramp, const = res["ramp"], res["constant"]
+    assert ramp.jammed and ramp.gamma_cr is None
+    assert "changes before the jam" in ramp.summary["gamma_cr_note"]
+    assert const.jammed and const.gamma_cr is not None
+    assert 0 < const.gamma_jam <= const.gamma_cr < const.gamma_jam * 1.01
+    crit = jamctl.critical_shear(0.6, (1.1,))
+    assert abs(const.gamma_cr - crit.gamma_cr[1.1]) < 1e-7

@@ -96,16 +96,7 @@ def case_summary(
         elif outside[-1] < len(t) - 1:
             t_recover = float(t[outside[-1] + 1])
     first = schedule.first_level()
-    gamma_cr = None
-    if setup.cells == 1 and setup.reduction == "planar":
-        R = Reversal(
-            float(setup.rg[0]),
-            setup.mu_s,
-            setup.coupling,
-            s=float(np.sign(first)),
-            a0=np.asarray(setup.a0[0]),
-        )
-        gamma_cr = R.gamma_cr(abs(first) * setup.tau_scale / R.tau_s)
+    gamma_cr, gamma_cr_note = _gamma_cr(setup, schedule, first, t_jam)
     return {
         "label": label,
         "tau_b_ratio": abs(first),
@@ -114,6 +105,7 @@ def case_summary(
         "A_at_jam": A_jam,
         "gamma_jam": gamma_jam,
         "gamma_cr": gamma_cr,
+        "gamma_cr_note": gamma_cr_note,
         "t_unjam": t_unjam,
         "t_recover": t_recover,
         "steady_shear_rate": float(setup.omega_ref),
@@ -123,3 +115,38 @@ def case_summary(
         "events": [{"t_hat": float(e[0]), "kind": e[1], "cells": len(e[2])} for e in tr.events],
         "wall_s": round(wall_s, 4),
     }
+
+
+def _constant_level_until(schedule: Schedule, t_stop: float) -> float | None:
+    """The level if the traction is one constant from the first change after the pre-shear
+    until ``t_stop`` (inclusive), else None."""
+    levels = {
+        v for seg in schedule.segments() if seg.t1 > 0 and seg.t0 < t_stop for v in (seg.v0, seg.v1)
+    }
+    return levels.pop() if len(levels) == 1 else None
+
+
+def _gamma_cr(setup: Setup, schedule: Schedule, first: float, t_jam: float | None):
+    """``gamma_cr`` (strain space, asymptotic) for the traction the case has when it jams, and
+    a note saying why it is null where it is."""
+    if setup.cells != 1 or setup.reduction != "planar":
+        return None, "gamma_cr is computed for the homogeneous planar model only"
+    t_stop = t_jam if t_jam is not None else schedule.t_end
+    level = _constant_level_until(schedule, t_stop)
+    if level is None:
+        return None, (
+            "the traction changes before "
+            + ("the jam" if t_jam is not None else "the end")
+            + ": gamma_cr (a constant-traction reversal) does not apply"
+        )
+    R = Reversal(
+        float(setup.rg[0]),
+        setup.mu_s,
+        setup.coupling,
+        s=float(np.sign(level)),
+        a0=np.asarray(setup.a0[0]),
+    )
+    g = R.gamma_cr(abs(level) * setup.tau_scale / R.tau_s)
+    if g is None:
+        return None, f"level {abs(level):g} never reaches tau_cr after the reversal"
+    return g, f"constant level {abs(level):g} after the reversal"

@@ -30,7 +30,7 @@ def one(rg, levels, coupling, a_guess, mu_s=0.38, gamma_end=20.0, rtol=1e-10):
         dense_output=True,
     )
     grid = np.linspace(0, gamma_end, 401)
-    f = lambda g: critical_shear(sol.sol(g), 1.0, eta, mu_s, coupling) / tau_s
+    f = lambda g: critical_shear(np.moveaxis(sol.sol(g), 0, -1), 1.0, eta, mu_s, coupling) / tau_s
     vals = f(grid)
     rec = {"rg": rg}
     k = int(np.argmax(vals))

@@ -231,9 +231,10 @@ def _parser() -> argparse.ArgumentParser:
     b.add_argument(
         "suite",
         nargs="?",
-        choices=("work-precision", "critical"),
+        choices=("work-precision", "critical", "time-to-answer"),
         default="work-precision",
-        help="which benchmark (default work-precision)",
+        help="which benchmark (default work-precision); time-to-answer times whole processes "
+        "(imports and set-up included) against plain SciPy scripts, alternately",
     )
     b.add_argument(
         "--quick",
@@ -488,6 +489,19 @@ def _bench(args) -> int:
 
         with staged_output(args.out, args.overwrite, "bench") as stage:
             res = run_bench(stage, args.quick, args.repeats, args.quiet)
+        print(json.dumps(res, indent=1))
+        return 0
+    if args.suite == "time-to-answer":
+        from jamctl.bench import startup
+
+        v.number("--shapes", args.shapes, v.Range(2, 100000, integer=True))
+        with staged_output(args.out, args.overwrite, "bench") as stage:
+            res = startup.run(stage, max(args.repeats, 1), args.shapes)
+            for f in stage.glob("cli_*"):
+                import shutil
+
+                shutil.rmtree(f)
+            write_json(stage / "time_to_answer.json", res)
         print(json.dumps(res, indent=1))
         return 0
     from jamctl.bench.critical import bench_critical

@@ -32,6 +32,10 @@ def _problems() -> Path:
     return Path(__file__).resolve().parent / "scenes"
 
 
+#: SciPy peers: implicit BDF (with the Jacobian sparsity), LSODA, and explicit RK (DOP853),
+#: which wins where the problem is only mildly stiff.
+SCIPY_METHODS = ("BDF", "LSODA", "DOP853")
+
 HEADER = ["study", "method", "knob", "quantity", "value", "error", "time_s"]
 
 
@@ -170,7 +174,7 @@ def homogeneous_study(quick: bool, repeats: int, log) -> list[list]:
             rows.append(["homogeneous", "idas", rt, q, s[q], err, t])
         log(f"homogeneous idas {rt:g}: err t_jam {rows[-3][5]:.1e}, {t:.3f} s")
     _, setup = _fig4_setup(1e-8)
-    for method in ("BDF", "LSODA"):
+    for method in SCIPY_METHODS:
         for rt in [1e-4, 1e-7, 1e-10] if quick else [1e-4, 1e-6, 1e-8, 1e-10]:
             (tj, gj), t = timed(lambda: _scipy_jam(method, rt, setup), repeats)
             rows.append(
@@ -302,11 +306,11 @@ def layered_study(quick: bool, repeats: int, log) -> tuple[list[list], dict]:
                     t,
                 ]
             )
-        for method in ("BDF", "LSODA"):
+        for method in SCIPY_METHODS:
             for rt in [1e-4, 1e-6] if quick else [1e-4, 1e-5, 1e-6, 1e-7, 1e-8]:
                 a, t = timed(
                     lambda: _layer_scipy(setups[tols[0]], method, rt),  # rt is SciPy's
-                    1 if N >= 256 and method == "LSODA" else repeats,
+                    1 if N >= 256 and method != "BDF" else repeats,
                 )
                 rows.append(
                     [
@@ -539,11 +543,14 @@ def run_bench(out: Path, quick: bool = False, repeats: int = 3, quiet: bool = Fa
             "homogeneous t_jam, scipy-LSODA / idas (outputs every 20)": _ratio_at_equal_error(
                 rows, "idas-first-segment-dt20", "scipy-LSODA", "homogeneous", "t_jam"
             ),
+            "homogeneous t_jam, scipy-DOP853 / idas (outputs every 20)": _ratio_at_equal_error(
+                rows, "idas-first-segment-dt20", "scipy-DOP853", "homogeneous", "t_jam"
+            ),
         },
         "wall_s": time.perf_counter() - t0,
     }
     for N in [64] if quick else [64, 256]:
-        for m in ("BDF", "LSODA"):
+        for m in SCIPY_METHODS:
             summary["ratios_at_equal_error"][f"layered N={N}, scipy-{m} / idas"] = (
                 _ratio_at_equal_error(
                     rows, f"idas-N{N}", f"scipy-{m}-N{N}", "layered-tol", "A_field"

@@ -1,0 +1,189 @@
+"""Time to answer: what a user waits for, whole process (imports and set-up included), each
+jamctl command beside the fastest plain SciPy script of the same physics, run alternately in
+fresh processes; medians of ``repeats`` pairs. Accuracy is measured against an independent
+reference (the SciPy script at a tight tolerance), so ratios are at equal or better accuracy.
+
+``jamctl bench time-to-answer --out DIR`` writes ``time_to_answer.json``.
+"""
+
+from __future__ import annotations
+
+import json
+import statistics
+import subprocess
+import sys
+import time
+
+import numpy as np
+
+from jamctl.io.progress import log
+
+PY = sys.executable
+
+
+def _timed(cmd: list[str]) -> tuple[float, str]:
+    t0 = time.perf_counter()
+    r = subprocess.run(cmd, capture_output=True, text=True)
+    wall = time.perf_counter() - t0
+    if r.returncode != 0:
+        raise RuntimeError(f"{' '.join(cmd[:6])} ...: exit {r.returncode}: {r.stderr[-300:]}")
+    return wall, r.stdout
+
+
+def _pair(name: str, a: list[str], b: list[str], repeats: int) -> dict:
+    """Alternate ``a`` and ``b`` ``repeats`` times; medians and the last outputs."""
+    ta, tb, out_a, out_b = [], [], "", ""
+    for _ in range(repeats):
+        t, out_a = _timed(a)
+        ta.append(t)
+        t, out_b = _timed(b)
+        tb.append(t)
+    ma, mb = statistics.median(ta), statistics.median(tb)
+    log.info(f"  {name}: {ma:.3f} s vs {mb:.3f} s (medians of {repeats})")
+    return {"a_s": ma, "b_s": mb, "a_runs": ta, "b_runs": tb, "out_a": out_a, "out_b": out_b}
+
+
+def _jamctl(*args) -> list[str]:
+    return [PY, "-m", "jamctl.cli", *args]
+
+
+def run(out, repeats: int = 5, shapes: int = 200) -> dict:
+    from pathlib import Path
+
+    res: dict = {"repeats": repeats, "python": sys.version.split()[0]}
+    # 1. start-up of the critical command against importing its two libraries
+    p = _pair(
+        "critical start-up",
+        [PY, "-c", "import casadi, numpy"],
+        _jamctl("critical", "--rg", "0.6", "--levels", "1.1", "--json"),
+        repeats,
+    )
+    res["critical_startup"] = {
+        "import_casadi_numpy_s": p["a_s"],
+        "jamctl_critical_s": p["b_s"],
+        "ratio_jamctl_over_import": p["b_s"] / p["a_s"],
+        "aim": "<= 2",
+    }
+    # 2. a batch of shapes, p = sigma_n, against the plain SciPy script
+    rg = ",".join(repr(float(v)) for v in np.linspace(0.05, 0.95, shapes))
+    p = _pair(
+        f"critical {shapes} shapes",
+        [
+            PY,
+            "-m",
+            "jamctl.bench.scripts.scipy_critical",
+            "0.05",
+            "0.95",
+            str(shapes),
+            "1.1,1.13",
+            "0",
+        ],
+        _jamctl(
+            "critical",
+            "--rg",
+            rg,
+            "--levels",
+            "1.1,1.13",
+            "--set",
+            "normal_stress_coupling=false",
+            "--json",
+        ),
+        repeats,
+    )
+    A, B = json.loads(p["out_a"]), json.loads(p["out_b"])
+    diff = max(
+        abs(x["tau_cr_max_ratio"] - y["tau_cr_max_ratio"]) / y["tau_cr_max_ratio"]
+        for x, y in zip(A, B)
+    )
+    res["critical_batch"] = {
+        "shapes": shapes,
+        "scipy_s": p["a_s"],
+        "jamctl_s": p["b_s"],
+        "ratio_scipy_over_jamctl": p["a_s"] / p["b_s"],
+        "aim": ">= 8",
+        "max_rel_diff_tau_cr_max": diff,
+    }
+    # 3./4. the layered band (256 cells, to t_hat = 300) and the homogeneous Fig. 4 case
+    for key, scene, cells, t_end, level, band, t_check, reltols in (
+        ("band_256", "band", 256, 300.0, "1.3", "1", 300.0, ("1e-8", "1e-10")),
+        ("fig4_case", "fig4", 1, 900.0, "1.1", "0", 300.0, ("1e-8", "1e-10")),
+    ):
+        ref = json.loads(
+            _timed(
+                [
+                    PY,
+                    "-m",
+                    "jamctl.bench.scripts.scipy_layer",
+                    str(cells),
+                    str(t_end),
+                    level,
+                    "1e-12",
+                    band,
+                    str(t_check),
+                ]
+            )[1]
+        )
+        entry = {
+            "reference": "SciPy DOP853 at rtol 1e-12",
+            "gamma_ref": ref["gamma_check"],
+            "t_check": t_check,
+        }
+        scipy_cmd = [
+            PY,
+            "-m",
+            "jamctl.bench.scripts.scipy_layer",
+            str(cells),
+            str(t_end),
+            level,
+            "1e-8",
+            band,
+            str(t_check),
+        ]
+        for rt in reltols:
+            jam_cmd = [
+                PY,
+                "-m",
+                "jamctl.bench.scripts.jamctl_layer",
+                scene,
+                str(cells),
+                str(t_end),
+                level,
+                rt,
+                str(t_check),
+            ]
+            p = _pair(f"{key} reltol {rt}", scipy_cmd, jam_cmd, repeats)
+            ea = abs(json.loads(p["out_a"])["gamma_check"] - ref["gamma_check"])
+            eb = abs(json.loads(p["out_b"])["gamma_check"] - ref["gamma_check"])
+            entry[f"jamctl_reltol_{rt}"] = {
+                "scipy_dop853_1e-8_s": p["a_s"],
+                "jamctl_api_s": p["b_s"],
+                "ratio_scipy_over_jamctl": p["a_s"] / p["b_s"],
+                "error_scipy": ea,
+                "error_jamctl": eb,
+            }
+        # the CLI with its plots (what `jamctl run` costs), default tolerances
+        src = (
+            Path(__file__).resolve().parent
+            / "scenes"
+            / ("layered_disordered_band.toml" if scene == "band" else "fig4_double_reversal.toml")
+        )
+        cli = []
+        for _ in range(repeats):
+            cli.append(
+                _timed(
+                    _jamctl(
+                        "run",
+                        str(src),
+                        "--out",
+                        str(Path(out) / f"cli_{key}"),
+                        "--quiet",
+                        "--overwrite",
+                        "--set",
+                        f"cells={cells}",
+                    )
+                )[0]
+            )
+        entry["jamctl_cli_with_plots_s"] = statistics.median(cli)
+        entry["cli_note"] = "the whole bundled scene (all its cases and its t_end), with plots"
+        res[key] = entry
+    return res

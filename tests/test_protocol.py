@@ -206,3 +206,42 @@ def test_start_from_the_jammed_state_of_an_earlier_run(tmp_path, write_scene):
     bad = text.replace('start_case = "1.1"', 'start_case = "9.9"')
     with pytest.raises(Exception, match="start_case"):
         P.problem_from_scene(load_scene(write_scene(bad, "bad.toml")))
+
+
+@pytest.mark.parametrize("name", ["protocol_least_work", "protocol_least_time", "protocol_unjam"])
+def test_methods_agree_on_every_bundled_scene(name):
+    """Multiple shooting converges on every bundled protocol scene (as bundled: K = 40) and
+    agrees with collocation to 1e-5; both designs verify."""
+    import jamctl
+
+    path = PROBLEMS / f"{name}.toml"
+    col = jamctl.design_protocol(path, method="collocation")
+    ms = jamctl.design_protocol(path, method="multiple-shooting")
+    for r in (col, ms):
+        assert r["solver"]["status"] == "Solve_Succeeded" and r["verified"], r["solver"]
+    assert ms["value"] == pytest.approx(col["value"], rel=1e-5)
+    np.testing.assert_allclose(
+        [lv for _, lv in ms["schedule"]], [lv for _, lv in col["schedule"]], atol=2e-3
+    )
+
+
+def test_failed_solve_writes_nothing(tmp_path, capsys):
+    """An IPOPT failure is one line, exit 3, and no protocol.json that could look like success
+    (the real solve's status replaced by a failure status, as IPOPT returns it)."""
+    from jamctl.cli import main
+
+    orig = P.solve
+
+    def starved(prob, warm=None):
+        res = orig(prob, warm)
+        res["status"] = "Maximum_Iterations_Exceeded"
+        return res
+
+    P.solve = starved
+    try:
+        rc = main(["protocol", str(PROBLEMS / "protocol_unjam.toml"), "--out", str(tmp_path / "o")])
+    finally:
+        P.solve = orig
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 3 and len(err) == 1 and "no result written" in err[0]
+    assert not (tmp_path / "o").exists()

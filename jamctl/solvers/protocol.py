@@ -34,6 +34,7 @@ import numpy as np
 from jamctl import interrupt
 from jamctl.discretise import layer as dae
 from jamctl.discretise.setup import Setup
+from jamctl.errors import SolverError
 from jamctl.io import validate as v
 from jamctl.io.progress import log
 from jamctl.io.scene import Scene, SceneError, merge_table
@@ -552,16 +553,34 @@ def _shooting_integrator(prob: Problem, f, z0f):
     adot, _, qd = f(a, z0f(a, tau), tau)
     ode = {"t": sg, "x": a, "p": pr, "ode": pr[0] * adot, "quad": pr[0] * qd}
     return ca.integrator(
-        "shoot", "cvodes", ode, 0.0, 1.0, {"reltol": 1e-10, "abstol": 1e-12, "quad_err_con": True}
+        "shoot",
+        "cvodes",
+        ode,
+        0.0,
+        1.0,
+        {"reltol": 1e-10, "abstol": 1e-12, "quad_err_con": True, "disable_internal_warnings": True},
     )
 
 
 def _guess(prob, facts, warm, f, z0f):
-    """``(levels, node states, T)``: a warm start, or a forward simulation (IDAS, the shooting
-    integrator) at a constant traction just above the margin, which is feasible."""
+    """``(levels, node states, T)``: a warm start, or a forward simulation (the shooting
+    integrator) at a constant traction just above the margin. For multiple shooting with a time
+    budget the constant is also fast enough to reach the goal in time (the on-time constant),
+    which makes the guess feasible. Measured on the least-work scene: multiple shooting from the
+    margin-only guess ended in IPOPT's Restoration_Failed, from the on-time guess it converges
+    (18 iterations); collocation converges from the margin-only guess (66 iterations) but reports
+    Infeasible_Problem_Detected from the on-time one, so each method keeps the guess it solves
+    from."""
     if warm is not None:
         return np.asarray(warm["levels"]), np.asarray(warm["X"]), warm["T"]
     lv = min(max(facts["level_needed"] * 1.02, prob.level_min), prob.level_max)
+    on_time = prob.method == "multiple-shooting" and prob.T is not None
+    if on_time and facts["t_to_goal"](lv) > prob.T:
+        from scipy.optimize import brentq
+
+        late = lambda L: facts["t_to_goal"](L) - prob.T
+        if late(prob.level_max) < 0:
+            lv = min(brentq(late, lv, prob.level_max, xtol=1e-12) * (1 + 5e-4), prob.level_max)
     if prob.level_start is not None:  # ramp at the rate bound from the start level
         lv = max(lv, prob.level_start)
     T = facts["t_to_goal"](lv) if prob.T is None else prob.T
@@ -645,6 +664,11 @@ def run_protocol(scene: Scene, out, method: str | None = None, quiet: bool = Fal
 
     prob = problem_from_scene(scene, method)
     res = solve(prob)
+    if res["status"] != "Solve_Succeeded":  # never a result file that looks like success
+        raise SolverError(
+            f"IPOPT {res['status']} after {res['iterations']} iterations ({prob.method}, "
+            f"{prob.K} intervals); no result written"
+        )
     base = baselines(prob, res["facts"])
     ver = verify(prob, res["times"], res["levels"])
     result = {

@@ -244,8 +244,8 @@ def _parser() -> argparse.ArgumentParser:
     b.add_argument(
         "--shapes",
         type=int,
-        default=200,
-        help="critical suite: shapes r_g in [0.05, 0.95], >= 2 (default 200)",
+        default=None,
+        help="critical and time-to-answer suites: shapes r_g in [0.05, 0.95], >= 2 (default 200)",
     )
     b.add_argument(
         "--repeats",
@@ -381,6 +381,12 @@ def _phase(args) -> int:
     from jamctl.io.output import check_target
 
     check_target(args.out, args.overwrite)
+    if args.scheduler is not None and args.executor != "dask":
+        raise InputError("--scheduler: applies to --executor dask only")
+    if args.workers is not None and args.executor == "serial":
+        raise InputError(
+            "--workers: does not apply to --executor serial; allowed: with processes or dask"
+        )
     mu_s, coupling = _strain_settings(args.set)
     solves = args.points * max(args.level_points, 1) + args.points * max(args.gamma0_points, 1)
     bounds.count(
@@ -484,6 +490,16 @@ def _bench(args) -> int:
 
     check_target(args.out, args.overwrite)
     v.number("--repeats", args.repeats, v.Range(1, 100, integer=True))
+    if args.suite == "work-precision" and args.shapes is not None:
+        raise InputError(
+            "--shapes: does not apply to the work-precision suite; allowed: with "
+            "critical or time-to-answer"
+        )
+    if args.suite != "work-precision" and args.quick:
+        raise InputError(
+            f"--quick: does not apply to the {args.suite} suite; allowed: with work-precision"
+        )
+    args.shapes = 200 if args.shapes is None else args.shapes
     if args.suite == "work-precision":
         from jamctl.bench.workprecision import run_bench
 

@@ -65,7 +65,8 @@ class LayerODE:
         p = 1 - k * self.tau / c
         mu = self.tau / (c * p)
         fr = np.maximum((mu - self.mu_s) / self.mu_1, 0.0)
-        return self.Hd * fr ** (1 / self.beta) * np.sqrt(p)
+        with np.errstate(invalid="ignore"):  # p < 0 (no flowing state): NaN, and the
+            return self.Hd * fr ** (1 / self.beta) * np.sqrt(p)  # step is rejected
 
     def local(self, a):
         """dA/dgamma per cell (Eq. 2, Jeffery sign), planar components."""

@@ -12,6 +12,7 @@ import shutil
 import tempfile
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from functools import cache
 from pathlib import Path
 from typing import Any
 
@@ -160,7 +161,12 @@ class CriticalShear:
     normal_stress_coupling: bool
     mu_s: float
     record: dict = field(repr=False)  #: the ``jamctl critical --json`` object
-    _reversal: Any = field(repr=False, default=None)
+    tol: float = 1e-12  #: relative tolerance of the strain-space solves
+
+    @property
+    def _reversal(self):
+        """The strain path of this shape (built on first use: curves are not always wanted)."""
+        return _reversal(self.rg, self.mu_s, self.normal_stress_coupling, self.tol)
 
     def curve(self, gamma: Sequence[float] | np.ndarray) -> np.ndarray:
         """``tau_cr / tau_cr^s`` at the strains ``gamma`` (>= 0), integrated by CVODES."""
@@ -230,8 +236,7 @@ def critical_shear(
 ) -> CriticalShear | tuple[CriticalShear, ...]:
     """tau_cr^max, tau_cr^min and gamma_cr(levels) of shape(s) ``rg`` (a tuple for a list)."""
     from jamctl.io import validate as v
-    from jamctl.jobs.critical import critical_record
-    from jamctl.solvers.critical import Reversal
+    from jamctl.jobs.critical import critical_record, make_record
 
     many = not np.isscalar(rg)
     rgs = [v.number("rg", r, v.OPEN_UNIT) for r in (rg if many else [rg])]
@@ -240,28 +245,45 @@ def critical_shear(
     tol = v.number("tol", tol, v.Range(1e-14, 1e-2))
     normal_stress_coupling = v.boolean("normal_stress_coupling", normal_stress_coupling)
     v.choice("method", method, ("newton", "nlp"))
-    out = []
-    for r in rgs:
-        R = Reversal(r, mu_s, normal_stress_coupling, tol=tol)
-        rec = critical_record(r, levels, mu_s, normal_stress_coupling, tol, method, reversal=R)
-        out.append(
-            CriticalShear(
-                rg=r,
-                tau_cr_max_ratio=rec["tau_cr_max_ratio"],
-                gamma_at_max=rec["gamma_at_max"],
-                tau_cr_min_ratio=rec["tau_cr_min_ratio"],
-                gamma_at_min=rec["gamma_at_min"],
-                tau_cr_0_ratio=rec["tau_cr_0_ratio"],
-                gamma_cr={float(lv): rec["gamma_cr"][f"{lv:g}"] for lv in levels},
-                steady_A=np.array(rec["steady_A"]),
-                steady_stable=rec["steady_stable"],
-                normal_stress_coupling=normal_stress_coupling,
-                mu_s=mu_s,
-                record=rec,
-                _reversal=R,
+    if many and method == "newton":  # shapes as a batch: every CasADi call mapped over them
+        from jamctl.solvers.critical_batch import critical_records
+
+        batch = critical_records(rgs, levels, mu_s, normal_stress_coupling, tol)
+        recs = [
+            make_record(r, c, c["a_steady"], c["steady_eigenvalues"], mu_s, normal_stress_coupling)
+            for r, c in zip(rgs, batch)
+        ]
+    else:
+        recs = [
+            critical_record(
+                r,
+                levels,
+                mu_s,
+                normal_stress_coupling,
+                tol,
+                method,
+                reversal=_reversal(r, mu_s, normal_stress_coupling, tol),
             )
-        )
+            for r in rgs
+        ]
+    out = [
+        CriticalShear(
+            rg=r, tau_cr_max_ratio=rec["tau_cr_max_ratio"], gamma_at_max=rec["gamma_at_max"],
+            tau_cr_min_ratio=rec["tau_cr_min_ratio"], gamma_at_min=rec["gamma_at_min"],
+            tau_cr_0_ratio=rec["tau_cr_0_ratio"],
+            gamma_cr={float(lv): rec["gamma_cr"][f"{lv:g}"] for lv in levels},
+            steady_A=np.array(rec["steady_A"]), steady_stable=rec["steady_stable"],
+            normal_stress_coupling=normal_stress_coupling, mu_s=mu_s, record=rec, tol=tol)
+        for r, rec in zip(rgs, recs)
+    ]  # fmt: skip
     return tuple(out) if many else out[0]
+
+
+@cache
+def _reversal(rg: float, mu_s: float, coupling: bool, tol: float):
+    from jamctl.solvers.critical import Reversal
+
+    return Reversal(rg, mu_s, coupling, tol=tol)
 
 
 # ---- jobs that write files ---------------------------------------------------------------------

@@ -237,3 +237,27 @@ def test_phase_diagram_cli_and_figs_scene(tmp_path):
     summ = json.loads((out2 / "summary.json").read_text())
     assert len(summ["letter_comparison"]) == 2
     assert (out2 / "fig2_tau_cr.png").exists() and (out2 / "fig3_A_p.png").exists()
+
+
+@pytest.mark.parametrize("coupling", [True, False])
+def test_batch_matches_the_one_shape_path(coupling):
+    """Many shapes as one mapped computation give the one-shape answers (second implementation
+    of the organisation, same equations): extrema to 1e-12, strains to 1e-9, the same
+    reached/never pattern; edge shapes (0, 1e-6, oblate) go through the fallback unchanged."""
+    from jamctl.solvers.critical import Reversal
+    from jamctl.solvers.critical_batch import critical_records
+
+    rgs = [-0.9, -0.5, 0.0, 1e-6, 0.05, 0.3, 0.6, 0.739, 0.9, 0.99]
+    levels = [1.05, 1.1, 1.13, 1.3]
+    batch = critical_records(rgs, levels, 0.38, coupling, 1e-12)
+    for r, b in zip(rgs, batch):
+        c = Reversal(r, 0.38, coupling, tol=1e-12).critical(levels)
+        for k in ("tau_cr_max_ratio", "tau_cr_min_ratio", "tau_cr_0_ratio"):
+            assert b[k] == pytest.approx(c[k], rel=1e-12, abs=1e-13), (r, k)
+        for k in ("gamma_at_max", "gamma_at_min"):
+            assert b[k] == pytest.approx(c[k], abs=1e-9), (r, k)
+        for lv in levels:
+            x, y = c["gamma_cr"][lv], b["gamma_cr"][lv]
+            assert (x is None) == (y is None), (r, lv)
+            if x is not None:
+                assert y == pytest.approx(x, abs=1e-10), (r, lv)

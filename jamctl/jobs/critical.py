@@ -46,9 +46,14 @@ def critical_record(
 ) -> dict:
     """The ``jamctl critical --json`` object of one shape (``reversal``: reuse its strain path)."""
     R = reversal or Reversal(rg, mu_s, coupling, tol=tol)
-    c = R.critical(levels, method=method)
     eig = strain.stability(R.a_steady, rg, -1.0)
-    A = np.array(model.to_matrix(R.a_steady, "planar"))
+    return make_record(rg, R.critical(levels, method=method), R.a_steady, eig, mu_s, coupling)
+
+
+def make_record(rg: float, c: dict, a_steady, eig, mu_s: float, coupling: bool) -> dict:
+    """The JSON object from the critical quantities ``c`` (``Reversal.critical`` or the batch)
+    and the steady state with its stability eigenvalues."""
+    A = np.array(model.to_matrix(a_steady, "planar"))
     return {
         "rg": rg,
         "tau_cr_max_ratio": c["tau_cr_max_ratio"],
@@ -59,7 +64,7 @@ def critical_record(
         "gamma_cr": {f"{lv:g}": v for lv, v in c["gamma_cr"].items()},
         "steady_A": A.tolist(),
         "steady_eigenvalues": [[float(e.real), float(e.imag)] for e in eig],
-        "steady_stable": bool(np.all(eig.real < 0)),
+        "steady_stable": bool(np.all(np.real(eig) < 0)),
         "normal_stress_coupling": coupling,
         "mu_s": mu_s,
         "convention": "steady shear in -x before the reversal, +x after; gamma per unit strain",

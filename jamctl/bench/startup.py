@@ -103,6 +103,20 @@ def run(out, repeats: int = 5, shapes: int = 200) -> dict:
         "aim": ">= 8",
         "max_rel_diff_tau_cr_max": diff,
     }
+    # the same at the peer's tolerance (jamctl's default is 1e-12; SciPy runs at rtol 1e-10)
+    p = _pair(
+        f"critical {shapes} shapes, --tol 1e-10",
+        [PY, "-m", "jamctl.bench.scripts.scipy_critical", "0.05", "0.95", str(shapes),
+         "1.1,1.13", "0"],
+        _jamctl("critical", "--rg", rg, "--levels", "1.1,1.13", "--set",
+                "normal_stress_coupling=false", "--json", "--tol", "1e-10"),
+        repeats,
+    )  # fmt: skip
+    res["critical_batch_tol_1e-10"] = {
+        "scipy_s": p["a_s"],
+        "jamctl_s": p["b_s"],
+        "ratio_scipy_over_jamctl": p["a_s"] / p["b_s"],
+    }
     # 3./4. the layered band (256 cells, to t_hat = 300) and the homogeneous Fig. 4 case
     for key, scene, cells, t_end, level, band, t_check, reltols in (
         ("band_256", "band", 256, 300.0, "1.3", "1", 300.0, ("1e-8", "1e-10")),

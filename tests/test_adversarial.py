@@ -84,6 +84,14 @@ CASES = {
         "cases[0].schedule[0].level",
     ),
     "unknown key": (sim(params="rgg = 0.5"), [], "parameters.rgg"),
+    "initial A nan": (
+        sim() + '[initial]\nstate = "tensor"\n'
+        "A = [[nan, 0.0, 0.0], [0.0, 0.5, 0.0], [0.0, 0.0, 0.5]]\n",
+        [],
+        "initial.A[0][0]",
+    ),
+    "initial A missing": (sim() + '[initial]\nstate = "tensor"\n', [], "initial.A"),
+    "band_rg inf": (sim() + "[initial]\nband_width = 0.2\nband_rg = inf\n", [], "initial.band_rg"),
     "accuracy bad": (sim(solver='accuracy = "ultra"'), [], "solver.accuracy"),
     # ---- run: work bounds ----------------------------------------------------------------
     "t_end 1e300": (sim(t_end="1e300"), [], "work bound"),

@@ -15,30 +15,11 @@ from typing import Any
 from jamctl.errors import SceneError
 from jamctl.io import validate
 from jamctl.io.schedule import Schedule
+from jamctl.io.settings import InitialState, Parameters, SolverSettings
 
-#: Parameters the Letter does not give get these defaults (sources in the README).
-DEFAULT_PARAMETERS: dict[str, Any] = {
-    "rg": 0.6,  # aspect ratio (l - d)/(l + d)
-    "mu_s": 0.38,  # static friction, Jop, Forterre & Pouliquen (2006)
-    "mu_1": 45.2,  # rate sensitivity: calibrated to t_jam ~ 400 at 1.1 (README)
-    "beta": 1.0,  # linear small-I limit of the Jop et al. mu(I)
-    "H_over_d": 10.0,  # half-thickness in grain diameters
-    "alpha": 1.0,  # orientational diffusion, units of d^2
-    "normal_stress_coupling": True,
-    "cells": 64,  # finite-volume cells (layered model)
-    "sigma_n": 1000.0,  # normal traction, Pa (results are in units of it)
-}
-DEFAULT_SOLVER: dict[str, Any] = {
-    "accuracy": "default",  # fast | default | precise: sets the keys below together
-    "model": "auto",  # auto | homogeneous | layered
-    "orientation": "auto",  # auto | planar | full
-    "reltol": 1e-8,
-    "abstol": 1e-10,
-    "output_dt": 2.0,  # t_hat between recorded points (events are located exactly)
-    "jam_rate_fraction": 1e-3,
-    "strain_tol": 1e-12,  # strain-space solves (critical shear, gamma_cr)
-}
-
+#: Defaults of the tables, from the typed settings (sources in the README).
+DEFAULT_PARAMETERS: dict[str, Any] = Parameters.defaults()
+DEFAULT_SOLVER: dict[str, Any] = SolverSettings.defaults()
 #: Accuracy presets: tolerances and grids set together (measured error and cost: README).
 #: Keys given explicitly in the scene or by --set win over the preset.
 PRESETS: dict[str, dict[str, Any]] = {
@@ -58,14 +39,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         "cells": 256,
     },
 }
-DEFAULT_INITIAL: dict[str, Any] = {
-    "state": "steady",  # steady | isotropic | tensor
-    "A": None,  # 3x3 list for state = "tensor"
-    "band_center": 0.0,  # y/H of a band of different grains/orientation
-    "band_width": 0.0,  # y/H; 0 = no band (uniform layer)
-    "band_disorder": 0.0,  # in the band A -> (1 - w) A + w I/3
-    "band_rg": None,  # aspect ratio in the band (default: rg)
-}
+DEFAULT_INITIAL: dict[str, Any] = InitialState.defaults()
 DEFAULT_LOADING: dict[str, Any] = {"levels": None, "reversal_times": [0.0], "t_end": None}
 
 TABLES = {
@@ -91,9 +65,9 @@ class Scene:
     name: str
     description: str
     kind: str
-    parameters: dict
-    solver: dict
-    initial: dict
+    parameters: Parameters
+    solver: SolverSettings
+    initial: InitialState
     cases: list
     critical: dict
     protocol: dict
@@ -110,60 +84,6 @@ def _number(path, key, v, lo=None, hi=None, lo_open=False, hi_open=False, intege
 
 def _choice(path, key, v, allowed):
     return validate.choice(key, v, allowed, str(path))
-
-
-def validate_parameters(path, P: dict) -> None:
-    """Check every model parameter (shared by scenes and ``--set`` overrides)."""
-    _number(path, "parameters.rg", P["rg"], -1, 1, True, True)
-    _number(path, "parameters.mu_s", P["mu_s"], 0, None, True)
-    _number(path, "parameters.mu_1", P["mu_1"], 0, None, True)
-    _number(path, "parameters.beta", P["beta"], 0, None, True)
-    _number(path, "parameters.H_over_d", P["H_over_d"], 0, None, True)
-    _number(path, "parameters.alpha", P["alpha"], 0, None)
-    _number(path, "parameters.sigma_n", P["sigma_n"], 0, None, True)
-    _number(path, "parameters.cells", P["cells"], 1, 100000, integer=True)
-    if not isinstance(P["normal_stress_coupling"], bool):
-        raise _err(path, "parameters.normal_stress_coupling", "must be true or false")
-
-
-def _validate_solver(path, S):
-    _choice(path, "solver.model", S["model"], ("auto", "homogeneous", "layered"))
-    _choice(path, "solver.orientation", S["orientation"], ("auto", "planar", "full"))
-    _number(path, "solver.reltol", S["reltol"], 0, 1, True, True)
-    _number(path, "solver.abstol", S["abstol"], 0, 1, True, True)
-    _number(path, "solver.output_dt", S["output_dt"], 0, None, True)
-    _number(path, "solver.jam_rate_fraction", S["jam_rate_fraction"], 0, 1, True, True)
-    _number(path, "solver.strain_tol", S["strain_tol"], 1e-14, 1e-2)
-
-
-def _validate_initial(path, I):
-    _choice(path, "initial.state", I["state"], ("steady", "isotropic", "tensor"))
-    if I["state"] == "tensor":
-        A = I["A"]
-        if not (
-            isinstance(A, list)
-            and len(A) == 3
-            and all(
-                isinstance(r, list)
-                and len(r) == 3
-                and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in r)
-                for r in A
-            )
-        ):
-            raise _err(path, "initial.A", 'must be a 3x3 list of numbers with state = "tensor"')
-        if any(abs(A[i][j] - A[j][i]) > 1e-12 for i in range(3) for j in range(3)):
-            raise _err(path, "initial.A", "must be symmetric")
-        if abs(A[0][0] + A[1][1] + A[2][2] - 1) > 1e-9:
-            raise _err(path, "initial.A", "must have trace 1")
-        import numpy as np
-
-        if np.min(np.linalg.eigvalsh(np.array(A, float))) < -1e-12:
-            raise _err(path, "initial.A", "must be positive semi-definite")
-    _number(path, "initial.band_center", I["band_center"], -1, 1)
-    _number(path, "initial.band_width", I["band_width"], 0, 2)
-    _number(path, "initial.band_disorder", I["band_disorder"], 0, 1)
-    if I["band_rg"] is not None:
-        _number(path, "initial.band_rg", I["band_rg"], -1, 1, True, True)
 
 
 def _schedule(path, key, pre, points) -> Schedule:
@@ -265,9 +185,10 @@ def load_scene(path: str | Path, overrides: list[tuple[str, Any]] = ()) -> Scene
     for key, value in PRESETS[acc].items():
         if key not in given:
             tables["parameters" if key == "cells" else "solver"][key] = value
-    validate_parameters(path, tables["parameters"])
-    _validate_solver(path, tables["solver"])
-    _validate_initial(path, tables["initial"])
+    where = str(path)
+    parameters = Parameters.from_table(tables["parameters"], where)
+    solver = SolverSettings.from_table(tables["solver"], where)
+    initial = InitialState.from_table(tables["initial"], where)
     cases = _cases(path, raw, tables["loading"]) if kind == "simulate" else []
     crit = raw.get("critical", {})
     prot = raw.get("protocol", {})
@@ -279,9 +200,9 @@ def load_scene(path: str | Path, overrides: list[tuple[str, Any]] = ()) -> Scene
         name=path.stem,
         description=raw["description"].strip(),
         kind=kind,
-        parameters=tables["parameters"],
-        solver=tables["solver"],
-        initial=tables["initial"],
+        parameters=parameters,
+        solver=solver,
+        initial=initial,
         cases=cases,
         critical=crit,
         protocol=prot,

@@ -1,0 +1,159 @@
+"""Typed settings of a scene: one frozen dataclass per table, a docstring per field, and one
+validation path (each field's allowed values are declared beside it and checked by
+:mod:`jamctl.io.validate`). They read like mappings too (``P["rg"]``, ``dict(P)``).
+
+Defaults the Letter does not give are explained in the README (*Default parameters*).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator, Mapping
+from dataclasses import MISSING, asdict, dataclass, field, fields
+from typing import Any
+
+import numpy as np
+
+from jamctl.io import validate as v
+
+
+def _spec(default, allowed, doc: str):
+    """A field with its default, its allowed values (a ``validate.Range``, a tuple of choices,
+    ``bool``, or a callable checker) and its documentation."""
+    return field(default=default, metadata={"allowed": allowed, "doc": doc})
+
+
+class Settings(Mapping):
+    """Base of the settings tables: validated construction and read-only mapping access."""
+
+    TABLE = ""
+
+    @classmethod
+    def defaults(cls) -> dict[str, Any]:
+        return {f.name: f.default for f in fields(cls) if f.default is not MISSING}
+
+    @classmethod
+    def docs(cls) -> dict[str, str]:
+        """``{key: meaning}`` of every field (for the README and ``--help``)."""
+        return {f.name: f.metadata["doc"] for f in fields(cls)}
+
+    @classmethod
+    def from_table(cls, values: Mapping[str, Any], where: str | None = None):
+        """Validate every value of a merged table (defaults filled in) and build the settings."""
+        out = {}
+        for f in fields(cls):
+            key, val, allowed = f"{cls.TABLE}.{f.name}", values[f.name], f.metadata["allowed"]
+            if isinstance(allowed, v.Range):
+                val = v.number(key, val, allowed, where)
+            elif allowed is bool:
+                val = v.boolean(key, val, where)
+            elif isinstance(allowed, tuple):
+                val = v.choice(key, val, allowed, where)
+            else:
+                val = allowed(key, val, where)
+            out[f.name] = val
+        settings = cls(**out)
+        settings.check(where)
+        return settings
+
+    def check(self, where: str | None) -> None:
+        """Checks that involve several fields (none by default)."""
+
+    def __getitem__(self, key: str):
+        if key not in self._names():
+            raise KeyError(key)
+        return getattr(self, key)
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self._names())
+
+    def __len__(self) -> int:
+        return len(self._names())
+
+    @classmethod
+    def _names(cls) -> tuple[str, ...]:
+        return tuple(f.name for f in fields(cls))
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+@dataclass(frozen=True)
+class Parameters(Settings):
+    """``[parameters]``: the model's physical parameters (Eqs. 1, 2, 5 and the layer)."""
+
+    TABLE = "parameters"
+    rg: float = _spec(0.6, v.OPEN_UNIT, "aspect ratio r_g = (l - d)/(l + d); r_g < 0: oblate")
+    mu_s: float = _spec(0.38, v.POSITIVE, "static friction mu_s of mu(I) = mu_s + mu_1 I^beta")
+    mu_1: float = _spec(45.2, v.POSITIVE, "rate sensitivity mu_1 (calibrated, README)")
+    beta: float = _spec(1.0, v.POSITIVE, "exponent beta of mu(I)")
+    H_over_d: float = _spec(10.0, v.POSITIVE, "layer half-thickness H in grain diameters d")
+    alpha: float = _spec(1.0, v.NON_NEGATIVE, "orientational diffusion alpha, units of d^2")
+    normal_stress_coupling: bool = _spec(
+        True, bool, "pressure from sigma_yy = -sigma_n (true) or p = sigma_n (false)"
+    )
+    cells: int = _spec(64, v.Range(1, 100000, integer=True), "finite volumes (layered model)")
+    sigma_n: float = _spec(1000.0, v.POSITIVE, "normal traction sigma_n, Pa (outputs: its units)")
+
+
+@dataclass(frozen=True)
+class SolverSettings(Settings):
+    """``[solver]``: reductions, tolerances and output of the solvers."""
+
+    TABLE = "solver"
+    accuracy: str = _spec(
+        "default", ("fast", "default", "precise"), "preset of the tolerances, grid and cells"
+    )
+    model: str = _spec("auto", ("auto", "homogeneous", "layered"), "spatial model")
+    orientation: str = _spec("auto", ("auto", "planar", "full"), "orientation unknowns")
+    reltol: float = _spec(1e-8, v.Range(0, 1, True, True), "IDAS relative tolerance")
+    abstol: float = _spec(1e-10, v.Range(0, 1, True, True), "IDAS absolute tolerance")
+    output_dt: float = _spec(2.0, v.POSITIVE, "t_hat between recorded points")
+    jam_rate_fraction: float = _spec(
+        1e-3, v.Range(0, 1, True, True), "jamming criterion: rate / steady rate"
+    )
+    strain_tol: float = _spec(1e-12, v.Range(1e-14, 1e-2), "tolerance of strain-space solves")
+
+
+def _optional_rg(key, val, where):
+    return None if val is None else v.number(key, val, v.OPEN_UNIT, where)
+
+
+def _tensor(key, val, where):
+    """None, or a 3x3 orientation tensor: finite, symmetric, trace 1, positive semi-definite."""
+    if val is None:
+        return None
+    if not (isinstance(val, list) and len(val) == 3
+            and all(isinstance(r, list) and len(r) == 3 for r in val)):  # fmt: skip
+        raise v.InputError(f"{where}: {key}: allowed: a 3x3 list of numbers")
+    for i, row in enumerate(val):
+        for j, x in enumerate(row):
+            v.number(f"{key}[{i}][{j}]", x, v.ANY, where)
+    A = np.array(val, float)
+    if np.max(np.abs(A - A.T)) > 1e-12:
+        raise v.InputError(f"{where}: {key}: not symmetric; allowed: a symmetric tensor")
+    if abs(np.trace(A) - 1) > 1e-9:
+        raise v.InputError(f"{where}: {key}: trace {np.trace(A):g}; allowed: trace 1")
+    if np.min(np.linalg.eigvalsh(A)) < -1e-12:
+        raise v.InputError(
+            f"{where}: {key}: not positive semi-definite; allowed: an orientation tensor"
+        )
+    return val
+
+
+@dataclass(frozen=True)
+class InitialState(Settings):
+    """``[initial]``: the orientation before t_hat = 0, uniform or with a band across the layer."""
+
+    TABLE = "initial"
+    state: str = _spec(
+        "steady", ("steady", "isotropic", "tensor"), "steady pre-shear, isotropic, or A"
+    )
+    A: list | None = _spec(None, _tensor, "3x3 initial tensor with state = tensor")
+    band_center: float = _spec(0.0, v.Range(-1, 1), "band centre, y/H")
+    band_width: float = _spec(0.0, v.Range(0, 2), "Gaussian band half-width, y/H (0: none)")
+    band_disorder: float = _spec(0.0, v.UNIT_INTERVAL, "in the band A -> (1 - d w) A + d w I/3")
+    band_rg: float | None = _spec(None, _optional_rg, "aspect ratio at the band centre")
+
+    def check(self, where):
+        if self.state == "tensor" and self.A is None:
+            raise v.InputError(f'{where}: initial.A: required with state = "tensor"')

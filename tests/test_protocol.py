@@ -225,10 +225,11 @@ def test_methods_agree_on_every_bundled_scene(name):
     )
 
 
-def test_failed_solve_writes_nothing(tmp_path, capsys):
+def test_failed_solve_writes_nothing(tmp_path, capsys, monkeypatch):
     """An IPOPT failure is one line, exit 3, and no protocol.json that could look like success
     (the real solve's status replaced by a failure status, as IPOPT returns it)."""
     from jamctl.cli import main
+    from jamctl.solvers.protocol import job
 
     orig = P.solve
 
@@ -237,11 +238,8 @@ def test_failed_solve_writes_nothing(tmp_path, capsys):
         res["status"] = "Maximum_Iterations_Exceeded"
         return res
 
-    P.solve = starved
-    try:
-        rc = main(["protocol", str(PROBLEMS / "protocol_unjam.toml"), "--out", str(tmp_path / "o")])
-    finally:
-        P.solve = orig
+    monkeypatch.setattr(job, "solve", starved)
+    rc = main(["protocol", str(PROBLEMS / "protocol_unjam.toml"), "--out", str(tmp_path / "o")])
     err = capsys.readouterr().err.strip().splitlines()
     assert rc == 3 and len(err) == 1 and "no result written" in err[0]
     assert not (tmp_path / "o").exists()

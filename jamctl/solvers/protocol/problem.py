@@ -1,0 +1,384 @@
+"""Protocol problem: the scene's ``[protocol]`` table as a :class:`Problem`, and what is
+known before any solve (strain space): the orientation path, the jamming threshold along it,
+the fastest and the constant baselines, infeasibility."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+from jamctl.discretise import layer as dae
+from jamctl.io import validate as v
+from jamctl.io.scene import Scene, SceneError, merge_table
+from jamctl.model import equations as model
+from jamctl.model import strain
+from jamctl.solvers.critical import Reversal
+
+OBJECTIVES = ("work", "time", "peak", "effort")
+METHODS = ("collocation", "multiple-shooting")
+DEFAULTS = {
+    "start": "steady",
+    "start_level": 1.1,
+    "direction": None,
+    "goal_strain": 5.0,
+    "goal_orientation_tol": None,
+    "final_time": 600.0,
+    "T_max": 5000.0,
+    "level_min": 1.0,
+    "level_max": 1.6,
+    "rate_max": 0.01,
+    "margin": 0.02,
+    "objective": "work",
+    "smoothness": 0.0,
+    "intervals": 40,
+    "method": "collocation",
+    "degree": 3,
+    "verify_slack": 1e-3,
+    "level_start": None,
+    "start_run": None,
+    "start_case": None,
+}
+
+
+class Infeasible(SceneError):
+    """The protocol problem has no solution; the message says why in one line."""
+
+
+@dataclass
+class Problem:
+    """Numeric protocol problem (built from a scene by :func:`problem_from_scene`)."""
+
+    rg: float
+    mu_s: float
+    mu_1: float
+    beta: float
+    H_over_d: float
+    coupling: bool
+    a0: np.ndarray  # start orientation (planar vector)
+    s: float  # protocol traction direction
+    tau_s: float  # tau_cr^s (sigma_n units): levels multiply it
+    omega_ref: float  # steady rate at the reference level (jamming criterion)
+    start_jammed: bool
+    start_level: float
+    gamma_goal: float
+    T: float | None  # None: free final time
+    T_max: float
+    level_min: float
+    level_max: float
+    rate_max: float
+    margin: float
+    objective: str
+    smoothness: float
+    K: int
+    method: str
+    degree: int
+    verify_slack: float
+    level_start: float | None = None  # the actuator's level at t = 0+ (None: free)
+    jam_rate_fraction: float = 1e-3
+
+
+# --------------------------------------------------------------------------------------------
+# problem set-up and the facts known before the solve (strain space)
+# --------------------------------------------------------------------------------------------
+def problem_from_scene(scene: Scene, method: str | None = None) -> Problem:
+    spec = merge_table(scene.path, "protocol", scene.protocol, DEFAULTS)
+    if method:
+        spec["method"] = method
+    key = lambda k: f"{scene.path}: protocol.{k}"
+    where = str(scene.path)
+    v.choice("protocol.start", spec["start"], ("steady", "jammed", "run"), where)
+    v.choice("protocol.objective", spec["objective"], OBJECTIVES, where)
+    v.choice("protocol.method", spec["method"], METHODS, where)
+    for k in ("goal_strain", "T_max", "level_max", "rate_max", "start_level"):
+        v.number(f"protocol.{k}", spec[k], v.POSITIVE, where)
+    for k in ("margin", "smoothness", "level_min", "verify_slack"):
+        v.number(f"protocol.{k}", spec[k], v.NON_NEGATIVE, where)
+    if spec["goal_orientation_tol"] is not None:
+        v.number("protocol.goal_orientation_tol", spec["goal_orientation_tol"], v.POSITIVE, where)
+    v.number("protocol.intervals", spec["intervals"], v.Range(4, 400, integer=True), where)
+    v.number("protocol.degree", spec["degree"], v.Range(1, 9, integer=True), where)
+    T = spec["final_time"]
+    if T == "free":
+        T = None
+    elif isinstance(T, str):
+        raise SceneError(
+            f'{key("final_time")}: {T!r} is not allowed; allowed: a finite number > 0 or "free"'
+        )
+    else:
+        v.number("protocol.final_time", T, v.POSITIVE, where)
+    if spec["objective"] == "time" and T is not None:
+        raise SceneError(f"{key('objective')}: 'time' needs final_time = \"free\"")
+    ls = spec["level_start"]
+    if ls is not None:
+        v.number("protocol.level_start", ls, v.Range(spec["level_min"], spec["level_max"]), where)
+    if spec["level_min"] >= spec["level_max"]:
+        raise SceneError(f"{key('level_min')}: must be below protocol.level_max")
+    P = scene.parameters
+    rg, mu_s, coupling = P["rg"], P["mu_s"], P["normal_stress_coupling"]
+    a_pre = strain.steady_state(rg, -1.0)
+    tau_s = strain.critical_shear(a_pre, -1.0, rg, mu_s, coupling)
+    if spec["start"] == "steady":
+        a0, s, jammed = a_pre, 1.0, False
+    elif spec["start"] == "run":
+        a0, s, jammed = _state_from_run(scene, spec, key), -1.0, True
+    else:
+        # the state a reversal at start_level jammed in (gamma_cr, strain space); the protocol
+        # then reverses again (direction -1), as the Letter's second reversal
+        R = Reversal(rg, mu_s, coupling)
+        g = R.gamma_cr(spec["start_level"])
+        if g is None:
+            raise SceneError(
+                f"{key('start_level')}: {spec['start_level']} does not jam "
+                f"(tau_cr^max/tau_cr^s = {R.extrema(minimum=False)['tau_cr_max_ratio']:.4f})"
+            )
+        a0, s, jammed = R.state(g), -1.0, True
+    if spec["direction"] is not None:
+        if spec["direction"] not in (1, -1):
+            raise SceneError(f"{key('direction')}: allowed: 1, -1")
+        s = float(spec["direction"])
+    ref_level = spec["start_level"] if jammed else 1.0 + spec["margin"] + 0.1
+    omega_ref = dae.closed_form_cell(
+        a_pre,
+        ref_level * tau_s,
+        -1.0,
+        rg,
+        mu_s,
+        P["mu_1"],
+        P["beta"],
+        P["H_over_d"],
+        coupling,
+        "planar",
+    )[2]
+    return Problem(
+        rg=rg,
+        mu_s=mu_s,
+        mu_1=P["mu_1"],
+        beta=P["beta"],
+        H_over_d=P["H_over_d"],
+        coupling=coupling,
+        a0=np.asarray(a0, float),
+        s=s,
+        tau_s=tau_s,
+        omega_ref=omega_ref,
+        start_jammed=jammed,
+        start_level=spec["start_level"],
+        gamma_goal=_goal_strain(spec, rg, mu_s, coupling, a0, s, key),
+        T=T,
+        T_max=spec["T_max"],
+        level_min=spec["level_min"],
+        level_max=spec["level_max"],
+        rate_max=spec["rate_max"],
+        margin=spec["margin"],
+        objective=spec["objective"],
+        smoothness=spec["smoothness"],
+        K=spec["intervals"],
+        method=spec["method"],
+        degree=spec["degree"],
+        verify_slack=spec["verify_slack"],
+        level_start=ls,
+        jam_rate_fraction=scene.solver["jam_rate_fraction"],
+    )
+
+
+def _state_from_run(scene: Scene, spec: dict, key) -> np.ndarray:
+    """The jammed orientation a homogeneous ``jamctl run`` left (``summary.json`` of that run,
+    case ``start_case``); ``start_level`` must be that case's level."""
+    import json
+    from pathlib import Path
+
+    if not isinstance(spec["start_run"], str):
+        raise SceneError(
+            f"{key('start_run')}: the summary.json of an earlier jamctl run is "
+            'required with start = "run"'
+        )
+    path = Path(spec["start_run"])
+    if not path.is_absolute():
+        path = scene.path.parent / path
+    try:
+        summ = json.loads(path.read_text())
+    except (OSError, ValueError) as e:
+        raise SceneError(f"{key('start_run')}: cannot read {path} ({e})") from None
+    cases = {str(c.get("label")): c for c in summ.get("cases", [])}
+    case = cases.get(str(spec["start_case"]))
+    if case is None:
+        raise SceneError(
+            f"{key('start_case')}: {spec['start_case']!r} not in {path}; allowed: "
+            f"{', '.join(cases)}"
+        )
+    if not case.get("A_at_jam"):
+        raise SceneError(
+            f"{key('start_case')}: case {spec['start_case']!r} of {path} did not "
+            "jam (or was not a homogeneous run)"
+        )
+    A = np.array(case["A_at_jam"], float)
+    if abs(A[0, 2]) > 1e-12 or abs(A[1, 2]) > 1e-12:
+        raise SceneError(
+            f"{key('start_run')}: the protocol is planar; the jammed state has "
+            "out-of-plane components"
+        )
+    if summ.get("parameters", {}).get("rg") != scene.parameters["rg"]:
+        raise SceneError(
+            f"{key('start_run')}: that run has rg = "
+            f"{summ.get('parameters', {}).get('rg')}, this scene rg = "
+            f"{scene.parameters['rg']}"
+        )
+    spec["start_level"] = float(case["tau_b_ratio"])
+    return np.array([A[0, 0], A[1, 1], A[0, 1]])
+
+
+def _goal_strain(spec, rg, mu_s, coupling, a0, s, key) -> float:
+    """The goal as a strain. An orientation goal (|A - A_s| <= tol, A_s the steady state in the
+    protocol direction) is converted exactly: A(gamma) does not depend on the protocol, so the
+    goal is the strain after which the path stays within tol."""
+    tol = spec["goal_orientation_tol"]
+    if tol is None:
+        return float(spec["goal_strain"])
+    a_s = strain.steady_state(rg, s)
+    gam, X = strain.trajectory(a0, s, 60.0, rg, mu_s, coupling, npts=6000)
+    dist = np.max(np.abs(X - a_s), axis=1)
+    outside = np.nonzero(dist > tol)[0]
+    if len(outside) and outside[-1] == len(gam) - 1:
+        raise SceneError(f"{key('goal_orientation_tol')}: not reached within a strain of 60")
+    return float(gam[outside[-1] + 1]) if len(outside) else 0.0
+
+
+def _cell(prob: Problem):
+    """Symbolic per-time DAE of the protocol: (a, z, tau) -> ode, alg, [gamma_dot, tau*omega]."""
+    a = ca.SX.sym("a", 3)
+    z = ca.SX.sym("z", 2)
+    tau = ca.SX.sym("tau")
+    om, adot, alg = dae.cell_equations(
+        a,
+        z[0],
+        z[1],
+        tau,
+        prob.s,
+        1.0,
+        model.shape_functions(prob.rg),
+        prob.mu_s,
+        prob.mu_1,
+        prob.H_over_d,
+        1.0 if prob.coupling else 0.0,
+        "planar",
+        prob.beta,
+    )
+    tcr = model.critical_shear(
+        a, prob.s, prob.rg, prob.mu_s, 1.0 if prob.coupling else 0.0, "planar"
+    )
+    f = ca.Function("f", [a, z, tau], [adot, alg, ca.vertcat(om, tau * om, tau**2)])
+    # consistent algebraic start from the closed form (flowing cell): p, u
+    p = model.flowing_pressure(tau, a, prob.s, prob.rg, 1.0 if prob.coupling else 0.0, "planar")
+    u = model.flowing_excess_friction(tau, p, a, prob.rg, prob.mu_s, prob.mu_1)
+    z0 = ca.Function("z0", [a, tau], [ca.vertcat(p, u)])
+    return f, z0, ca.Function("tau_cr", [a], [tcr])
+
+
+def path_facts(prob: Problem) -> dict:
+    """Threshold along the (protocol-independent) strain path and the fastest reversal.
+
+    The largest tau_cr on [0, gamma_goal] is found exactly (the Newton root of dtau_cr/dgamma of
+    :mod:`jamctl.critical`, or an end point); the time to the goal at a constant level is the
+    integral of d gamma / omega(A(gamma)), integrated with the path by CVODES.
+    """
+    R = Reversal(prob.rg, prob.mu_s, prob.coupling, s=prob.s, a0=prob.a0)
+    ex = R.extrema(minimum=False)
+    cands = [(ex["tau_cr_0_ratio"], 0.0), (R.ratio(R.state(prob.gamma_goal)), prob.gamma_goal)]
+    if 0 < ex["gamma_at_max"] <= prob.gamma_goal:
+        cands.append((ex["tau_cr_max_ratio"], ex["gamma_at_max"]))
+    thr, g_thr = max(cands)
+    facts = {
+        "threshold_max": float(thr),
+        "gamma_at_threshold_max": float(g_thr),
+        "level_needed": float((1 + prob.margin) * thr),
+        "threshold_0": float(cands[0][0]),
+        "level_needed_0": float((1 + prob.margin) * cands[0][0]),
+    }
+    T_of = _time_to_goal_function(prob)
+
+    def t_to_goal(level):
+        """Time to reach the goal at a constant level (inf if it jams on the way)."""
+        if level <= thr:
+            return np.inf
+        return float(T_of(prob.a0, level * prob.tau_s))
+
+    facts["t_to_goal"] = t_to_goal
+    # fastest reversal: level_max throughout (a lower bound when the start level is fixed and
+    # the rate is bounded: then the check is left to the solver)
+    facts["T_fastest"] = t_to_goal(prob.level_max)
+    return facts
+
+
+def _time_to_goal_function(prob: Problem) -> ca.Function:
+    """``(a0, tau) -> t(gamma_goal)``: dA/dgamma = A_dot/omega, dt/dgamma = 1/omega (CVODES)."""
+    f, z0f, _ = _cell(prob)
+    a = ca.SX.sym("a", 3)
+    tau = ca.SX.sym("tau")
+    adot, _, qd = f(a, z0f(a, tau), tau)
+    om = qd[0]
+    ode = {"x": a, "p": tau, "ode": prob.gamma_goal * adot / om, "quad": prob.gamma_goal / om}
+    F = ca.integrator("t_goal", "cvodes", ode, 0.0, 1.0, {"reltol": 1e-11, "abstol": 1e-13})
+    a0 = ca.MX.sym("a0", 3)
+    t = ca.MX.sym("t")
+    return ca.Function("t_to_goal", [a0, t], [F(x0=a0, p=t)["qf"]])
+
+
+def check_feasible(prob: Problem, facts: dict) -> None:
+    """One-line explanations of infeasible problems."""
+    if prob.level_max < facts["level_needed"]:
+        raise Infeasible(
+            f"infeasible: the traction bound {prob.level_max:.4g} is below the jamming threshold "
+            f"{facts['threshold_max']:.4g} x (1 + margin {prob.margin:g}) = "
+            f"{facts['level_needed']:.4g} for r_g = {prob.rg:g}"
+        )
+    if prob.level_start is not None and prob.level_start < facts["level_needed_0"]:
+        raise Infeasible(
+            f"infeasible: the start level {prob.level_start:.4g} is below the jamming threshold "
+            f"at the reversal {facts['threshold_0']:.4g} x (1 + margin {prob.margin:g})"
+        )
+    if prob.T is not None and prob.T < facts["T_fastest"]:
+        raise Infeasible(
+            f"infeasible: the time budget {prob.T:.4g} is shorter than the fastest reversal "
+            f"{facts['T_fastest']:.4g} (|tau_b| = {prob.level_max:g} tau_cr^s throughout) to "
+            f"gamma = {prob.gamma_goal:g} for r_g = {prob.rg:g}"
+        )
+
+
+# --------------------------------------------------------------------------------------------
+# baselines
+# --------------------------------------------------------------------------------------------
+def _objective_constant(prob: Problem, level: float, T: float) -> float:
+    tau = level * prob.tau_s
+    return {"work": tau * prob.gamma_goal, "time": T, "peak": level, "effort": tau**2 * T}[
+        prob.objective
+    ]
+
+
+def baselines(prob: Problem, facts: dict) -> dict:
+    """Constant tractions: the one that just avoids jamming (with the margin), and the one that
+    completes the reversal exactly at T (fixed-T problems; it may violate the margin)."""
+    from scipy.optimize import brentq
+
+    out = {}
+    lv = max(facts["level_needed"], prob.level_min)
+    if lv <= prob.level_max:
+        T = facts["t_to_goal"](lv)
+        out["constant_just_safe"] = {
+            "level": lv,
+            "T": T,
+            "value": _objective_constant(prob, lv, T),
+            "meets_time_budget": prob.T is None or T <= prob.T,
+        }
+    if prob.T is not None:
+        f = lambda L: facts["t_to_goal"](L) - prob.T
+        lo = max(facts["threshold_max"] * (1 + 1e-6), prob.level_min)
+        if f(prob.level_max) <= 0:
+            L = lo if f(lo) <= 0 else brentq(f, lo, prob.level_max, xtol=1e-12)
+            out["constant_on_time"] = {
+                "level": L,
+                "T": prob.T,
+                "value": _objective_constant(prob, L, prob.T),
+                "respects_margin": bool(L >= facts["level_needed"]),
+            }
+    return out

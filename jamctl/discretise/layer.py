@@ -34,6 +34,7 @@ from functools import cache
 import casadi as ca
 import numpy as np
 
+from jamctl.integrators import integrator
 from jamctl.model import equations as model
 
 N_GLOBAL = 5  # mu_s, mu_1, H_over_d, alpha, coupling
@@ -223,17 +224,12 @@ class SegmentIntegrator:
         # calc_ic off: the algebraic start (p, u) comes from the exact closed form of each cell
         # (the algebraic equations are local), so it is consistent; IDACalcIC's line search
         # fails near jamming for beta > 1, where d(alg)/du -> 0
-        opts = {
-            "reltol": reltol,
-            "abstol": abstol,
-            "max_num_steps": 100000,
-            "linear_solver": self.linear_solver,
-            "calc_ic": False,
-            "disable_internal_warnings": True,
-            "quad_err_con": True,
-        }
         tout = 1.0 if grid == 1 else list(np.arange(1, grid + 1) / grid)
-        self.F = ca.integrator("layer_segment", "idas", L.dae, 0.0, tout, opts)
+        self.F = integrator(
+            "layer_segment", "idas", L.dae, tout, rtol=reltol, atol=abstol,
+            max_num_steps=100000, linear_solver=self.linear_solver, calc_ic=False,
+            quad_err_con=True,
+        )  # fmt: skip
 
     def __call__(self, **kw):
         return self.F(**kw)

@@ -17,6 +17,7 @@ import casadi as ca
 import numpy as np
 
 from jamctl.errors import SolverError
+from jamctl.integrators import integrator
 from jamctl.model import equations as model
 
 #: CVODES/Newton tolerances used for strain-space answers unless the caller asks otherwise.
@@ -83,42 +84,32 @@ def _integrators(reduction: str, tol: float, npts: int, method: str = "cvodes", 
     par = ca.SX.sym("par", 5)  # [h, s, rg, mu_s, coupling]
     ode = par[0] * fn.rate(a, par[1], par[2:5])
     dae = {"x": a, "p": par, "ode": ode}
+    out = list(np.arange(1, npts + 1) / npts)
     if method == "cvodes":
         # Adams (non-stiff, functional iteration): at 1e-12 ~2.4x fewer steps than BDF
         opts = {
-            "abstol": tol * 1e-2,
-            "reltol": tol,
+            "rtol": tol,
+            "atol": tol * 1e-2,
             "max_num_steps": 200000,
             "linear_multistep_method": "adams",
             "nonlinear_solver_iteration": "functional",
         }
-        step = ca.integrator("strain_step", "cvodes", dae, 0.0, 1.0, opts)
-        grid = ca.integrator(
-            "strain_grid", "cvodes", dae, 0.0, list(np.arange(1, npts + 1) / npts), opts
-        )
+        step = integrator("strain_step", "cvodes", dae, 1.0, **opts)
+        grid = integrator("strain_grid", "cvodes", dae, out, **opts)
     elif method in ("rk", "collocation"):
         extra = (
             {"interpolation_order": 3, "collocation_scheme": "radau"}
             if method == "collocation"
             else {}
         )
-        step = ca.integrator(
-            "strain_step",
-            method,
-            dae,
-            0.0,
-            1.0,
-            {"number_of_finite_elements": max(1, steps), **extra},
+        step = integrator(
+            "strain_step", method, dae, 1.0, number_of_finite_elements=max(1, steps), **extra
         )
         # number_of_finite_elements counts the whole horizon: steps per output interval
-        grid = ca.integrator(
-            "strain_grid",
-            method,
-            dae,
-            0.0,
-            list(np.arange(1, npts + 1) / npts),
-            {"number_of_finite_elements": npts * max(1, steps), **extra},
-        )
+        grid = integrator(
+            "strain_grid", method, dae, out, number_of_finite_elements=npts * max(1, steps),
+            **extra,
+        )  # fmt: skip
     else:
         raise ValueError(f"integrator {method!r}; allowed: {', '.join(METHODS)}")
     return step, grid

@@ -10,6 +10,7 @@ import casadi as ca
 import numpy as np
 
 from jamctl.discretise import layer as dae
+from jamctl.integrators import integrator
 from jamctl.io import validate as v
 from jamctl.io.scene import Scene, SceneError, merge_table
 from jamctl.model import equations as model
@@ -318,7 +319,7 @@ def _time_to_goal_function(prob: Problem) -> ca.Function:
     adot, _, qd = f(a, z0f(a, tau), tau)
     om = qd[0]
     ode = {"x": a, "p": tau, "ode": prob.gamma_goal * adot / om, "quad": prob.gamma_goal / om}
-    F = ca.integrator("t_goal", "cvodes", ode, 0.0, 1.0, {"reltol": 1e-11, "abstol": 1e-13})
+    F = integrator("t_goal", "cvodes", ode, rtol=1e-11, atol=1e-13)
     a0 = ca.MX.sym("a0", 3)
     t = ca.MX.sym("t")
     return ca.Function("t_to_goal", [a0, t], [F(x0=a0, p=t)["qf"]])

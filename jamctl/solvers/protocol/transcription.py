@@ -9,6 +9,7 @@ import casadi as ca
 import numpy as np
 
 from jamctl import interrupt
+from jamctl.integrators import integrator
 from jamctl.solvers.protocol.problem import Problem, _cell, check_feasible, path_facts
 
 
@@ -152,14 +153,7 @@ def _shooting_integrator(prob: Problem, f, z0f):
     tau = pr[1] + (pr[2] - pr[1]) * sg
     adot, _, qd = f(a, z0f(a, tau), tau)
     ode = {"t": sg, "x": a, "p": pr, "ode": pr[0] * adot, "quad": pr[0] * qd}
-    return ca.integrator(
-        "shoot",
-        "cvodes",
-        ode,
-        0.0,
-        1.0,
-        {"reltol": 1e-10, "abstol": 1e-12, "quad_err_con": True, "disable_internal_warnings": True},
-    )
+    return integrator("shoot", "cvodes", ode, rtol=1e-10, atol=1e-12, quad_err_con=True)
 
 
 def _guess(prob, facts, warm, f, z0f):

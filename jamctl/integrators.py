@@ -1,0 +1,38 @@
+"""The one integrator factory: every CasADi integrator of jamctl (IDAS for the layer DAE, CVODES
+and the fixed-step schemes for the strain model and the protocol intervals) is created here, on
+the scaled time sigma in [0, 1] of the caller's ``dae``, with SUNDIALS' internal warnings off
+(solver trouble is raised as an error, never printed as a warning flood).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import casadi as ca
+
+SUNDIALS = ("idas", "cvodes")
+
+
+def integrator(
+    name: str,
+    plugin: str,
+    dae: dict,
+    grid: float | Sequence[float] = 1.0,
+    rtol: float | None = None,
+    atol: float | None = None,
+    **options,
+) -> ca.Function:
+    """``ca.integrator(name, plugin, dae, 0, grid, opts)``: outputs at ``grid`` (the end time, or
+    the output times in (0, 1]); ``rtol``/``atol`` are the SUNDIALS tolerances; other keywords
+    are the plugin's options unchanged."""
+    opts = dict(options)
+    if plugin in SUNDIALS:
+        opts.setdefault("disable_internal_warnings", True)
+        if rtol is not None:
+            opts["reltol"] = rtol
+        if atol is not None:
+            opts["abstol"] = atol
+    elif rtol is not None or atol is not None:
+        raise ValueError(f"{plugin}: fixed-step scheme, no tolerances")
+    tout = float(grid) if isinstance(grid, (int, float)) else [float(t) for t in grid]
+    return ca.integrator(name, plugin, dae, 0.0, tout, opts)

@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -41,6 +41,16 @@ class Trajectory:
 
     def arrays(self) -> dict:
         return {k: np.asarray(getattr(self, k)) for k in ("t", "level", "x", "omega", "sign")}
+
+
+@dataclass(frozen=True)
+class Loading:
+    """What drives one stretch of integration: the schedule segment (None during the
+    pre-shear), the traction direction ``s`` and which cells flow (``flow[i]`` in {0, 1})."""
+
+    seg: Segment | None
+    s: float
+    flow: np.ndarray
 
 
 #: Relative margin by which a jammed cell's rate must exceed the threshold to flow again.
@@ -133,15 +143,15 @@ class Simulator:
         return np.where(reachable, hi, np.inf)
 
     # ---- one IDAS step ----------------------------------------------------------------------
-    def _inputs(self, x, seg: Segment, s, flow, ta, tb):
+    def _inputs(self, x, ld: Loading, ta, tb):
         """IDAS parameters of the interval [ta, tb] (traction linear on it) and z start."""
         S = self.setup
-        tau_a, tau_b = abs(seg.level(ta)) * S.tau_scale, abs(seg.level(tb)) * S.tau_scale
-        P = self.layer.param_vector(tb - ta, tau_a, tau_b, s, flow, constants=self.constants)
-        return P, self._z_guess(x, tau_a, s, flow)
+        tau_a, tau_b = abs(ld.seg.level(ta)) * S.tau_scale, abs(ld.seg.level(tb)) * S.tau_scale
+        P = self.layer.param_vector(tb - ta, tau_a, tau_b, ld.s, ld.flow, constants=self.constants)
+        return P, self._z_guess(x, tau_a, ld.s, ld.flow)
 
-    def _step(self, x, seg: Segment, s, flow, ta, tb):
-        P, z0 = self._inputs(x, seg, s, flow, ta, tb)
+    def _step(self, x, ld: Loading, ta, tb):
+        P, z0 = self._inputs(x, ld, ta, tb)
         try:
             r = self.step_idas(x0=x[:-1], z0=z0, p=P)
         except RuntimeError as err:
@@ -154,16 +164,16 @@ class Simulator:
         omega = np.array(self.layer.rates(xf[:-1], zf, P, 1.0)).ravel()
         return xf, omega
 
-    def _chunk(self, x, seg, s, flow, ta, tb):
+    def _chunk(self, x, ld: Loading, ta, tb):
         """One IDAS call over [ta, tb] with CHUNK outputs: ``[(t_k, x_k, omega_k)]``.
 
         An interval no longer than ``output_dt`` is one single-output call (output points force
         IDAS to stop). On IDAS failure the interval is walked with single, halving steps."""
         S = self.setup
         if tb - ta <= S.output_dt * (1 + 1e-9):
-            xn, om, t = self._robust_step(x, seg, s, flow, ta, tb)  # t < tb after halving:
+            xn, om, t = self._robust_step(x, ld, ta, tb)  # t < tb after halving:
             return [(t, xn, om)]  # the caller goes on
-        P, z0 = self._inputs(x, seg, s, flow, ta, tb)
+        P, z0 = self._inputs(x, ld, ta, tb)
         try:
             r = self.chunk_idas(x0=x[:-1], z0=z0, p=P)
             X, Z = np.array(r["xf"]), np.array(r["zf"])
@@ -174,11 +184,10 @@ class Simulator:
             interrupt.check(err)
             out, t = [], ta
             while t < tb - 1e-12 * max(1.0, tb):
-                xn, om, t = self._robust_step(
-                    x if not out else out[-1][1], seg, s, flow, t, min(tb, t + (tb - ta) / CHUNK)
-                )
+                xs = x if not out else out[-1][1]
+                xn, om, t = self._robust_step(xs, ld, t, min(tb, t + (tb - ta) / CHUNK))
                 out.append((t, xn, om))
-                if np.any((flow > 0) & (om <= self.threshold)):
+                if np.any((ld.flow > 0) & (om <= self.threshold)):
                     break  # a cell reached the jamming criterion: the caller locates it
             return out
         om = np.array(self.rates_chunk(X, Z, P, 1.0)).T
@@ -186,111 +195,121 @@ class Simulator:
         XQ = np.vstack([X, x[-1] + Q]).T
         return list(zip(ts, XQ, om))
 
-    def _robust_step(self, x, seg, s, flow, ta, tb):
+    def _robust_step(self, x, ld: Loading, ta, tb):
         """Step ``ta -> tb``; on IDAS failure, retry with halved steps (reported if hopeless)."""
         try:
-            return self._step(x, seg, s, flow, ta, tb) + (tb,)
+            return self._step(x, ld, ta, tb) + (tb,)
         except _StepFailed as err:
             h = tb - ta
             while h > 1e-9 * max(1.0, abs(ta)):
                 h *= 0.5
                 try:
-                    return self._step(x, seg, s, flow, ta, ta + h) + (ta + h,)
+                    return self._step(x, ld, ta, ta + h) + (ta + h,)
                 except _StepFailed:
                     continue
             raise SolverError(
                 f"IDAS failed on the layer DAE at t_hat={ta:.6g} "
-                f"(level {seg.level(ta):+.4g}): {err}"
+                f"(level {ld.seg.level(ta):+.4g}): {err}"
             ) from None
 
     # ---- driver -----------------------------------------------------------------------------
     def run(
         self, schedule: Schedule, progress: Callable[[float], None] | None = None
     ) -> Trajectory:
-        S = self.setup
-        x = np.concatenate([np.asarray(S.a0, float).ravel(), [0.0]])
-        s_prev = float(np.sign(schedule.pre))
-        flow = self._would_flow(x, abs(schedule.pre) * S.tau_scale, s_prev)
+        """Integrate through every segment of ``schedule``; the recorded :class:`Trajectory`."""
         tr = Trajectory()
-        self._record(tr, 0.0, schedule.pre, x, s_prev, flow)
+        x, ld = self._start(schedule, tr)
         for seg in schedule.segments():
-            s = seg.sign or s_prev
-            new_flow = self._would_flow(x, abs(seg.v0) * S.tau_scale, s, flow)
-            self._note_changes(tr, seg.t0, flow, new_flow)
-            flow = new_flow
-            self._record(tr, seg.t0, seg.v0, x, s, flow)
+            ld = self._enter(x, ld, seg, tr)
             t = seg.t0
             while t < seg.t1 - 1e-12 * max(1.0, seg.t1):
                 interrupt.check()
-                t_next = min(seg.t1, t + CHUNK * S.output_dt)
-                t_unjam = self._next_unjam(x, seg, s, flow, t, t_next)
-                if t_unjam is not None:
-                    t_next = t_unjam
-                if not np.any(flow) and t_unjam is None:
-                    # every cell jammed and nothing can unjam before t_next: the state is frozen
-                    # exactly, so there is nothing to integrate (no creeping, no cost)
-                    t = t_next
-                    self._record(tr, t, seg.level(t), x, s, flow, np.zeros(S.cells))
-                    continue
-                outs = self._chunk(x, seg, s, flow, t, t_next)
-                hit = np.any(
-                    (np.array([om for _, _, om in outs]) <= self.threshold) & (flow > 0), axis=1
-                )
-                k_jam = int(np.argmax(hit)) if hit.any() else None
-                for tk, xk, om in outs[:k_jam]:
-                    self._record(tr, tk, seg.level(tk), xk, s, flow, om)
-                if k_jam is not None:
-                    t_a, x_a = (t, x) if k_jam == 0 else outs[k_jam - 1][:2]
-                    t, x, omega = self._locate_jam(x_a, seg, s, flow, t_a, outs[k_jam][0])
-                    jam = (flow > 0) & (omega <= self.threshold * (1 + 1e-6))
-                    self._record(tr, t, seg.level(t), x, s, flow, omega)
-                    new_flow = flow.copy()
-                    new_flow[jam] = 0.0
-                else:
-                    t, x, omega = outs[-1]
-                    new_flow = flow
-                    if t_unjam is not None and t == t_unjam:
-                        new_flow = np.maximum(
-                            flow,
-                            self._would_flow(
-                                x, abs(seg.level(t)) * S.tau_scale * (1 + 2 * UNJAM_MARGIN), s, flow
-                            ),
-                        )
-                if not np.array_equal(new_flow, flow):
-                    self._note_changes(tr, t, flow, new_flow)
-                    flow = new_flow
-                    self._record(tr, t, seg.level(t), x, s, flow, omega)
+                t, x, ld = self._advance(t, x, ld, tr)
                 if progress is not None:
                     progress(t)
-            s_prev = s
         return tr
 
-    def _next_unjam(self, x, seg, s, flow, ta, tb):
+    def _start(self, schedule: Schedule, tr: Trajectory) -> tuple[np.ndarray, Loading]:
+        """The steady pre-shear: state (cell orientations, strain 0) and its loading."""
+        x = np.concatenate([np.asarray(self.setup.a0, float).ravel(), [0.0]])
+        s = float(np.sign(schedule.pre))
+        flow = self._would_flow(x, abs(schedule.pre) * self.setup.tau_scale, s)
+        self._record(tr, 0.0, schedule.pre, x, s, flow)
+        return x, Loading(seg=None, s=s, flow=flow)
+
+    def _enter(self, x, ld: Loading, seg: Segment, tr: Trajectory) -> Loading:
+        """The loading at the start of ``seg``: its direction, and which cells flow there."""
+        s = seg.sign or ld.s
+        flow = self._would_flow(x, abs(seg.v0) * self.setup.tau_scale, s, ld.flow)
+        self._note_changes(tr, seg.t0, ld.flow, flow)
+        self._record(tr, seg.t0, seg.v0, x, s, flow)
+        return Loading(seg=seg, s=s, flow=flow)
+
+    def _advance(self, t, x, ld: Loading, tr: Trajectory):
+        """One chunk of at most CHUNK outputs from ``t``, stopped at a jam or an unjam event:
+        the new ``(t, x, loading)``."""
+        seg = ld.seg
+        t_next = min(seg.t1, t + CHUNK * self.setup.output_dt)
+        t_unjam = self._next_unjam(x, ld, t, t_next)
+        if t_unjam is not None:
+            t_next = t_unjam
+        if not np.any(ld.flow) and t_unjam is None:
+            # every cell jammed and nothing can unjam before t_next: the state is frozen
+            # exactly, so there is nothing to integrate (no creeping, no cost)
+            self._record(tr, t_next, seg.level(t_next), x, ld.s, ld.flow,
+                         np.zeros(self.setup.cells))  # fmt: skip
+            return t_next, x, ld
+        outs = self._chunk(x, ld, t, t_next)
+        rates = np.array([om for _, _, om in outs])
+        hit = np.any((rates <= self.threshold) & (ld.flow > 0), axis=1)
+        k_jam = int(np.argmax(hit)) if hit.any() else None
+        for tk, xk, om in outs[:k_jam]:
+            self._record(tr, tk, seg.level(tk), xk, ld.s, ld.flow, om)
+        if k_jam is not None:
+            t_a, x_a = (t, x) if k_jam == 0 else outs[k_jam - 1][:2]
+            t, x, omega = self._locate_jam(x_a, ld, t_a, outs[k_jam][0])
+            self._record(tr, t, seg.level(t), x, ld.s, ld.flow, omega)
+            flow = ld.flow.copy()
+            flow[(ld.flow > 0) & (omega <= self.threshold * (1 + 1e-6))] = 0.0
+        else:
+            t, x, omega = outs[-1]
+            flow = ld.flow
+            if t_unjam is not None and t == t_unjam:
+                tau = abs(seg.level(t)) * self.setup.tau_scale * (1 + 2 * UNJAM_MARGIN)
+                flow = np.maximum(ld.flow, self._would_flow(x, tau, ld.s, ld.flow))
+        if not np.array_equal(flow, ld.flow):
+            self._note_changes(tr, t, ld.flow, flow)
+            self._record(tr, t, seg.level(t), x, ld.s, flow, omega)
+            ld = replace(ld, flow=flow)
+        return t, x, ld
+
+    def _next_unjam(self, x, ld: Loading, ta, tb):
         """Earliest time in (ta, tb] at which a ramp lets a jammed cell flow (None if none)."""
-        if np.all(flow > 0) or abs(seg.v1) <= abs(seg.v0):
+        seg = ld.seg
+        if np.all(ld.flow > 0) or abs(seg.v1) <= abs(seg.v0):
             return None
-        lv = self._unjam_tractions(x, s, flow == 0) / self.setup.tau_scale
+        lv = self._unjam_tractions(x, ld.s, ld.flow == 0) / self.setup.tau_scale
         # |level(t)| = lv on the ramp
         tt = seg.t0 + (seg.t1 - seg.t0) * (lv - abs(seg.v0)) / (abs(seg.v1) - abs(seg.v0))
         tt = tt[(ta < tt) & (tt <= tb)]
         return float(tt.min()) if tt.size else None
 
-    def _locate_jam(self, x, seg, s, flow, ta, tb):
+    def _locate_jam(self, x, ld: Loading, ta, tb):
         """First time in (ta, tb] at which a flowing cell's rate reaches the threshold."""
 
         def f(t):
             if t <= ta:
                 return 1.0
             try:
-                _, om = self._step(x, seg, s, flow, ta, t)
+                _, om = self._step(x, ld, ta, t)
             except _StepFailed:
                 # IDAS fails only past the jamming point (beta > 1 reaches u = 0 in finite
                 # time): treat as "jammed by then" so that the bracket shrinks towards ta
                 return -1.0
-            return np.min(om[flow > 0]) / self.threshold - 1.0
+            return np.min(om[ld.flow > 0]) / self.threshold - 1.0
 
         tj = illinois(f, ta, tb, xtol=1e-12 * max(1.0, tb), rtol=0.0)
-        xj, om = self._step(x, seg, s, flow, ta, tj)
+        xj, om = self._step(x, ld, ta, tj)
         return tj, xj, om
 
     def _note_changes(self, tr, t, old, new):

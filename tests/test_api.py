@@ -168,13 +168,13 @@ def test_lint_and_format_clean():
 def test_settings_are_typed_documented_and_frozen():
     import dataclasses
 
-    from jamctl.io.settings import InitialState, Parameters, SolverSettings
+    from jamctl.io.settings import InitialState, Parameters, ProtocolSettings, SolverSettings
 
     scene = jamctl.load_scene(PROBLEMS / "fig4_double_reversal.toml", rg=0.5)
     P = scene.parameters
     assert isinstance(P, Parameters) and P.rg == P["rg"] == 0.5 and dict(P)["mu_s"] == 0.38
     with pytest.raises(dataclasses.FrozenInstanceError):
         P.rg = 0.7
-    for cls in (Parameters, SolverSettings, InitialState):
+    for cls in (Parameters, SolverSettings, InitialState, ProtocolSettings):
         docs = cls.docs()
         assert set(docs) == set(cls.defaults()) and all(len(d) > 8 for d in docs.values())

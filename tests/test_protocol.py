@@ -243,3 +243,21 @@ def test_failed_solve_writes_nothing(tmp_path, capsys, monkeypatch):
     err = capsys.readouterr().err.strip().splitlines()
     assert rc == 3 and len(err) == 1 and "no result written" in err[0]
     assert not (tmp_path / "o").exists()
+
+
+def test_protocol_starts_from_a_runs_jammed_state(tmp_path):
+    """``start = "run"``: the jammed state an earlier homogeneous run left (its summary.json),
+    and that case's level as the start level; the design verifies."""
+    import jamctl
+
+    jamctl.simulate(jamctl.load_scene(PROBLEMS / "fig4_double_reversal.toml")).save(tmp_path / "r")
+    scene = tmp_path / "p.toml"
+    scene.write_text(
+        'description = "restart the 1.1 jam"\nkind = "protocol"\n[protocol]\nstart = "run"\n'
+        'start_run = "r/summary.json"\nstart_case = "1.1"\nfinal_time = 800.0\nintervals = 12\n'
+    )
+    prob = P.problem_from_scene(jamctl.load_scene(scene))
+    assert prob.start_jammed and prob.start_level == 1.1 and prob.s == -1.0
+    res = P.solve(prob)
+    assert res["status"] == "Solve_Succeeded"
+    assert P.verify(prob, res["times"], res["levels"])["verified"]

@@ -157,3 +157,83 @@ class InitialState(Settings):
     def check(self, where):
         if self.state == "tensor" and self.A is None:
             raise v.InputError(f'{where}: initial.A: required with state = "tensor"')
+
+
+def _optional_positive(key, val, where):
+    return None if val is None else v.number(key, val, v.POSITIVE, where)
+
+
+def _final_time(key, val, where):
+    if val == "free":
+        return val
+    if isinstance(val, str):
+        raise v.InputError(
+            f'{where}: {key}: {val!r} is not allowed; allowed: a finite number > 0 or "free"'
+        )
+    return v.number(key, val, v.POSITIVE, where)
+
+
+def _optional_number(key, val, where):
+    return None if val is None else v.number(key, val, v.ANY, where)
+
+
+def _direction(key, val, where):
+    if val is not None and (isinstance(val, bool) or val not in (1, -1)):
+        raise v.InputError(f"{where}: {key}: {val!r} is not allowed; allowed: 1, -1 (or unset)")
+    return val
+
+
+def _optional_text(key, val, where):
+    if val is not None and not isinstance(val, str):
+        raise v.InputError(f"{where}: {key}: {val!r} is not allowed; allowed: a string")
+    return val
+
+
+OBJECTIVES = ("work", "time", "peak", "effort")
+METHODS = ("collocation", "multiple-shooting")
+
+
+@dataclass(frozen=True)
+class ProtocolSettings(Settings):
+    """``[protocol]``: a traction protocol design (README, *Traction protocol design*)."""
+
+    TABLE = "protocol"
+    start: str = _spec("steady", ("steady", "jammed", "run"), "state the protocol starts from")
+    start_level: float = _spec(1.1, v.POSITIVE, "level of the earlier reversal that jammed")
+    direction: int | None = _spec(None, _direction, "traction sign (default +1 steady, -1 jammed)")
+    goal_strain: float = _spec(5.0, v.POSITIVE, "reversed strain to reach")
+    goal_orientation_tol: float | None = _spec(
+        None, _optional_positive, "or: max |A - A_s| to the reversed steady state"
+    )
+    final_time: float | str = _spec(600.0, _final_time, 'time budget T (t_hat) or "free"')
+    T_max: float = _spec(5000.0, v.POSITIVE, "upper bound of T when it is free")
+    level_min: float = _spec(1.0, v.NON_NEGATIVE, "lowest traction level")
+    level_max: float = _spec(1.6, v.POSITIVE, "highest traction level")
+    rate_max: float = _spec(0.01, v.POSITIVE, "bound of |d level / d t_hat|")
+    margin: float = _spec(0.02, v.NON_NEGATIVE, "m: |tau_b| >= (1 + m) tau_cr along the path")
+    objective: str = _spec("work", OBJECTIVES, "what is minimised")
+    smoothness: float = _spec(0.0, v.NON_NEGATIVE, "weight w of sum (level_k+1 - level_k)^2")
+    intervals: int = _spec(40, v.Range(4, 400, integer=True), "control intervals K")
+    method: str = _spec("collocation", METHODS, "transcription")
+    degree: int = _spec(3, v.Range(1, 9, integer=True), "collocation degree")
+    verify_slack: float = _spec(1e-3, v.NON_NEGATIVE, "tolerance of the verification")
+    level_start: float | None = _spec(None, _optional_number, "fixed level at t_hat = 0+")
+    start_run: str | None = _spec(None, _optional_text, "summary.json of an earlier run")
+    start_case: str | None = _spec(None, _optional_text, "case label in that summary")
+
+    @property
+    def T(self) -> float | None:
+        """The time budget, None when free."""
+        return None if self.final_time == "free" else self.final_time
+
+    def check(self, where):
+        if self.objective == "time" and self.T is not None:
+            raise v.InputError(f"{where}: protocol.objective: 'time' needs final_time = \"free\"")
+        if self.level_start is not None:
+            v.number("protocol.level_start", self.level_start,
+                     v.Range(self.level_min, self.level_max), where)  # fmt: skip
+        if self.level_min >= self.level_max:
+            raise v.InputError(
+                f"{where}: protocol.level_min: {self.level_min:g}; allowed: below "
+                f"protocol.level_max ({self.level_max:g})"
+            )

@@ -27,11 +27,10 @@ known before a solve), :mod:`.transcription` (collocation or multiple shooting, 
 :mod:`.verification` (the independent simulation), :mod:`.job` (files).
 """
 
+from jamctl.io.settings import METHODS, OBJECTIVES, ProtocolSettings
 from jamctl.solvers.protocol.job import run_protocol
 from jamctl.solvers.protocol.problem import (
     DEFAULTS,
-    METHODS,
-    OBJECTIVES,
     Infeasible,
     Problem,
     _cell,
@@ -44,6 +43,7 @@ from jamctl.solvers.protocol.transcription import _shooting_integrator, solve
 from jamctl.solvers.protocol.verification import verify
 
 __all__ = [
+    "ProtocolSettings",
     "DEFAULTS",
     "METHODS",
     "OBJECTIVES",

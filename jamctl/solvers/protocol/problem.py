@@ -4,43 +4,20 @@ the fastest and the constant baselines, infeasibility."""
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import casadi as ca
 import numpy as np
 
 from jamctl.discretise import layer as dae
 from jamctl.integrators import integrator
-from jamctl.io import validate as v
 from jamctl.io.scene import Scene, SceneError, merge_table
+from jamctl.io.settings import ProtocolSettings
 from jamctl.model import equations as model
 from jamctl.model import strain
 from jamctl.solvers.critical import Reversal
 
-OBJECTIVES = ("work", "time", "peak", "effort")
-METHODS = ("collocation", "multiple-shooting")
-DEFAULTS = {
-    "start": "steady",
-    "start_level": 1.1,
-    "direction": None,
-    "goal_strain": 5.0,
-    "goal_orientation_tol": None,
-    "final_time": 600.0,
-    "T_max": 5000.0,
-    "level_min": 1.0,
-    "level_max": 1.6,
-    "rate_max": 0.01,
-    "margin": 0.02,
-    "objective": "work",
-    "smoothness": 0.0,
-    "intervals": 40,
-    "method": "collocation",
-    "degree": 3,
-    "verify_slack": 1e-3,
-    "level_start": None,
-    "start_run": None,
-    "start_case": None,
-}
+DEFAULTS = ProtocolSettings.defaults()
 
 
 class Infeasible(SceneError):
@@ -84,38 +61,12 @@ class Problem:
 # problem set-up and the facts known before the solve (strain space)
 # --------------------------------------------------------------------------------------------
 def problem_from_scene(scene: Scene, method: str | None = None) -> Problem:
-    spec = merge_table(scene.path, "protocol", scene.protocol, DEFAULTS)
+    table = merge_table(scene.path, "protocol", scene.protocol, DEFAULTS)
     if method:
-        spec["method"] = method
+        table["method"] = method
+    spec = ProtocolSettings.from_table(table, str(scene.path))  # the one validation path
     key = lambda k: f"{scene.path}: protocol.{k}"
-    where = str(scene.path)
-    v.choice("protocol.start", spec["start"], ("steady", "jammed", "run"), where)
-    v.choice("protocol.objective", spec["objective"], OBJECTIVES, where)
-    v.choice("protocol.method", spec["method"], METHODS, where)
-    for k in ("goal_strain", "T_max", "level_max", "rate_max", "start_level"):
-        v.number(f"protocol.{k}", spec[k], v.POSITIVE, where)
-    for k in ("margin", "smoothness", "level_min", "verify_slack"):
-        v.number(f"protocol.{k}", spec[k], v.NON_NEGATIVE, where)
-    if spec["goal_orientation_tol"] is not None:
-        v.number("protocol.goal_orientation_tol", spec["goal_orientation_tol"], v.POSITIVE, where)
-    v.number("protocol.intervals", spec["intervals"], v.Range(4, 400, integer=True), where)
-    v.number("protocol.degree", spec["degree"], v.Range(1, 9, integer=True), where)
-    T = spec["final_time"]
-    if T == "free":
-        T = None
-    elif isinstance(T, str):
-        raise SceneError(
-            f'{key("final_time")}: {T!r} is not allowed; allowed: a finite number > 0 or "free"'
-        )
-    else:
-        v.number("protocol.final_time", T, v.POSITIVE, where)
-    if spec["objective"] == "time" and T is not None:
-        raise SceneError(f"{key('objective')}: 'time' needs final_time = \"free\"")
-    ls = spec["level_start"]
-    if ls is not None:
-        v.number("protocol.level_start", ls, v.Range(spec["level_min"], spec["level_max"]), where)
-    if spec["level_min"] >= spec["level_max"]:
-        raise SceneError(f"{key('level_min')}: must be below protocol.level_max")
+    T, ls = spec.T, spec.level_start
     P = scene.parameters
     rg, mu_s, coupling = P["rg"], P["mu_s"], P["normal_stress_coupling"]
     a_pre = strain.steady_state(rg, -1.0)
@@ -123,7 +74,9 @@ def problem_from_scene(scene: Scene, method: str | None = None) -> Problem:
     if spec["start"] == "steady":
         a0, s, jammed = a_pre, 1.0, False
     elif spec["start"] == "run":
-        a0, s, jammed = _state_from_run(scene, spec, key), -1.0, True
+        a0, start_level = _state_from_run(scene, spec, key)
+        spec = replace(spec, start_level=start_level)
+        s, jammed = -1.0, True
     else:
         # the state a reversal at start_level jammed in (gamma_cr, strain space); the protocol
         # then reverses again (direction -1), as the Letter's second reversal
@@ -136,8 +89,6 @@ def problem_from_scene(scene: Scene, method: str | None = None) -> Problem:
             )
         a0, s, jammed = R.state(g), -1.0, True
     if spec["direction"] is not None:
-        if spec["direction"] not in (1, -1):
-            raise SceneError(f"{key('direction')}: allowed: 1, -1")
         s = float(spec["direction"])
     ref_level = spec["start_level"] if jammed else 1.0 + spec["margin"] + 0.1
     omega_ref = dae.closed_form_cell(
@@ -183,9 +134,9 @@ def problem_from_scene(scene: Scene, method: str | None = None) -> Problem:
     )
 
 
-def _state_from_run(scene: Scene, spec: dict, key) -> np.ndarray:
+def _state_from_run(scene: Scene, spec: ProtocolSettings, key) -> tuple[np.ndarray, float]:
     """The jammed orientation a homogeneous ``jamctl run`` left (``summary.json`` of that run,
-    case ``start_case``); ``start_level`` must be that case's level."""
+    case ``start_case``) and that case's level (the protocol's ``start_level``)."""
     import json
     from pathlib import Path
 
@@ -225,8 +176,7 @@ def _state_from_run(scene: Scene, spec: dict, key) -> np.ndarray:
             f"{summ.get('parameters', {}).get('rg')}, this scene rg = "
             f"{scene.parameters['rg']}"
         )
-    spec["start_level"] = float(case["tau_b_ratio"])
-    return np.array([A[0, 0], A[1, 1], A[0, 1]])
+    return np.array([A[0, 0], A[1, 1], A[0, 1]]), float(case["tau_b_ratio"])
 
 
 def _goal_strain(spec, rg, mu_s, coupling, a0, s, key) -> float:

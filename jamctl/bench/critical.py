@@ -97,11 +97,15 @@ def jamctl_critical(rg, levels, mu_s=0.38, coupling=True, tol=1e-12, steady_gues
 
 
 def _sweep_jamctl(rgs, levels, tol):
-    res, prev = [], None
-    for r in rgs:  # sorted shapes: each steady state warm-starts the next
-        o, prev = jamctl_critical(r, levels, tol=tol, steady_guess=prev)
-        res.append(o)
-    return res
+    """All shapes as one batch (what ``jamctl critical`` does for a list of shapes)."""
+    from jamctl.solvers.critical_batch import critical_records
+
+    recs = critical_records(rgs, levels, 0.38, True, tol)
+    return [
+        {"tau_cr_max_ratio": c["tau_cr_max_ratio"], "gamma_at_max": c["gamma_at_max"],
+         **{name: c["gamma_cr"][lv] for name, lv in zip(("gamma_cr_a", "gamma_cr_b"), levels)}}
+        for c in recs
+    ]  # fmt: skip
 
 
 def _errors(results, ref):

@@ -23,51 +23,12 @@ import numpy as np
 
 from jamctl.model import strain
 from jamctl.model.strain import SolverError, strain_functions
+from jamctl.solvers.strain_roots import newton_roots
 
 #: Strain per bracketing chunk and grid points per chunk.
 CHUNK, CHUNK_POINTS = 4.0, 32
 #: The search for the extrema gives up beyond this strain (reported, not hidden).
 GAMMA_SEARCH_MAX = 400.0
-
-
-# quintic Hermite basis on [0, 1] (values, first and second derivatives at both ends);
-# rows: coefficients of t^0 .. t^5
-_QH = np.array(
-    [
-        [1, 0, 0, -10, 15, -6],
-        [0, 1, 0, -6, 8, -3],
-        [0, 0, 0.5, -1.5, 1.5, -0.5],
-        [0, 0, 0, 10, -15, 6],
-        [0, 0, 0, -4, 7, -3],
-        [0, 0, 0, 0.5, -1, 0.5],
-    ]
-)
-
-
-def _hermite_root(g0, g1, e0, e1):
-    """Root in [g0, g1] of the quintic Hermite interpolant of r from ``e = (r, r', r'')`` at both
-    ends (error O(h^6): the Newton iterations that follow start converged to ~1e-9)."""
-    h = g1 - g0
-    w = np.array([e0[0], h * e0[1], h * h * e0[2], e1[0], h * e1[1], h * h * e1[2]])
-    c = (w @ _QH).tolist()
-    th = e0[0] / (e0[0] - e1[0]) if e0[0] != e1[0] else 0.5
-    lo, hi = 0.0, 1.0
-    for _ in range(30):  # safeguarded Newton on the polynomial (Horner)
-        p = dp = 0.0
-        for ck in reversed(c):
-            dp = dp * th + p
-            p = p * th + ck
-        if (p > 0) == (e0[0] > 0):
-            lo = th
-        else:
-            hi = th
-        nxt = th - p / dp if dp != 0 else 0.5 * (lo + hi)
-        if not lo <= nxt <= hi:
-            nxt = 0.5 * (lo + hi)
-        if abs(nxt - th) < 1e-15:
-            break
-        th = nxt
-    return g0 + th * h
 
 
 @dataclass
@@ -199,13 +160,6 @@ class Reversal:
             self._extend()
 
     # ---- safeguarded Newton on the strain -----------------------------------------------------
-    def _residual(self, level):
-        """``D = [tau_cr, g, g2, g3] -> (r, dr/dgamma, d2r/dgamma2)``: the slope g (extrema) for
-        ``level=None``, else ``tau_cr/tau_cr^s - level`` (crossings)."""
-        if level is None:
-            return lambda D: (D[1], D[2], D[3])
-        return lambda D: (D[0] / self.tau_s - level, D[1] / self.tau_s, D[2] / self.tau_s)
-
     def _probe(self, a_from, h):
         """State ``h`` past ``a_from`` and ``[tau_cr, g, g2, g3]`` there (one CasADi call)."""
         v = np.array(
@@ -218,44 +172,19 @@ class Reversal:
         return v[:3], v[3:]
 
     def _newton(self, level, k, what: str, hi=None, D_hi=None):
-        """Root of the residual (``_residual(level)``) in [gam[k], gam[k+1]] (or [gam[k], hi]).
-
-        Start: the root of the quintic Hermite interpolant of the exact residual and its two
-        strain derivatives at the bracket ends; then safeguarded Newton, each iterate integrated
-        from the bracket's left end. Returns ``(gamma, state, D)``.
-        """
+        """Root of the residual (the slope for ``level=None``, else ``tau_cr/tau_cr^s - level``)
+        in [gam[k], gam[k+1]] (or [gam[k], hi]) by :func:`.strain_roots.newton_roots`.
+        Returns ``(gamma, state, D)``."""
         gam, X, _, _, D = self._scan()
-        lo, a_lo, D_lo = gam[k], X[k], D[k]
         if hi is None:
             hi, D_hi = gam[k + 1], D[k + 1]
-        res = self._residual(level)
-        e_lo = res(D_lo)
-        g = _hermite_root(lo, hi, e_lo, res(D_hi))
-        lo_b, hi_b = lo, hi
-        for it in range(80):
-            a_g, D_g = self._probe(a_lo, g - lo)
-            r, dr, _ = res(D_g)
-            if r == 0:
-                return g, a_g, D_g
-            if np.sign(r) == np.sign(e_lo[0]):
-                lo_b = g
-            else:
-                hi_b = g
-            g_new = g - r / dr if dr != 0 else np.nan
-            # after 12 Newton steps without convergence (a residual at round-off level, e.g. a
-            # nearly flat tau_cr for |r_g| ~ 1e-6) fall back to bisection of the sign bracket
-            newton = lo_b <= g_new <= hi_b and it < 12
-            if not newton:
-                g_new = 0.5 * (lo_b + hi_b)
-            if hi_b - lo_b <= 0.1 * self.tol * max(1.0, abs(g_new)):
-                return g_new, a_g, D_g
-            # quadratic convergence: after a Newton step below 1e-2 sqrt(tol) the error is
-            # ~ C step^2 << tol, so g_new is accepted without one more integration; the state
-            # returned is at g, within that step (good to O(step^2) at an extremum)
-            if newton and abs(g_new - g) <= 1e-2 * np.sqrt(self.tol) * max(1.0, abs(g_new)):
-                return g_new, a_g, D_g
-            g = g_new
-        raise SolverError(f"{what}: Newton on the strain did not converge (rg={self.rg})")
+        g, a, Dg = newton_roots(
+            np.array(self.q, float)[:, None], self.tol, np.array([gam[k]]), np.array([hi]),
+            X[k][:, None], D[k][:, None], np.asarray(D_hi, float)[:, None],
+            np.array([np.nan if level is None else level]), np.array([self.tau_s]),
+            f"{what} (rg={self.rg})", self.s, self.integrator, self.steps,
+        )  # fmt: skip
+        return float(g[0]), a[:, 0], Dg[:, 0]
 
     # ---- public answers ---------------------------------------------------------------------
     def extrema(self, method: str = "newton", minimum: bool = True) -> dict:

@@ -19,7 +19,8 @@ import numpy as np
 
 from jamctl.errors import SolverError
 from jamctl.model import strain
-from jamctl.solvers.critical import CHUNK, CHUNK_POINTS, Reversal, _hermite_root
+from jamctl.solvers.critical import CHUNK, CHUNK_POINTS, Reversal
+from jamctl.solvers.strain_roots import newton_roots
 
 #: Chunks of strain (CHUNK each) scanned at most per shape before the per-shape fallback.
 SCAN_CHUNKS = 3
@@ -29,8 +30,6 @@ SCAN_CHUNKS = 3
 def _mapped(name: str, tol: float, n: int):
     """CasADi functions of the strain model mapped over ``n`` columns."""
     fn = strain.strain_functions("planar")
-    if name == "probe":
-        return strain.probe_function(tol).map(n)
     if name == "grid":
         return strain._integrators("planar", tol, CHUNK_POINTS)[1].map(n)
     if name == "steady":
@@ -57,62 +56,6 @@ def _steady_states(rgs: np.ndarray, s: float, tol: float) -> np.ndarray:
     if bad.any():
         raise SolverError(f"steady state: Newton did not converge at rg={rgs[bad][0]}")
     return out
-
-
-def _residual(D, level, tau_s):
-    """Residual and its two strain derivatives from ``D = [tau_cr, g, g2, g3]`` (rows)."""
-    if level is None:
-        return D[1], D[2], D[3]
-    return D[0] / tau_s - level, D[1] / tau_s, D[2] / tau_s
-
-
-def _newton(q, tol, lo, hi, a_lo, D_lo, D_hi, level, tau_s, what):
-    """Roots for P problems at once (columns), as ``Reversal._newton``: Hermite start, then
-    safeguarded Newton (bisection of the sign bracket after 12 steps), each iterate integrated
-    from the bracket's left end. ``level``/``tau_s`` per problem (NaN level: the slope)."""
-    P = len(lo)
-    e_lo = [
-        _residual(D_lo[:, i], None if np.isnan(level[i]) else level[i], tau_s[i]) for i in range(P)
-    ]
-    e_hi = [
-        _residual(D_hi[:, i], None if np.isnan(level[i]) else level[i], tau_s[i]) for i in range(P)
-    ]
-    g = np.array([_hermite_root(lo[i], hi[i], e_lo[i], e_hi[i]) for i in range(P)])
-    sign_lo = np.sign([e[0] for e in e_lo])
-    lo_b, hi_b = lo.copy(), hi.copy()
-    out_g, out_a, out_D = np.full(P, np.nan), np.zeros((3, P)), np.zeros((4, P))
-    active = np.arange(P)
-    for it in range(80):
-        if not len(active):
-            return out_g, out_a, out_D
-        par = np.vstack([g[active] - lo[active], np.ones(len(active)), q[:, active]])
-        v = np.array(_mapped("probe", tol, len(active))(a_lo[:, active], par))
-        if not np.isfinite(v).all():
-            raise SolverError(f"{what}: non-finite state on the strain path")
-        a_g, D_g = v[:3], v[3:]
-        lev = level[active]
-        ts = tau_s[active]
-        r = np.where(np.isnan(lev), D_g[1], D_g[0] / ts - lev)
-        dr = np.where(np.isnan(lev), D_g[2], D_g[1] / ts)
-        done = r == 0
-        same = np.sign(r) == sign_lo[active]
-        lo_b[active] = np.where(same, g[active], lo_b[active])
-        hi_b[active] = np.where(same, hi_b[active], g[active])
-        with np.errstate(divide="ignore", invalid="ignore"):
-            g_new = np.where(dr != 0, g[active] - r / dr, np.nan)
-        newton = (lo_b[active] <= g_new) & (g_new <= hi_b[active]) & (it < 12)
-        g_new = np.where(newton, g_new, 0.5 * (lo_b[active] + hi_b[active]))
-        scale = np.maximum(1.0, np.abs(g_new))
-        narrow = hi_b[active] - lo_b[active] <= 0.1 * tol * scale
-        small = newton & (np.abs(g_new - g[active]) <= 1e-2 * np.sqrt(tol) * scale)
-        finish = done | narrow | small
-        value = np.where(done, g[active], g_new)
-        out_g[active[finish]] = value[finish]
-        out_a[:, active[finish]] = a_g[:, finish]
-        out_D[:, active[finish]] = D_g[:, finish]
-        g[active] = g_new
-        active = active[~finish]
-    raise SolverError(f"{what}: Newton on the strain did not converge (rg={q[0, active[0]]})")
 
 
 def critical_records(rgs, levels, mu_s: float, coupling: bool, tol: float) -> list[dict]:
@@ -166,7 +109,7 @@ def critical_records(rgs, levels, mu_s: float, coupling: bool, tol: float) -> li
     tau = D[0] / tau_s[:, None]
     ok = np.nonzero((k_max >= 0) & (k_min >= 0))[0]
     nan = np.full(len(ok), np.nan)
-    g_max, _, D_max = _newton(
+    g_max, _, D_max = newton_roots(
         q[:, ok],
         tol,
         gam[k_max[ok]],
@@ -178,7 +121,7 @@ def critical_records(rgs, levels, mu_s: float, coupling: bool, tol: float) -> li
         tau_s[ok],
         "tau_cr^max",
     )
-    g_min, _, D_min = _newton(
+    g_min, _, D_min = newton_roots(
         q[:, ok],
         tol,
         gam[k_min[ok]],
@@ -218,7 +161,7 @@ def critical_records(rgs, levels, mu_s: float, coupling: bool, tol: float) -> li
                 prob_hi.append(g_max[j]), prob_Dhi.append(D_max[:, j])
         if prob_i:
             pi, pk = np.array(prob_i), np.array(prob_k)
-            gl, _, _ = _newton(
+            gl, _, _ = newton_roots(
                 q[:, pi],
                 tol,
                 gam[pk],

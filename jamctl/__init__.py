@@ -22,6 +22,8 @@ _API = {
     "export": "jamctl.api",
     "CriticalShear": "jamctl.api",
     "JobResult": "jamctl.api",
+    "PhaseDiagram": "jamctl.api",
+    "ProtocolDesign": "jamctl.api",
     "work_precision": "jamctl.api",
     "LETTER": "jamctl.api",
     "load_result": "jamctl.results",

@@ -37,6 +37,8 @@ __all__ = [
     "load_result",
     "CriticalShear",
     "JobResult",
+    "PhaseDiagram",
+    "ProtocolDesign",
 ]
 
 
@@ -348,7 +350,91 @@ class JobResult:
         return fig
 
 
-def _job(kind: str, run: Callable[[Path], dict]) -> JobResult:
+@dataclass(frozen=True, eq=False)
+class PhaseDiagram(JobResult):
+    """Jam/flow over (r_g, level) and the pre-shear threshold, with their arrays."""
+
+    @property
+    def rg(self) -> np.ndarray:
+        return self.table("phase_boundary.csv")["rg"]
+
+    @property
+    def tau_cr_max_ratio(self) -> np.ndarray:
+        """The boundary: a reversal at a level below it jams (continuation in r_g)."""
+        return self.table("phase_boundary.csv")["tau_cr_max_ratio"]
+
+    @property
+    def gamma_at_max(self) -> np.ndarray:
+        return self.table("phase_boundary.csv")["gamma_at_max"]
+
+    @property
+    def levels(self) -> np.ndarray:
+        return np.unique(self.table("phase_map.csv")["tau_b_ratio"])
+
+    @property
+    def gamma_cr(self) -> np.ndarray:
+        """(levels, r_g): the strain at which a reversal jams, NaN where it flows."""
+        m = self.table("phase_map.csv")
+        return m["gamma_cr"].reshape(len(self.rg), len(self.levels)).T
+
+    def preshear(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(r_g, gamma_0, threshold (gamma_0, r_g))`` after a pre-shear from isotropy."""
+        t = self.table("preshear_threshold.csv")
+        rg, g0 = np.unique(t["rg"]), np.unique(t["gamma0"])
+        return rg, g0, t["threshold_ratio"].reshape(len(g0), len(rg))
+
+    def plot(self, name: str | None = None):
+        """The phase diagram (default) or ``"preshear_threshold.png"``, drawn from the arrays."""
+        if name in (None, "phase_diagram.png"):
+            return plots.phase_map(self.rg, self.levels, self.gamma_cr, self.tau_cr_max_ratio,
+                                   self.data["normal_stress_coupling"])  # fmt: skip
+        if name == "preshear_threshold.png":
+            return plots.preshear(*self.preshear())
+        return super().plot(name)
+
+
+@dataclass(frozen=True, eq=False)
+class ProtocolDesign(JobResult):
+    """A designed and verified traction schedule, with its simulated response."""
+
+    @property
+    def value(self) -> float:
+        return self.data["value"]
+
+    @property
+    def verified(self) -> bool:
+        return bool(self.data["verified"])
+
+    @property
+    def schedule(self) -> np.ndarray:
+        """(K + 1, 2): t_hat and the signed level tau_b/tau_cr^s at the nodes."""
+        return np.array(self.data["schedule"], float)
+
+    @property
+    def response(self) -> dict[str, np.ndarray]:
+        """The verification's simulated path (``protocol.csv`` columns)."""
+        return self.table("protocol.csv")
+
+    def plot(self, name: str | None = None):
+        """Schedule, simulated shear rate and tau_cr/|tau_b| against the margin bound."""
+        if name not in (None, "protocol.png"):
+            return super().plot(name)
+        d, r = self.data, self.response
+        base = {k: b["level"] for k, b in d["baseline_details"].items()}
+        title = f"{d['scene']}: {d['objective']} = {d['value']:.5g}, verified = {d['verified']}"
+        return plots.protocol(
+            self.schedule[:, 0],
+            np.abs(self.schedule[:, 1]),
+            base,
+            r["t_hat"],
+            r["shear_rate"],
+            r["margin"],
+            d["margin"],
+            title,
+        )
+
+
+def _job(kind: str, run: Callable[[Path], dict], cls: type = JobResult) -> JobResult:
     """Run a file-writing job in a private folder and keep its files in memory."""
     tmp = Path(tempfile.mkdtemp(prefix="jamctl-"))
     try:
@@ -360,7 +446,7 @@ def _job(kind: str, run: Callable[[Path], dict]) -> JobResult:
         }
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
-    return JobResult(kind=kind, data=data, files=files)
+    return cls(kind=kind, data=data, files=files)
 
 
 def phase_diagram(
@@ -379,7 +465,7 @@ def phase_diagram(
     scheduler: str | None = None,
     workers: int | None = None,
     quiet: bool = True,
-) -> JobResult:
+) -> PhaseDiagram:
     """Jam/flow phase diagram over (r_g, level) and the pre-shear threshold (CSV, PNG, JSON)."""
     from jamctl.io import validate as v
     from jamctl.jobs.critical import phase_diagram as job
@@ -417,12 +503,13 @@ def phase_diagram(
             a["workers"],
             quiet,
         ),
+        PhaseDiagram,
     )
 
 
 def design_protocol(
     scene: Scene | str | Path, *, method: str | None = None, quiet: bool = True
-) -> JobResult:
+) -> ProtocolDesign:
     """Design and verify a traction protocol for a ``kind = "protocol"`` scene."""
     from jamctl.solvers.protocol import run_protocol
 
@@ -431,7 +518,7 @@ def design_protocol(
         raise InputError(
             f'{scene.path}: kind: {scene.kind!r}; design_protocol needs kind = "protocol"'
         )
-    return _job("protocol", lambda out: run_protocol(scene, out, method, quiet))
+    return _job("protocol", lambda out: run_protocol(scene, out, method, quiet), ProtocolDesign)
 
 
 def work_precision(*, quick: bool = True, repeats: int = 1, quiet: bool = True) -> JobResult:

@@ -178,3 +178,20 @@ def test_settings_are_typed_documented_and_frozen():
     for cls in (Parameters, SolverSettings, InitialState, ProtocolSettings):
         docs = cls.docs()
         assert set(docs) == set(cls.defaults()) and all(len(d) > 8 for d in docs.values())
+
+
+def test_phase_diagram_and_protocol_are_typed_results(tmp_path):
+    pd = jamctl.phase_diagram(rg_min=0.3, rg_max=0.8, points=6, level_points=4, gamma0_points=2)
+    assert isinstance(pd, jamctl.PhaseDiagram)
+    assert pd.rg.shape == pd.tau_cr_max_ratio.shape == (6,)
+    assert pd.gamma_cr.shape == (4, 6) and len(pd.levels) == 4
+    # the map is consistent with its boundary: jammed (finite gamma_cr) exactly below it
+    below = pd.levels[:, None] < pd.tau_cr_max_ratio[None, :]
+    assert np.array_equal(np.isfinite(pd.gamma_cr), below)
+    assert isinstance(pd.plot(), Figure) and isinstance(pd.plot("preshear_threshold.png"), Figure)
+    design = jamctl.design_protocol(PROBLEMS / "protocol_unjam.toml")
+    assert isinstance(design, jamctl.ProtocolDesign) and design.verified
+    assert design.schedule.shape == (41, 2) and len(design.response["t_hat"]) > 41
+    assert isinstance(design.plot(), Figure)
+    design.save(tmp_path / "p")
+    assert (tmp_path / "p" / "protocol.json").is_file()

@@ -261,3 +261,25 @@ def test_protocol_starts_from_a_runs_jammed_state(tmp_path):
     res = P.solve(prob)
     assert res["status"] == "Solve_Succeeded"
     assert P.verify(prob, res["times"], res["levels"])["verified"]
+
+
+def test_a_real_ipopt_failure_is_one_line(tmp_path, capfd):
+    """A genuine IPOPT failure (the unjam scene at K = 30 ends in Restoration_Failed, with NaN
+    trial points on the way): exit 3, one line, no CasADi warning flood, nothing written."""
+    from jamctl.cli import main
+
+    rc = main(
+        [
+            "protocol",
+            str(PROBLEMS / "protocol_unjam.toml"),
+            "--set",
+            "protocol.intervals=30",
+            "--out",
+            str(tmp_path / "o"),
+            "--quiet",
+        ]
+    )
+    out, err = capfd.readouterr()
+    assert rc == 3 and "Restoration_Failed" in err
+    assert len(err.strip().splitlines()) == 1 and "WARNING" not in out + err
+    assert not (tmp_path / "o").exists()

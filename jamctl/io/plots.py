@@ -76,3 +76,53 @@ def fields(case, title: str):
     axes[1].set_xlabel(r"time $\hat t$")
     axes[0].set_title(wrap(title), fontsize=9)
     return fig
+
+
+def protocol(times, levels, baseline_levels: dict, t, rate, margin, margin_min: float, title: str):
+    """A designed traction schedule, its verification's shear rate and tau_cr/|tau_b| with the
+    margin bound (``margin`` = |tau_b|/tau_cr - 1 along the simulated path)."""
+    fig, ax = subplots(3, 1, figsize=(7, 8), sharex=True)
+    ax[0].plot(times, levels, "o-", ms=3, color="C0", label="designed schedule")
+    for (k, lv), st in zip(baseline_levels.items(), styles()):
+        ax[0].axhline(lv, lw=0.8, color=st["color"], ls="--", label=f"{k} ({lv:.3f})")
+    ax[0].set_ylabel(r"traction $|\tau_b|/\tau_{cr}^s$")
+    ax[0].legend(fontsize=7)
+    ax[1].plot(t, rate, color="C0")
+    ax[1].set_ylabel(r"shear rate $d\gamma/d\hat t$ (verification)")
+    ax[2].plot(t, 1 / (1 + np.asarray(margin)), color="C0", label="simulated")
+    ax[2].axhline(1 / (1 + margin_min), color="C3", ls=":", label="margin bound")
+    ax[2].set_ylabel(r"$\tau_{cr}/|\tau_b|$")
+    ax[2].set_xlabel(r"time $\hat t$")
+    ax[2].legend(fontsize=7)
+    ax[0].set_title(wrap(title), fontsize=9)
+    return fig
+
+
+def phase_map(rg, levels, gamma_cr, tau_max, coupling: bool):
+    """Jam/flow over (r_g, level): gamma_cr coloured where a reversal jams, the boundary
+    tau_cr^max/tau_cr^s as a line. ``gamma_cr``: (levels, r_g), NaN where it flows."""
+    fig, ax = subplots(figsize=(7, 5))
+    m = ax.pcolormesh(rg, levels, gamma_cr, shading="nearest", cmap="viridis")
+    fig.colorbar(m, ax=ax, label=r"$\gamma_{cr}$ (strain at jamming)")
+    ax.plot(rg, tau_max, "r-", lw=2, label=r"$\tau_{cr}^{max}/\tau_{cr}^s$ (continuation)")
+    ax.set_xlabel(r"aspect ratio $r_g$")
+    ax.set_ylabel(r"traction $|\tau_b|/\tau_{cr}^s$")
+    ax.set_title(
+        wrap(
+            "jams below the red line (coloured), flows above; normal_stress_coupling = "
+            f"{str(coupling).lower()}"
+        ),
+        fontsize=9,
+    )
+    ax.legend(fontsize=8)
+    return fig
+
+
+def preshear(rg, gamma0, threshold):
+    """The jamming threshold after a pre-shear gamma_0 from isotropy, over (r_g, gamma_0)."""
+    fig, ax = subplots(figsize=(7, 5))
+    m = ax.pcolormesh(rg, gamma0, threshold, shading="nearest", cmap="magma")
+    fig.colorbar(m, ax=ax, label=r"jamming threshold $\tau_{cr}^{max}/\tau_{cr}^s$")
+    ax.set_xlabel(r"aspect ratio $r_g$")
+    ax.set_ylabel(r"pre-shear $\gamma_0$ from isotropy")
+    return fig

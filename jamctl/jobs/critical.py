@@ -244,28 +244,7 @@ def phase_diagram(
 def _plot_phase(out, bnd, levels, pre, g0s, rg2, st):
     rg = np.array([b["rg"] for b in bnd])
     G = np.array([[np.nan if g is None else g for g in b["gamma_cr"]] for b in bnd]).T
-    fig, ax = plots.subplots(figsize=(7, 5))
-    m = ax.pcolormesh(rg, levels, G, shading="nearest", cmap="viridis")
-    fig.colorbar(m, ax=ax, label=r"$\gamma_{cr}$ (strain at jamming)")
-    ax.plot(
-        rg,
-        [b["tau_cr_max_ratio"] for b in bnd],
-        "r-",
-        lw=2,
-        label=r"$\tau_{cr}^{max}/\tau_{cr}^s$ (continuation)",
-    )
-    ax.set_xlabel(r"$r_g$")
-    ax.set_ylabel(r"$|\tau_b|/\tau_{cr}^s$")
-    ax.set_title(
-        f"jams below the red line (coloured), flows above; coupling = {str(st.coupling).lower()}",
-        fontsize=9,
-    )
-    ax.legend(fontsize=8)
-    plots.save(fig, out / "phase_diagram.png")
+    tau_max = [b["tau_cr_max_ratio"] for b in bnd]
+    plots.save(plots.phase_map(rg, levels, G, tau_max, st.coupling), out / "phase_diagram.png")
     T = np.array([p["threshold_ratio"] for p in pre]).reshape(len(g0s), len(rg2))
-    fig, ax = plots.subplots(figsize=(7, 5))
-    m = ax.pcolormesh(rg2, g0s, T, shading="nearest", cmap="magma")
-    fig.colorbar(m, ax=ax, label=r"jamming threshold $\tau_{cr}^{max}/\tau_{cr}^s$")
-    ax.set_xlabel(r"$r_g$")
-    ax.set_ylabel(r"pre-shear $\gamma_0$ from isotropy")
-    plots.save(fig, out / "preshear_threshold.png")
+    plots.save(plots.preshear(rg2, g0s, T), out / "preshear_threshold.png")

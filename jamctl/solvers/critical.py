@@ -300,6 +300,7 @@ def _nlp_solver(tol: float):
     f = -fn.tau_cr(a, s, q) / tau_s
     opts = {
         "ipopt.print_level": 0,
+        "show_eval_warnings": False,  # NaN trial points are IPOPT's to handle, not a flood
         "print_time": False,
         "ipopt.tol": 1e-14,
         "ipopt.sb": "yes",

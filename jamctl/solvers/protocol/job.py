@@ -85,21 +85,15 @@ def run_protocol(scene: Scene, out, method: str | None = None, quiet: bool = Fal
 def _plot(path, prob, res, ver, base, scene):
     from jamctl.io import plots
 
-    fig, ax = plots.subplots(3, 1, figsize=(7, 8), sharex=True)
-    ax[0].plot(res["times"], res["levels"], "o-", ms=3, label="optimal")
-    for k, b in base.items():
-        ax[0].axhline(b["level"], ls="--", lw=0.8, label=f"{k} ({b['level']:.3f})")
-    ax[0].set_ylabel(r"$|\tau_b|/\tau_{cr}^s$")
-    ax[0].legend(fontsize=7)
-    ax[1].plot(ver["t"], ver["rate"])
-    ax[1].set_ylabel(r"$d\gamma/d\hat t$ (verification)")
-    ax[2].plot(ver["t"], 1 / (1 + ver["margin"]))
-    ax[2].axhline(1 / (1 + prob.margin), color="r", ls=":", label="margin bound")
-    ax[2].set_ylabel(r"$\tau_{cr}/|\tau_b|$")
-    ax[2].set_xlabel(r"$\hat t$")
-    ax[2].legend(fontsize=7)
-    ax[0].set_title(
-        f"{scene.name}: {prob.objective} = {res['value']:.5g}, verified = {ver['verified']}",
-        fontsize=9,
+    title = f"{scene.name}: {prob.objective} = {res['value']:.5g}, verified = {ver['verified']}"
+    fig = plots.protocol(
+        res["times"],
+        res["levels"],
+        {k: b["level"] for k, b in base.items()},
+        ver["t"],
+        ver["rate"],
+        ver["margin"],
+        prob.margin,
+        title,
     )
     plots.save(fig, path)

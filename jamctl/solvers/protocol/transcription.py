@@ -107,6 +107,7 @@ def solve(prob: Problem, warm: dict | None = None) -> dict:
         {
             "print_time": False,
             "ipopt.print_level": 0,
+            "show_eval_warnings": False,  # NaN trial points are IPOPT's to handle, not a flood
             "ipopt.sb": "yes",
             "ipopt.max_iter": 3000,
             "ipopt.tol": 1e-8,

@@ -22,7 +22,7 @@ from jamctl.errors import InputError
 from jamctl.io import plots
 from jamctl.io.scene import Scene
 from jamctl.io.scene import load_scene as _load_scene_file
-from jamctl.jobs.critical import LETTER
+from jamctl.letter import LETTER
 from jamctl.results import CaseResult, SimulationResult, load_result
 
 __all__ = [

@@ -11,21 +11,13 @@ from jamctl.io import validate as v
 from jamctl.io.output import write_csv, write_json
 from jamctl.io.progress import log
 from jamctl.io.scene import Scene, SceneError, merge_table
+from jamctl.letter import LETTER
 from jamctl.model import equations as model
 from jamctl.model import strain
 from jamctl.solvers.critical import Reversal
 from jamctl.solvers.phase import Settings, boundary_chunk, preshear_chunk
 from jamctl.solvers.sweep import run_sweep
 
-#: The Letter's stated numbers (r_g = 0.6 unless said otherwise).
-LETTER = {
-    "tau_cr_max_ratio": 1.19,
-    "tau_cr_min_ratio": 0.98,
-    "gamma_cr_1.1": 0.62,
-    "gamma_cr_1.13": 0.83,
-    "rg_most_hardening": 0.6,
-    "least_hardening": 0.06,
-}
 CRITICAL_DEFAULTS = {
     "rg": [0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9],
     "gamma_end": 20.0,

@@ -264,8 +264,9 @@ def test_protocol_starts_from_a_runs_jammed_state(tmp_path):
 
 
 def test_a_real_ipopt_failure_is_one_line(tmp_path, capfd):
-    """A genuine IPOPT failure (the unjam scene at K = 30 ends in Restoration_Failed, with NaN
-    trial points on the way): exit 3, one line, no CasADi warning flood, nothing written."""
+    """A genuine IPOPT failure (collocation, asked for, on the unjam scene at K = 30 ends in
+    Restoration_Failed with NaN trial points on the way): exit 3, one line, no CasADi warning
+    flood, nothing written."""
     from jamctl.cli import main
 
     rc = main(
@@ -274,6 +275,8 @@ def test_a_real_ipopt_failure_is_one_line(tmp_path, capfd):
             str(PROBLEMS / "protocol_unjam.toml"),
             "--set",
             "protocol.intervals=30",
+            "--method",
+            "collocation",
             "--out",
             str(tmp_path / "o"),
             "--quiet",
@@ -283,3 +286,16 @@ def test_a_real_ipopt_failure_is_one_line(tmp_path, capfd):
     assert rc == 3 and "Restoration_Failed" in err
     assert len(err.strip().splitlines()) == 1 and "WARNING" not in out + err
     assert not (tmp_path / "o").exists()
+
+
+def test_default_method_falls_back_to_shooting(tmp_path):
+    """With the default method, a collocation failure is retried by multiple shooting, and the
+    result says so (unjam scene, K = 20: collocation fails, shooting converges and verifies)."""
+    import jamctl
+
+    d = jamctl.design_protocol(
+        jamctl.load_scene(PROBLEMS / "protocol_unjam.toml", {"protocol.intervals": 20})
+    )
+    assert d["solver"]["method"] == "multiple-shooting" and d.verified
+    assert d["solver"]["fallback_from"]["status"] == "Restoration_Failed"
+    assert d.value == pytest.approx(0.528741, rel=1e-5)

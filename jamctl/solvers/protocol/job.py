@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 
 from jamctl.errors import SolverError
@@ -22,10 +24,28 @@ def run_protocol(scene: Scene, out, method: str | None = None, quiet: bool = Fal
 
     prob = problem_from_scene(scene, method)
     res = solve(prob)
+    fallback = None
+    if (
+        res["status"] != "Solve_Succeeded"
+        and prob.method == "collocation"
+        and not prob.method_chosen
+    ):
+        # measured: collocation fails on the unjam scene for K = 12, 20, 30 where multiple
+        # shooting converges; with the default method, jamctl then shoots (and says so)
+        fallback = {"method": "collocation", "status": res["status"],
+                    "iterations": res["iterations"]}  # fmt: skip
+        prob = replace(prob, method="multiple-shooting")
+        res = solve(prob)
     if res["status"] != "Solve_Succeeded":  # never a result file that looks like success
+        before = "" if fallback is None else f"; collocation before it: {fallback['status']}"
         raise SolverError(
             f"IPOPT {res['status']} after {res['iterations']} iterations ({prob.method}, "
-            f"{prob.K} intervals); no result written"
+            f"{prob.K} intervals{before}); no result written"
+        )
+    if fallback is not None:
+        log.info(
+            f"  collocation ended in {fallback['status']}; multiple shooting converged "
+            "(choose a method to switch this fallback off)"
         )
     base = baselines(prob, res["facts"])
     ver = verify(prob, res["times"], res["levels"])
@@ -57,6 +77,7 @@ def run_protocol(scene: Scene, out, method: str | None = None, quiet: bool = Fal
             "wall_s": round(res["wall_s"], 3),
             "method": prob.method,
             "intervals": prob.K,
+            "fallback_from": fallback,
         },
         "start": "jammed" if prob.start_jammed else "steady",
         "direction": prob.s,

@@ -55,6 +55,7 @@ class Problem:
     verify_slack: float
     level_start: float | None = None  # the actuator's level at t = 0+ (None: free)
     jam_rate_fraction: float = 1e-3
+    method_chosen: bool = False  # the method was asked for (scene key or --method): no fallback
 
 
 # --------------------------------------------------------------------------------------------
@@ -131,6 +132,7 @@ def problem_from_scene(scene: Scene, method: str | None = None) -> Problem:
         verify_slack=spec["verify_slack"],
         level_start=ls,
         jam_rate_fraction=scene.solver["jam_rate_fraction"],
+        method_chosen=method is not None or "method" in scene.protocol,
     )
 
 

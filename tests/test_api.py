@@ -195,3 +195,20 @@ def test_phase_diagram_and_protocol_are_typed_results(tmp_path):
     assert isinstance(design.plot(), Figure)
     design.save(tmp_path / "p")
     assert (tmp_path / "p" / "protocol.json").is_file()
+
+
+def test_readme_python_example_runs(tmp_path, monkeypatch):
+    """The README's Python example runs as written, through the public API only."""
+    import shutil
+
+    text = (ROOT / "README.md").read_text()
+    start = text.index("```python\n", text.index("## Using jamctl from Python")) + len(
+        "```python\n"
+    )
+    code = text[start : text.index("```", start)]
+    assert "from jamctl." not in code
+    shutil.copytree(PROBLEMS, tmp_path / "problems")
+    monkeypatch.chdir(tmp_path)
+    exec(compile(code, "README.md", "exec"), {})
+    assert (tmp_path / "out" / "fig4_rg05" / "summary.json").is_file()
+    assert (tmp_path / "out" / "export" / "manifest.json").is_file()

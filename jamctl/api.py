@@ -23,6 +23,7 @@ from jamctl.io import plots
 from jamctl.io.scene import Scene
 from jamctl.io.scene import load_scene as _load_scene_file
 from jamctl.letter import LETTER
+from jamctl.model import equations
 from jamctl.results import CaseResult, SimulationResult, load_result
 
 __all__ = [
@@ -87,7 +88,7 @@ def simulate(
                 A_p=d["A_p"],
                 tau_cr_ratio=d["tau_cr_ratio"],
                 jammed_fraction=d["jammed_fraction"],
-                A=_mean_tensor(d["orientation"], setup.reduction),
+                A=equations.matrices(d["orientation"].mean(axis=1), setup.reduction),
                 summary=summ,
                 y=cell_centres(setup.cells) if layered else None,
                 field_shear_rate=d["field_rate"] if layered else None,
@@ -122,20 +123,6 @@ def simulate(
         cases=tuple(cases),
         summary=summary,
     )
-
-
-def _mean_tensor(orientation: np.ndarray, reduction: str) -> np.ndarray:
-    """Layer-mean 3x3 tensors (K, 3, 3) from per-cell vectors (K, N, n) of a reduction."""
-    a = orientation.mean(axis=1)
-    A = np.zeros((len(a), 3, 3))
-    if reduction == "planar":
-        A[:, 0, 0], A[:, 1, 1], A[:, 0, 1] = a[:, 0], a[:, 1], a[:, 2]
-        A[:, 2, 2] = 1.0 - a[:, 0] - a[:, 1]
-    else:
-        A[:, 0, 0], A[:, 1, 1], A[:, 2, 2] = a[:, 0], a[:, 1], a[:, 2]
-        A[:, 0, 1], A[:, 0, 2], A[:, 1, 2] = a[:, 3], a[:, 4], a[:, 5]
-    A[:, 1, 0], A[:, 2, 0], A[:, 2, 1] = A[:, 0, 1], A[:, 0, 2], A[:, 1, 2]
-    return A
 
 
 def _as_scene(scene: Scene | str | Path) -> Scene:

@@ -21,6 +21,7 @@ import numpy as np
 from jamctl.errors import InputError
 from jamctl.io import plots
 from jamctl.io.output import staged_output, write_csv, write_json
+from jamctl.model.equations import matrices, vectors
 
 #: timeseries.csv columns (A_ij: the layer-mean orientation tensor).
 TIMESERIES = (
@@ -39,7 +40,7 @@ TIMESERIES = (
     "A_xz",
     "A_yz",
 )
-_A_INDEX = ((0, 0), (1, 1), (2, 2), (0, 1), (0, 2), (1, 2))
+_A_COLUMNS = TIMESERIES[8:]  # the full reduction's components, in its order
 
 
 @dataclass(frozen=True, eq=False)
@@ -204,7 +205,7 @@ class SimulationResult:
         write_json(out / "summary.json", self.summary)
         rows = []
         for c in self.cases:
-            comps = [c.A[:, i, j] for i, j in _A_INDEX]
+            comps = vectors(c.A, "full")
             for k in range(len(c.t_hat)):
                 rows.append(
                     [
@@ -216,7 +217,7 @@ class SimulationResult:
                         c.A_p[k],
                         c.tau_cr_ratio[k],
                         c.jammed_fraction[k],
-                        *(a[k] for a in comps),
+                        *comps[k],
                     ]
                 )
         write_csv(out / "timeseries.csv", list(TIMESERIES), rows)
@@ -288,9 +289,7 @@ def load_result(path: str | Path) -> SimulationResult:
     for cs in summary["cases"]:
         mine = np.array([[float(v) for v in r[1:]] for r in rows if r[0] == cs["label"]])
         get = {h: mine[:, col[h] - 1] for h in TIMESERIES[1:]}
-        A = np.zeros((len(mine), 3, 3))
-        for (i, j), name in zip(_A_INDEX, ("A_xx", "A_yy", "A_zz", "A_xy", "A_xz", "A_yz")):
-            A[:, i, j] = A[:, j, i] = get[name]
+        A = matrices(np.stack([get[name] for name in _A_COLUMNS], axis=1), "full")
         extra: dict[str, Any] = {}
         if cs["label"] in fields:
             F = np.array(fields[cs["label"]])

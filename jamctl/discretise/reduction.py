@@ -16,6 +16,7 @@ import numpy as np
 from jamctl.discretise import layer as dae
 from jamctl.discretise.setup import Setup
 from jamctl.io.scene import Scene, SceneError
+from jamctl.model import equations as model
 from jamctl.model import strain
 
 
@@ -62,7 +63,7 @@ def initial_orientation(scene: Scene, y: np.ndarray, s_pre: float) -> tuple[np.n
     rg_band = I["band_rg"] if I["band_rg"] is not None else P["rg"]
     rgs = P["rg"] + (rg_band - P["rg"]) * w
     if I["state"] == "steady":  # one Newton solve per distinct shape (cached in strain)
-        base = {r: _planar_matrix(strain.steady_state(float(r), s_pre)) for r in set(rgs)}
+        base = {r: model.matrices(strain.steady_state(float(r), s_pre), "planar") for r in set(rgs)}
         A = np.array([base[r] for r in rgs])
     elif I["state"] == "isotropic":
         A = np.broadcast_to(np.eye(3) / 3.0, (len(y), 3, 3))
@@ -70,18 +71,6 @@ def initial_orientation(scene: Scene, y: np.ndarray, s_pre: float) -> tuple[np.n
         A = np.broadcast_to(np.array(I["A"], float), (len(y), 3, 3))
     d = (I["band_disorder"] * w)[:, None, None]
     return (1 - d) * A + d * np.eye(3) / 3.0, rgs
-
-
-def _planar_matrix(a) -> np.ndarray:
-    """``[A_xx, A_yy, A_xy]`` -> 3x3 (A_zz = 1 - A_xx - A_yy), NumPy."""
-    return np.array([[a[0], a[2], 0.0], [a[2], a[1], 0.0], [0.0, 0.0, 1.0 - a[0] - a[1]]])
-
-
-#: Components of each reduction's vector, as (row, column) of A.
-COMPONENTS = {
-    "planar": ((0, 0), (1, 1), (0, 1)),
-    "full": ((0, 0), (1, 1), (2, 2), (0, 1), (0, 2), (1, 2)),
-}
 
 
 def choose(
@@ -152,7 +141,7 @@ def build_setup(scene: Scene, choice: Choice, pre_level: float) -> Setup:
     cells = 1 if choice.model == "homogeneous" else P["cells"]
     y = cell_centres(cells)
     A0, rgs = initial_orientation(scene, y, s_pre)
-    a0 = np.stack([A0[:, i, j] for i, j in COMPONENTS[choice.orientation]], axis=1)
+    a0 = model.vectors(A0, choice.orientation)
     a_ref, tau_s = reference_state(scene, s_pre)
     _, _, omega_ref = dae.closed_form_cell(
         a_ref,

@@ -72,6 +72,35 @@ def from_matrix(A, reduction: str):
     raise ValueError(f"unknown reduction {reduction!r}; allowed: {REDUCTIONS}")
 
 
+#: Components of each reduction's vector, as (row, column) of the symmetric A.
+COMPONENTS = {
+    "planar": ((0, 0), (1, 1), (0, 1)),
+    "full": ((0, 0), (1, 1), (2, 2), (0, 1), (0, 2), (1, 2)),
+}
+
+
+def matrices(a, reduction: str):
+    """NumPy :func:`to_matrix` over leading axes: vectors (..., n) -> tensors (..., 3, 3)
+    (planar: ``A_zz = 1 - A_xx - A_yy``)."""
+    import numpy as np
+
+    a = np.asarray(a, float)
+    A = np.zeros(a.shape[:-1] + (3, 3))
+    for k, (i, j) in enumerate(COMPONENTS[reduction]):
+        A[..., i, j] = A[..., j, i] = a[..., k]
+    if reduction == "planar":
+        A[..., 2, 2] = 1.0 - a[..., 0] - a[..., 1]
+    return A
+
+
+def vectors(A, reduction: str):
+    """NumPy :func:`from_matrix` over leading axes: tensors (..., 3, 3) -> vectors (..., n)."""
+    import numpy as np
+
+    A = np.asarray(A, float)
+    return np.stack([A[..., i, j] for i, j in COMPONENTS[reduction]], axis=-1)
+
+
 def shear_ordering(a):
     """Eq. (6): shear ordering ``A_p = A_xx + A_yy`` (both reductions store these first)."""
     return a[0] + a[1]

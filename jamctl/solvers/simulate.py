@@ -16,6 +16,7 @@ from __future__ import annotations
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
+from functools import cached_property
 
 import numpy as np
 
@@ -75,7 +76,7 @@ class Simulator:
         self.n = model.state_size(setup.reduction)
         self.threshold = setup.jam_rate_fraction * setup.omega_ref
 
-    @property
+    @cached_property
     def step_idas(self):
         """IDAS with one output per call (short intervals, event location): built on first use
         (cached per layer and tolerance), so runs that never need it do not pay for it."""

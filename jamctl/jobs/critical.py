@@ -45,7 +45,7 @@ def critical_record(
 def make_record(rg: float, c: dict, a_steady, eig, mu_s: float, coupling: bool) -> dict:
     """The JSON object from the critical quantities ``c`` (``Reversal.critical`` or the batch)
     and the steady state with its stability eigenvalues."""
-    A = np.array(model.to_matrix(a_steady, "planar"))
+    A = model.matrices(a_steady, "planar")
     return {
         "rg": rg,
         "tau_cr_max_ratio": c["tau_cr_max_ratio"],

@@ -79,7 +79,7 @@ def case_summary(
         k = idx[0]
         t_jam, gamma_jam = float(t[k]), float(gam[k])
         if setup.cells == 1:  # the jammed state, for a later protocol (start = "run")
-            A_jam = np.array(model.to_matrix(d["orientation"][k, 0], setup.reduction)).tolist()
+            A_jam = model.matrices(d["orientation"][k, 0], setup.reduction).tolist()
         later = np.nonzero(~all_jammed[k:])[0]
         if len(later):
             t_unjam = float(t[k + later[0]])

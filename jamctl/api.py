@@ -67,6 +67,7 @@ def simulate(
     A job beyond the work bounds (:mod:`jamctl.io.bounds`) is refused unless ``force``."""
     from jamctl.discretise.reduction import cell_centres
     from jamctl.jobs.simulate import SUMMARY_KEYS, simulate_scene, steady_info
+    from jamctl.solvers.jamming import jam_criterion
 
     scene = _as_scene(scene)
     if scene.kind != "simulate":
@@ -107,11 +108,7 @@ def simulate(
         "solver": dict(scene.solver),
         "tau_cr_s": runs[0][1].tau_scale,
         "steady_state": steady_info(scene, runs[0][0].schedule.pre),
-        "jam_criterion": (
-            f"a cell is jammed when its shear rate is <= "
-            f"{scene.solver['jam_rate_fraction']:g} x the steady rate before the "
-            "reversal; it is then frozen exactly"
-        ),
+        "jam_criterion": jam_criterion(scene.solver),
         "cases": [r[4] for r in runs],
     }
     return SimulationResult(

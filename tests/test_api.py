@@ -73,8 +73,11 @@ def test_layered_fields_and_xarray(tmp_path):
     assert isinstance(case.plot_fields(), Figure)
 
 
-#: Summary fields added since the reference was written (issue: gamma_cr says why it is null).
-NEW_FIELDS = {"wall_s", "gamma_cr_note"}
+#: Fields left out of the comparison (wall times vary). The references were rewritten when
+#: jamming became decided by the stress (issue 13): the non-jamming cases (Fig. 5 1.25 and 1.3,
+#: the layered band) were then bit-identical to the former references; the jamming cases changed
+#: in t_jam, gamma_jam (now at the margin 1e-6) and what follows from them, by design.
+NEW_FIELDS = {"wall_s"}
 
 
 def _without_walls(obj):

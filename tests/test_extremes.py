@@ -69,8 +69,13 @@ def test_traction_just_below_and_above_threshold(write_scene, side):
         write_scene, scene_text(levels=f"[{level!r}]", t_end=30000.0), [("output_dt", 10.0)]
     )
     s = runs[0][4]
-    # the rate at the bottleneck is ~1e-8 of steady: below the 1e-3 jamming criterion either way
-    assert s["jammed"] and s["gamma_jam"] <= ex["gamma_at_max"] + 1e-6
+    # 1e-8 on either side of tau_cr^max (the margin's minimum is within 1e-8 of 0, far below
+    # the 1e-6 tolerance): strain space decides, and says what Eq. 7 says
+    assert s["jammed"] == (side < 0) and (s["gamma_cr"] is None) == (side > 0)
+    if s["t_jam"] is not None:
+        assert s["gamma_jam"] <= s["gamma_cr"] <= ex["gamma_at_max"]
+    else:  # held to t_end, then the margin has not reached the tolerance yet
+        assert side > 0 or s["held"]["t_at_margin"] > 30000.0
 
 
 def test_very_large_traction_fails_loudly_with_coupling(write_scene):
@@ -85,11 +90,14 @@ def test_very_large_traction_without_coupling(write_scene):
     assert not runs[0][4]["jammed"] and runs[0][4]["final_shear_rate"] > 1
 
 
+@pytest.mark.parametrize("criterion", ["margin", "rate"])
 @pytest.mark.parametrize("beta", [0.25, 0.5, 1.0, 2.0])
-def test_beta_range_jams_and_unjams(write_scene, beta):
+def test_beta_range_jams_and_unjams(write_scene, beta, criterion):
     # mu_1 chosen so that the steady inertia number is ~1e-3 for every beta (the default mu_1 is
     # calibrated for beta = 1); for beta < 1 the approach to jamming is algebraic (slow):
-    # beta = 0.25 gives gamma_dot ~ t^(-4/3), hence a looser criterion there
+    # beta = 0.25 gives gamma_dot ~ t^(-4/3). The stress criterion then says "jams" (strain
+    # space) long before the margin reaches its tolerance; the optional rate criterion stops it
+    # when it is practically stopped (a looser fraction at beta = 0.25)
     t1 = 5000.0
     mu_1 = 0.038 / 1e-3**beta
     runs = simulate(
@@ -102,12 +110,23 @@ def test_beta_range_jams_and_unjams(write_scene, beta):
         ),
         [
             ("output_dt", 20.0 if beta < 0.5 else 5.0),
+            ("jam_criterion", criterion),
             ("jam_rate_fraction", 1e-2 if beta < 0.5 else 1e-3),
         ],
     )
     s = runs[0][4]
-    assert s["jammed"] and s["t_unjam"] == t1
-    assert s["gamma_jam"] < s["gamma_cr"]
+    assert s["jammed"]
+    if criterion == "rate":
+        assert s["t_unjam"] == t1 and s["gamma_jam"] < Reversal(0.6).gamma_cr(1.1)
+        return
+    h = s["held"]
+    assert h["jams"] and h["gamma_at_margin"] < s["gamma_cr"]
+    if beta < 1:  # asymptotic: the tolerance is reached only long after the hold ends
+        assert s["t_jam"] is None and h["t_at_margin"] > 100 * t1
+        assert "after the hold ends" in s["jam_note"]
+    else:
+        assert s["t_unjam"] == t1 and s["t_jam"] == pytest.approx(h["t_at_margin"], rel=1e-4)
+        assert s["gamma_jam"] == pytest.approx(h["gamma_at_margin"], rel=1e-6)
 
 
 def test_large_strain_in_strain_space():
@@ -117,7 +136,7 @@ def test_large_strain_in_strain_space():
 
 def test_tight_tolerances(write_scene):
     runs = simulate(
-        write_scene, scene_text(levels="[1.1]", t_end=600.0), [("reltol", 1e-12), ("abstol", 1e-14)]
+        write_scene, scene_text(levels="[1.1]", t_end=800.0), [("reltol", 1e-12), ("abstol", 1e-14)]
     )
     ref = Reversal(0.6).gamma_cr(1.1)
     assert runs[0][4]["gamma_jam"] < ref

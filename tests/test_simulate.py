@@ -5,6 +5,7 @@ import pytest
 from conftest import PROBLEMS, run_bundled
 from scipy.integrate import solve_ivp
 
+from jamctl.bench import baselines
 from jamctl.discretise import layer as dae
 from jamctl.discretise.reduction import Choice, build_setup
 from jamctl.io.scene import load_scene
@@ -12,6 +13,7 @@ from jamctl.io.schedule import Schedule
 from jamctl.jobs.simulate import simulate_scene
 from jamctl.model import equations as model
 from jamctl.model import strain
+from jamctl.solvers import jamming
 from jamctl.solvers.critical import Reversal
 from jamctl.solvers.simulate import Simulator
 
@@ -53,8 +55,11 @@ def test_fig4_behaviour():
             s["steady_shear_rate"], rel=0.01
         )  # back to the steady rate of the same |tau_b|
     assert summ["1.13"]["gamma_jam"] > summ["1.1"]["gamma_jam"]
-    # the default mu_1 is calibrated to the Letter's t_jam ~ 400 at 1.1 (README)
-    assert summ["1.1"]["t_jam"] == pytest.approx(400, rel=0.01)
+    for lab in ("1.1", "1.13"):  # IDAS against the strain-space decision of the same hold
+        s, h = summ[lab], summ[lab]["held"]
+        assert h["jams"] and h["gamma_cr"] == s["gamma_cr"]
+        assert s["gamma_jam"] == pytest.approx(h["gamma_at_margin"], rel=1e-6)
+        assert s["t_jam"] == pytest.approx(h["t_at_margin"], rel=1e-5)
     # frozen while jammed: no creeping strain between t_jam and the second reversal
     case, setup, tr, d, _ = runs[0]
     t = d["t"]
@@ -94,8 +99,8 @@ def test_time_path_follows_the_strain_ode_and_jam_time_matches_quadrature():
     def rhs(_, y):
         return np.r_[np.array(fn.rate(y[:3], 1.0, q)).ravel(), 1.0 / omega(y[:3])]
 
-    thr = setup.jam_rate_fraction * setup.omega_ref
-    ev = lambda g, y: omega(y[:3]) - thr
+    eps = setup.jam_margin  # the stress margin reaches the tolerance
+    ev = lambda g, y: tau / float(fn.tau_cr(y[:3], 1.0, q)) - 1 - eps
     ev.terminal = True
     sol = solve_ivp(
         rhs,
@@ -169,22 +174,25 @@ description = "ramp"
 [[cases]]
 label = "ramp"
 pre = -1.1
-schedule = [[0, 1.1], [600, 1.1], [1000, 1.5], [1200, 1.5]]
+schedule = [[0, 1.1], [800, 1.1], [1200, 1.5], [1400, 1.5]]
 """)
     _, runs = simulate_scene(load_scene(p), quiet=True)
     s = runs[0][4]
-    assert s["jammed"] and 600 < s["t_unjam"] < 1000
+    assert s["jammed"] and s["t_jam"] < 800 < s["t_unjam"] < 1200
     kinds = [e["kind"] for e in s["events"]]
     assert kinds == ["jam", "unjam"]
+    # it flows again exactly where the traction beats tau_cr of the frozen state by the margin
+    A = np.array(s["A_at_jam"])
+    a = model.vectors(A[None], "planar")[0]
+    tcr = baselines.critical_shear(a, 1.0, baselines.shape_functions(0.6)[2], 0.38, True)
+    tau_s = runs[0][1].tau_scale
+    lv = tcr * (1 + 1e-6 * (1 + jamming.UNJAM_SLACK)) / tau_s
+    assert s["t_unjam"] == pytest.approx(800 + 400 * (lv - 1.1) / 0.4, rel=1e-9)
 
 
 def test_ramp_unjams_each_cell_at_its_closed_form_threshold():
-    """On a ramp, every jammed cell of a layer flows again exactly when its closed-form rate at
-    the ramp's traction reaches the unjam threshold (checked cell by cell with brentq)."""
-    from scipy.optimize import brentq
-
-    from jamctl.solvers.simulate import UNJAM_MARGIN
-
+    """On a ramp, every jammed cell of a layer flows again exactly when the ramp's traction
+    beats tau_cr of its frozen orientation by the margin (cell by cell, Eq. 7 in NumPy)."""
     scene = load_scene(
         PROBLEMS / "layered_disordered_band.toml", [("cells", 12), ("output_dt", 5.0)]
     )
@@ -197,28 +205,15 @@ def test_ramp_unjams_each_cell_at_its_closed_form_threshold():
     X = np.asarray(tr.x)
     unjams = [(t, cells) for t, kind, cells in tr.events if kind == "unjam" and t > ramp[0]]
     assert unjams, tr.events
-    thr = setup.jam_rate_fraction * setup.omega_ref * (1 + UNJAM_MARGIN)
+    eps = setup.jam_margin * (1 + jamming.UNJAM_SLACK)
     checked = 0
     for t_event, cells in unjams:
         k = tr.t.index(t_event)
         for i in cells:
             a = X[k, 3 * i : 3 * i + 3]
-            rate = lambda lv: (
-                dae.closed_form_cell(
-                    a,
-                    lv * setup.tau_scale,
-                    1.0,
-                    setup.rg[i],
-                    setup.mu_s,
-                    setup.mu_1,
-                    setup.beta,
-                    setup.H_over_d,
-                    setup.coupling,
-                    "planar",
-                )[2]
-                - thr
-            )
-            lv = brentq(rate, 0.5, 10.0, xtol=1e-14)
+            eta = baselines.shape_functions(setup.rg[i])[2]
+            tcr = baselines.critical_shear(a, 1.0, eta, setup.mu_s, setup.coupling)
+            lv = (1 + eps) * tcr / setup.tau_scale
             t_expect = ramp[0] + (ramp[1] - ramp[0]) * (lv - ramp[2]) / (ramp[3] - ramp[2])
             if ramp[0] < t_expect < ramp[1]:
                 assert abs(t_event - t_expect) < 1e-8 * t_expect, (i, t_event, t_expect)
@@ -264,8 +259,8 @@ def test_gamma_cr_is_for_the_traction_at_the_jam(write_scene):
     )
     res = jamctl.simulate(jamctl.load_scene(path, accuracy="fast"))
     ramp, const = res["ramp"], res["constant"]
-    assert ramp.jammed and ramp.gamma_cr is None
-    assert "changes before the jam" in ramp.summary["gamma_cr_note"]
+    assert ramp.jammed and ramp.gamma_cr is None and ramp.summary["held"] is None
+    assert "is a ramp" in ramp.summary["gamma_cr_note"]
     assert const.jammed and const.gamma_cr is not None
     assert 0 < const.gamma_jam <= const.gamma_cr < const.gamma_jam * 1.01
     crit = jamctl.critical_shear(0.6, (1.1,))

@@ -9,13 +9,13 @@ from __future__ import annotations
 
 import statistics
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 from scipy.integrate import solve_ivp
 
-from jamctl.bench.baselines import LayerODE
-from jamctl.discretise import layer as dae
+from jamctl.bench.baselines import LayerODE, critical_shear
 from jamctl.discretise.reduction import build_setup, choose
 from jamctl.io.output import write_csv, write_json
 from jamctl.io.progress import log
@@ -35,6 +35,9 @@ def _problems() -> Path:
 #: SciPy peers: implicit BDF (with the Jacobian sparsity), LSODA, and explicit RK (DOP853),
 #: which wins where the problem is only mildly stiff.
 SCIPY_METHODS = ("BDF", "LSODA", "DOP853")
+#: The stress-margin tolerance of every homogeneous run of the studies (the default of reltol
+#: 1e-8), fixed so that every tolerance computes the same t_jam.
+BENCH_MARGIN = 1e-6
 
 HEADER = ["study", "method", "knob", "quantity", "value", "error", "time_s"]
 
@@ -111,10 +114,13 @@ def _fig4_setup(reltol, cells=1, model="homogeneous", output_dt=1.0):
             ("abstol", reltol * 1e-2),
             ("output_dt", output_dt),
             ("cells", max(cells, 1)),
+            ("jam_margin", max(BENCH_MARGIN, 0.1 * reltol)),
         ],
     )
     choice = choose(scene, model)
-    return scene, build_setup(scene, choice, -1.1)
+    # one criterion at every tolerance (the default margin follows reltol): the errors are of
+    # the same quantity
+    return scene, replace(build_setup(scene, choice, -1.1), jam_margin=BENCH_MARGIN)
 
 
 def _sim_fig4(setup, t_end):
@@ -141,12 +147,14 @@ def _scipy_jam(method, rtol, setup):
         setup.alpha,
         setup.coupling,
     )
-    thr = setup.jam_rate_fraction * setup.omega_ref
+    eps, tau = setup.jam_margin, 1.1 * setup.tau_scale
 
     def rhs(t, y):
         return np.r_[L(t, y[:3]), L.rates(y[:3].reshape(1, 3))[0]]
 
-    ev = lambda t, y: L.rates(y[:3].reshape(1, 3))[0] - thr
+    def ev(t, y):  # the stress margin reaches the tolerance
+        return tau / critical_shear(y[:3], 1.0, L.eta[0], setup.mu_s, setup.coupling) - 1 - eps
+
     ev.terminal = True
     sol = solve_ivp(
         rhs,
@@ -217,7 +225,13 @@ T_LAYER = 200.0
 def _layer_setup(cells, reltol):
     scene = load_scene(
         _problems() / "layered_disordered_band.toml",
-        [("cells", cells), ("reltol", reltol), ("abstol", reltol * 1e-2), ("output_dt", T_LAYER)],
+        [
+            ("cells", cells),
+            ("reltol", reltol),
+            ("abstol", reltol * 1e-2),
+            ("output_dt", T_LAYER),
+            ("jam_margin", max(BENCH_MARGIN, 0.1 * reltol)),  # no cell jams at this level
+        ],
     )
     return build_setup(scene, choose(scene), -1.3)
 
@@ -331,33 +345,10 @@ def layered_study(quick: bool, repeats: int, log) -> tuple[list[list], dict]:
 # model level: the same gamma_jam from the strain ODE, the homogeneous DAE, the layered DAE
 # --------------------------------------------------------------------------------------------
 def _gamma_jam_strain(setup, tol):
-    """gamma_jam from the strain model alone: root of omega(A(gamma)) = threshold."""
+    """gamma_jam from the strain model alone: the first strain at which the stress margin
+    reaches the tolerance, tau_cr = |tau_b|/(1 + eps) (Newton on the strain path)."""
     R = Reversal(float(setup.rg[0]), setup.mu_s, setup.coupling, tol=tol)
-    thr = setup.jam_rate_fraction * setup.omega_ref
-    tau = 1.1 * setup.tau_scale
-
-    def f(g):
-        a = R.state(g)
-        return (
-            dae.closed_form_cell(
-                a,
-                tau,
-                1.0,
-                setup.rg[0],
-                setup.mu_s,
-                setup.mu_1,
-                setup.beta,
-                setup.H_over_d,
-                setup.coupling,
-                "planar",
-            )[2]
-            - thr
-        )
-
-    from scipy.optimize import brentq
-
-    hi = R.gamma_cr(1.1 * setup.tau_scale / R.tau_s)
-    return brentq(f, 0.0, hi, xtol=1e-14, rtol=1e-14)
+    return R.gamma_cr(1.1 * setup.tau_scale / R.tau_s / (1 + setup.jam_margin))
 
 
 def model_level_study(repeats: int, log) -> list[list]:

@@ -36,6 +36,7 @@ import numpy as np
 
 from jamctl.integrators import integrator
 from jamctl.model import equations as model
+from jamctl.model.strain import strain_functions
 
 N_GLOBAL = 5  # mu_s, mu_1, H_over_d, alpha, coupling
 
@@ -321,3 +322,25 @@ def closed_form_cell(a, tau_abs, s, rg, mu_s, mu_1, beta, H_over_d, coupling, re
         a, tau_abs, s, rg, mu_s, mu_1, beta, H_over_d, coupling, reduction
     )
     return float(p[0]), float(u[0]), float(omega[0])
+
+
+@cache
+def _critical_shear_map(reduction: str, n: int) -> ca.Function:
+    """Eq. (7) ``tau_cr(a, s, [rg, mu_s, coupling])`` mapped over ``n`` columns."""
+    return strain_functions(reduction).tau_cr.map(n)
+
+
+def critical_shear_cells(a, s, rg, mu_s, coupling, reduction) -> np.ndarray:
+    """Eq. (7) ``tau_cr`` (units of sigma_n) of many cells at once: ``a`` of shape (M, n),
+    ``s`` and ``rg`` scalars or one per row; one CasADi call."""
+    a = np.atleast_2d(np.asarray(a, float))
+    M = a.shape[0]
+    q = np.vstack(
+        [
+            np.broadcast_to(np.asarray(rg, float), M),
+            np.full(M, float(mu_s)),
+            np.full(M, 1.0 if coupling else 0.0),
+        ]
+    )
+    s_row = np.broadcast_to(np.asarray(s, float), M)[None, :]
+    return np.array(_critical_shear_map(reduction, M)(a.T, s_row, q), float).ravel()

@@ -173,6 +173,8 @@ def build_setup(scene: Scene, choice: Choice, pre_level: float) -> Setup:
         coupling=P["normal_stress_coupling"],
         tau_scale=tau_s,
         omega_ref=omega_ref,
+        jam_criterion=S["jam_criterion"],
+        jam_margin=S["jam_margin"],
         jam_rate_fraction=S["jam_rate_fraction"],
         reltol=S["reltol"],
         abstol=S["abstol"],

@@ -24,7 +24,9 @@ class Setup:
     coupling: bool
     tau_scale: float  # tau_cr^s in units of sigma_n (levels multiply it)
     omega_ref: float  # steady rate before the reversal, d gamma / d t_hat
-    jam_rate_fraction: float = 1e-3
+    jam_criterion: str = "margin"  # "margin" (stress, Eq. 7) or "rate"
+    jam_margin: float = 1e-6  # stress-margin tolerance (jamctl.solvers.jamming)
+    jam_rate_fraction: float = 1e-3  # rate criterion: x omega_ref
     reltol: float = 1e-8
     abstol: float = 1e-10
     output_dt: float = 1.0

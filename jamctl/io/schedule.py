@@ -74,6 +74,20 @@ class Schedule:
                 return v
         return self.points[0][1]
 
+    def first_hold(self) -> tuple[float, float] | None:
+        """``(level, until)``: the level held constant from t = 0 and the time it stops being
+        held (the next change of the traction, or ``t_end``); None if it is not constant at
+        first (a ramp)."""
+        segs = [sg for sg in self.segments() if sg.t1 > 0]
+        if not segs or segs[0].v0 != segs[0].v1:
+            return None
+        level, until = segs[0].v0, segs[0].t1
+        for sg in segs[1:]:
+            if sg.v0 != level or sg.v1 != level:
+                break
+            until = sg.t1
+        return level, until
+
     def segments(self) -> list[Segment]:
         """Integration segments (non-zero duration), split where a ramp crosses zero."""
         pts = list(self.points)

@@ -95,6 +95,12 @@ class Parameters(Settings):
     sigma_n: float = _spec(1000.0, v.POSITIVE, "normal traction sigma_n, Pa (outputs: its units)")
 
 
+#: Smallest jam_margin per unit of reltol: IDAS's error of the stress margin off the orientation
+#: path is 0.6-1.7 % of reltol (measured, reltol 1e-10 ... 1e-4; README), so at this bound it is
+#: at most ~20 % of the tolerance.
+MARGIN_PER_RELTOL = 0.1
+
+
 @dataclass(frozen=True)
 class SolverSettings(Settings):
     """``[solver]``: reductions, tolerances and output of the solvers."""
@@ -108,10 +114,25 @@ class SolverSettings(Settings):
     reltol: float = _spec(1e-8, v.Range(0, 1, True, True), "IDAS relative tolerance")
     abstol: float = _spec(1e-10, v.Range(0, 1, True, True), "IDAS absolute tolerance")
     output_dt: float = _spec(2.0, v.POSITIVE, "t_hat between recorded points")
+    jam_criterion: str = _spec(
+        "margin", ("margin", "rate"), "jammed when the stress margin (or the rate) is small"
+    )
+    jam_margin: float = _spec(
+        1e-6, v.Range(0, 0.1, True, False), "stress-margin tolerance of the criterion"
+    )
     jam_rate_fraction: float = _spec(
-        1e-3, v.Range(0, 1, True, True), "jamming criterion: rate / steady rate"
+        1e-3, v.Range(0, 1, True, True), "rate criterion: jammed at this x the steady rate"
     )
     strain_tol: float = _spec(1e-12, v.Range(1e-14, 1e-2), "tolerance of strain-space solves")
+
+    def check(self, where):
+        floor = MARGIN_PER_RELTOL * self.reltol * (1 - 1e-12)
+        if self.jam_criterion == "margin" and self.jam_margin < floor:
+            raise v.InputError(
+                f"{where}: solver.jam_margin: {self.jam_margin:g} is below what IDAS resolves at "
+                f"reltol {self.reltol:g}; allowed: >= {MARGIN_PER_RELTOL:g} x solver.reltol "
+                f"({MARGIN_PER_RELTOL * self.reltol:g})"
+            )
 
 
 def _optional_rg(key, val, where):

@@ -1,13 +1,15 @@
 """Time integration of the layer DAE (IDAS) through a traction schedule, with jamming handled.
 
-Jamming criterion (documented in the README): a cell is *jammed* when its shear rate is at most
-``eps * omega_ref`` (``eps = jam_rate_fraction``, ``omega_ref`` the steady rate before the
-reversal). Physically the rate vanishes only when ``|tau_b| <= tau_cr`` (Eq. 7), which for
-``beta <= 1`` is approached asymptotically; the criterion turns that approach into an event.
-A jammed cell is frozen exactly (``u = 0``, no orientation change, no orientational flux), and
-flows again when the traction would drive it faster than ``eps * omega_ref`` (one threshold both
-ways, so no chattering). Events are located without IDAS events (casadi issue 4393): after each
-output step the cell rates are checked, and a crossing is located by the Illinois method
+Jamming criterion (:mod:`jamctl.solvers.jamming`, README): by default the stress. A cell is
+*jammed* when its margin ``|tau_b|/tau_cr(A) - 1`` (Eq. 7) falls to ``jam_margin``, and flows again
+when the traction exceeds tau_cr of its frozen orientation by that tolerance. A jammed cell is
+frozen exactly (``u = 0``, no orientation change, no orientational flux). In the homogeneous
+planar model the first constant-traction stretch after t = 0 is decided in strain space first
+(:func:`jamming.held_reversal`): where the traction never falls to tau_cr along the orientation
+path, that stretch cannot jam, whatever the margin's minimum. The optional ``rate`` criterion
+(``jam_rate_fraction`` x the steady rate) is kept for users who want "practically stopped".
+Events are located without IDAS events (casadi issue 4393): after each output step the
+criterion is checked, and a crossing is located by the Illinois method
 (:mod:`jamctl.solvers.roots`) on the length of a re-integrated step.
 """
 
@@ -26,6 +28,7 @@ from jamctl.discretise.setup import Setup
 from jamctl.io.schedule import Schedule, Segment
 from jamctl.model import equations as model
 from jamctl.model.strain import SolverError
+from jamctl.solvers import jamming
 from jamctl.solvers.roots import illinois
 
 
@@ -38,23 +41,29 @@ class Trajectory:
     x: list = field(default_factory=list)  # [cell orientations..., overall strain]
     omega: list = field(default_factory=list)  # cell rates (>= 0)
     sign: list = field(default_factory=list)  # traction direction
+    flow: list = field(default_factory=list)  # cell flags (1 flowing, 0 jammed)
     events: list = field(default_factory=list)  # (t, "jam"/"unjam", [cells])
+    held: jamming.HeldReversal | None = None  # strain-space decision of the first hold
 
     def arrays(self) -> dict:
-        return {k: np.asarray(getattr(self, k)) for k in ("t", "level", "x", "omega", "sign")}
+        keys = ("t", "level", "x", "omega", "sign", "flow")
+        return {k: np.asarray(getattr(self, k)) for k in keys}
 
 
 @dataclass(frozen=True)
 class Loading:
     """What drives one stretch of integration: the schedule segment (None during the
-    pre-shear), the traction direction ``s`` and which cells flow (``flow[i]`` in {0, 1})."""
+    pre-shear), the traction direction ``s``, which cells flow (``flow[i]`` in {0, 1}) and
+    whether a flowing cell may jam here (False where strain space decided it cannot)."""
 
     seg: Segment | None
     s: float
     flow: np.ndarray
+    can_jam: bool = True
 
 
-#: Relative margin by which a jammed cell's rate must exceed the threshold to flow again.
+#: Relative margin by which a jammed cell's rate must exceed the threshold to flow again
+#: (rate criterion; the margin criterion uses ``jamming.UNJAM_SLACK``).
 UNJAM_MARGIN = 1e-6
 #: Output points per IDAS call (one call integrates CHUNK output intervals).
 CHUNK = 50
@@ -75,6 +84,8 @@ class Simulator:
         )
         self.n = model.state_size(setup.reduction)
         self.threshold = setup.jam_rate_fraction * setup.omega_ref
+        self.by_margin = setup.jam_criterion == "margin"
+        self.eps = setup.jam_margin
 
     @cached_property
     def step_idas(self):
@@ -109,22 +120,61 @@ class Simulator:
         z[0::2], z[1::2] = p, u
         return z
 
-    def _would_flow(self, x, tau_abs, s, flow=None):
-        """Cells that flow at traction ``tau_abs``; a jammed cell (``flow[i] == 0``) must beat the
-        threshold by the relative margin ``UNJAM_MARGIN`` (a cell jammed at the threshold and
-        reloaded to the same critical shear stays jammed instead of chattering)."""
-        thr = np.full(self.setup.cells, self.threshold)
-        if flow is not None:
-            thr[flow == 0] *= 1 + UNJAM_MARGIN
+    def margins(self, x, tau_abs, s) -> np.ndarray:
+        """Stress margin ``|tau_b|/tau_cr(A_i) - 1`` of every cell of state ``x`` (Eq. 7)."""
+        S = self.setup
+        tcr = daemod.critical_shear_cells(self._cells(x), s, S.rg, S.mu_s, S.coupling, S.reduction)
+        return jamming.stress_margin(tau_abs, tcr)
+
+    def _jam_distance(self, X, taus, s, omegas):
+        """Criterion per output row and cell, ``<= 0`` where a flowing cell is jammed by it:
+        ``m/eps - 1`` (margin) or ``omega/threshold - 1`` (rate). ``X`` rows of states."""
+        if not self.by_margin:
+            return np.asarray(omegas, float) / self.threshold - 1.0
+        S = self.setup
+        X = np.atleast_2d(X)
+        K = X.shape[0]
+        cells = X[:, :-1].reshape(K * S.cells, self.n)
+        tcr = daemod.critical_shear_cells(
+            cells, s, np.tile(S.rg, K), S.mu_s, S.coupling, S.reduction
+        ).reshape(K, S.cells)
+        m = jamming.stress_margin(np.asarray(taus, float)[:, None], tcr)
+        return m / self.eps - 1.0
+
+    def _would_flow(self, x, tau_abs, s, flow=None, can_jam=True):
+        """Cells that flow at traction ``tau_abs``. A flowing cell (or every cell, ``flow``
+        None) flows if the criterion is above its tolerance (above 0 where ``can_jam`` is
+        False); a jammed cell (``flow[i] == 0``) must beat it by a relative slack (a cell jammed
+        at the tolerance and reloaded to the same traction stays jammed: no chattering)."""
+        N = self.setup.cells
+        jammed = np.zeros(N, bool) if flow is None else flow == 0
+        if self.by_margin:
+            m = self.margins(x, tau_abs, s)
+            need = np.where(jammed, self.eps * (1 + jamming.UNJAM_SLACK), self.eps)
+            if not can_jam:
+                need = np.where(jammed, need, 0.0)
+            return (m > need).astype(float)
+        thr = np.full(N, self.threshold)
+        thr[jammed] *= 1 + UNJAM_MARGIN
+        if not can_jam:
+            thr[~jammed] = 0.0
         return (self._closed(x, tau_abs, s)[2] > thr).astype(float)
 
     def _unjam_tractions(self, x, s, jammed):
-        """Traction magnitudes at which each ``jammed`` cell's rate would reach the unjam
-        threshold (inf for the other cells, and where none up to 1e8 does).
+        """Traction magnitudes at which each ``jammed`` cell would flow again (inf for the other
+        cells). Margin criterion: ``(1 + eps (1 + UNJAM_SLACK)) tau_cr`` of the frozen
+        orientation, in closed form. Rate criterion: where the cell's rate would reach the
+        unjam threshold (inf where none up to 1e8 does), as follows.
 
         The rate grows with the traction, so the root is bracketed by doubling and found by
         bisection on all jammed cells at once (64 halvings: the upper end of the bracket, within
         ~1e-19 of the root relative to the bracket, with a rate above the threshold)."""
+        if self.by_margin:
+            S = self.setup
+            tcr = daemod.critical_shear_cells(
+                self._cells(x), s, S.rg, S.mu_s, S.coupling, S.reduction
+            )
+            return np.where(jammed, (1 + self.eps * (1 + jamming.UNJAM_SLACK)) * tcr, np.inf)
         thr = self.threshold * (1 + UNJAM_MARGIN)
 
         def above(tau):
@@ -188,7 +238,9 @@ class Simulator:
                 xs = x if not out else out[-1][1]
                 xn, om, t = self._robust_step(xs, ld, t, min(tb, t + (tb - ta) / CHUNK))
                 out.append((t, xn, om))
-                if np.any((ld.flow > 0) & (om <= self.threshold)):
+                tau = abs(ld.seg.level(t)) * S.tau_scale
+                d = self._jam_distance(xn[None, :], [tau], ld.s, om[None, :])[0]
+                if ld.can_jam and np.any((ld.flow > 0) & (d <= 0)):
                     break  # a cell reached the jamming criterion: the caller locates it
             return out
         om = np.array(self.rates_chunk(X, Z, P, 1.0)).T
@@ -220,6 +272,7 @@ class Simulator:
         """Integrate through every segment of ``schedule``; the recorded :class:`Trajectory`."""
         tr = Trajectory()
         x, ld = self._start(schedule, tr)
+        tr.held = self._decide_hold(schedule, x)
         for seg in schedule.segments():
             ld = self._enter(x, ld, seg, tr)
             t = seg.t0
@@ -230,6 +283,19 @@ class Simulator:
                     progress(t)
         return tr
 
+    def _decide_hold(self, schedule: Schedule, x) -> jamming.HeldReversal | None:
+        """Strain-space decision of the first constant-traction stretch (homogeneous planar
+        model, margin criterion), or None where it does not apply."""
+        S = self.setup
+        hold = schedule.first_hold()
+        if not (self.by_margin and S.cells == 1 and S.reduction == "planar" and hold):
+            return None
+        level, until = hold
+        return jamming.held_reversal(
+            x[:-1], float(np.sign(level)), abs(level), until, S.tau_scale, self.eps,
+            float(S.rg[0]), S.mu_s, S.mu_1, S.beta, S.H_over_d, S.coupling,
+        )  # fmt: skip
+
     def _start(self, schedule: Schedule, tr: Trajectory) -> tuple[np.ndarray, Loading]:
         """The steady pre-shear: state (cell orientations, strain 0) and its loading."""
         x = np.concatenate([np.asarray(self.setup.a0, float).ravel(), [0.0]])
@@ -239,50 +305,61 @@ class Simulator:
         return x, Loading(seg=None, s=s, flow=flow)
 
     def _enter(self, x, ld: Loading, seg: Segment, tr: Trajectory) -> Loading:
-        """The loading at the start of ``seg``: its direction, and which cells flow there."""
+        """The loading at the start of ``seg``: its direction, which cells flow there and
+        whether they may jam (not in a hold that strain space decided cannot jam)."""
         s = seg.sign or ld.s
-        flow = self._would_flow(x, abs(seg.v0) * self.setup.tau_scale, s, ld.flow)
+        held = tr.held
+        can_jam = held is None or held.jams or seg.t0 >= held.until or seg.t1 <= 0
+        flow = self._would_flow(x, abs(seg.v0) * self.setup.tau_scale, s, ld.flow, can_jam)
         self._note_changes(tr, seg.t0, ld.flow, flow)
         self._record(tr, seg.t0, seg.v0, x, s, flow)
-        return Loading(seg=seg, s=s, flow=flow)
+        return Loading(seg=seg, s=s, flow=flow, can_jam=can_jam)
 
     def _advance(self, t, x, ld: Loading, tr: Trajectory):
         """One chunk of at most CHUNK outputs from ``t``, stopped at a jam or an unjam event:
         the new ``(t, x, loading)``."""
-        seg = ld.seg
-        t_next = min(seg.t1, t + CHUNK * self.setup.output_dt)
+        seg, S = ld.seg, self.setup
+        t_next = min(seg.t1, t + CHUNK * S.output_dt)
         t_unjam = self._next_unjam(x, ld, t, t_next)
         if t_unjam is not None:
             t_next = t_unjam
         if not np.any(ld.flow) and t_unjam is None:
             # every cell jammed and nothing can unjam before t_next: the state is frozen
             # exactly, so there is nothing to integrate (no creeping, no cost)
-            self._record(tr, t_next, seg.level(t_next), x, ld.s, ld.flow,
-                         np.zeros(self.setup.cells))  # fmt: skip
+            self._record(tr, t_next, seg.level(t_next), x, ld.s, ld.flow, np.zeros(S.cells))
             return t_next, x, ld
         outs = self._chunk(x, ld, t, t_next)
-        rates = np.array([om for _, _, om in outs])
-        hit = np.any((rates <= self.threshold) & (ld.flow > 0), axis=1)
-        k_jam = int(np.argmax(hit)) if hit.any() else None
-        for tk, xk, om in outs[:k_jam]:
+        k_jam = None
+        if ld.can_jam:
+            X = np.array([xk for _, xk, _ in outs])
+            taus = [abs(seg.level(tk)) * S.tau_scale for tk, _, _ in outs]
+            dist = self._jam_distance(X, taus, ld.s, np.array([om for _, _, om in outs]))
+            hit = np.any((dist <= 0) & (ld.flow > 0), axis=1)
+            k_jam = int(np.argmax(hit)) if hit.any() else None
+        for tk, xk, om in outs[: len(outs) - 1 if k_jam is None else k_jam]:
             self._record(tr, tk, seg.level(tk), xk, ld.s, ld.flow, om)
         if k_jam is not None:
             t_a, x_a = (t, x) if k_jam == 0 else outs[k_jam - 1][:2]
-            t, x, omega = self._locate_jam(x_a, ld, t_a, outs[k_jam][0])
-            self._record(tr, t, seg.level(t), x, ld.s, ld.flow, omega)
+            t, x, omega, dist = self._locate_jam(x_a, ld, t_a, outs[k_jam][0])
             flow = ld.flow.copy()
-            flow[(ld.flow > 0) & (omega <= self.threshold * (1 + 1e-6))] = 0.0
+            flow[(ld.flow > 0) & (dist <= self._accept)] = 0.0
         else:
             t, x, omega = outs[-1]
             flow = ld.flow
             if t_unjam is not None and t == t_unjam:
-                tau = abs(seg.level(t)) * self.setup.tau_scale * (1 + 2 * UNJAM_MARGIN)
+                tau = abs(seg.level(t)) * S.tau_scale * (1 + 2 * UNJAM_MARGIN)
                 flow = np.maximum(ld.flow, self._would_flow(x, tau, ld.s, ld.flow))
         if not np.array_equal(flow, ld.flow):
             self._note_changes(tr, t, ld.flow, flow)
-            self._record(tr, t, seg.level(t), x, ld.s, flow, omega)
             ld = replace(ld, flow=flow)
+        self._record(tr, t, seg.level(t), x, ld.s, ld.flow, omega)
         return t, x, ld
+
+    @property
+    def _accept(self) -> float:
+        """Largest criterion value (relative to its tolerance) at which a located jam is
+        accepted: the root finder returns the bracket end at or just past the crossing."""
+        return jamming.ACCEPT_SLACK if self.by_margin else 1e-6
 
     def _next_unjam(self, x, ld: Loading, ta, tb):
         """Earliest time in (ta, tb] at which a ramp lets a jammed cell flow (None if none)."""
@@ -296,22 +373,41 @@ class Simulator:
         return float(tt.min()) if tt.size else None
 
     def _locate_jam(self, x, ld: Loading, ta, tb):
-        """First time in (ta, tb] at which a flowing cell's rate reaches the threshold."""
+        """First time in (ta, tb] at which a flowing cell meets the jamming criterion:
+        ``(t, x, omega, criterion per cell)`` there."""
+        tau_scale, seg, flowing = self.setup.tau_scale, ld.seg, ld.flow > 0
+
+        def dist(t, xt, om):
+            tau = [abs(seg.level(t)) * tau_scale]
+            return self._jam_distance(xt[None, :], tau, ld.s, np.atleast_2d(om))[0]
 
         def f(t):
             if t <= ta:
                 return 1.0
             try:
-                _, om = self._step(x, ld, ta, t)
+                xt, om = self._step(x, ld, ta, t)
             except _StepFailed:
                 # IDAS fails only past the jamming point (beta > 1 reaches u = 0 in finite
                 # time): treat as "jammed by then" so that the bracket shrinks towards ta
                 return -1.0
-            return np.min(om[ld.flow > 0]) / self.threshold - 1.0
+            return float(np.min(dist(t, xt, om)[flowing]))
 
+        # the chunk's integration met the criterion at tb; the re-integrated step (another
+        # output grid, so another error of the size of the tolerances) may not yet: extend the
+        # bracket within the segment until it does
+        fb, tb0 = f(tb), tb
+        while fb > 0 and tb < seg.t1:
+            tb = min(seg.t1, tb + 2.0 * (tb - ta))
+            fb = f(tb)
+        if fb > 0:
+            raise SolverError(
+                f"jam at t_hat={tb0:.6g} (criterion met by one IDAS call) not confirmed by "
+                f"re-integration up to t_hat={tb:.6g}: the tolerances are too loose for the "
+                "criterion; tighten solver.reltol or raise solver.jam_margin"
+            )
         tj = illinois(f, ta, tb, xtol=1e-12 * max(1.0, tb), rtol=0.0)
         xj, om = self._step(x, ld, ta, tj)
-        return tj, xj, om
+        return tj, xj, om, dist(tj, xj, om)
 
     def _note_changes(self, tr, t, old, new):
         jam = np.nonzero((old > 0) & (new == 0))[0]
@@ -330,6 +426,7 @@ class Simulator:
         tr.x.append(x.copy())
         tr.omega.append(np.asarray(omega, float) * (flow > 0))
         tr.sign.append(s)
+        tr.flow.append(np.asarray(flow, float).copy())
 
 
 class _StepFailed(Exception):

@@ -14,7 +14,8 @@ from jamctl.discretise.setup import Setup
 from jamctl.io.schedule import Schedule
 from jamctl.model import equations as model
 from jamctl.model import strain
-from jamctl.solvers.critical import Reversal
+from jamctl.solvers import jamming
+from jamctl.solvers.jamming import HeldReversal
 from jamctl.solvers.simulate import Trajectory
 
 RECOVERY_BAND = 0.01  # recovered: overall rate within 1 % of its steady value at the end
@@ -59,7 +60,8 @@ def derived(setup: Setup, tr: Trajectory, schedule: Schedule) -> dict:
         "gamma": s_ref * X[:, -1],
         "A_p": (cells[:, :, 0] + cells[:, :, 1]).mean(axis=1),
         "tau_cr_ratio": tau.mean(axis=1) / setup.tau_scale,
-        "jammed_fraction": (arr["omega"] <= 0).mean(axis=1),
+        "jammed_fraction": 1.0 - arr["flow"].mean(axis=1),
+        "tau_cr_cells": tau,
         "field_rate": s_ref * arr["sign"][:, None] * arr["omega"],
         "field_A_p": cells[:, :, 0] + cells[:, :, 1],
         "orientation": cells,
@@ -96,16 +98,20 @@ def case_summary(
         elif outside[-1] < len(t) - 1:
             t_recover = float(t[outside[-1] + 1])
     first = schedule.first_level()
-    gamma_cr, gamma_cr_note = _gamma_cr(setup, schedule, first, t_jam)
+    gamma_cr, gamma_cr_note = _gamma_cr(setup, tr.held)
+    jammed = t_jam is not None or bool(tr.held and tr.held.jams)
     return {
         "label": label,
         "tau_b_ratio": abs(first),
-        "jammed": t_jam is not None,
+        "jammed": jammed,
+        "jam_note": _jam_note(setup, tr.held, t_jam, jammed),
         "t_jam": t_jam,
         "A_at_jam": A_jam,
         "gamma_jam": gamma_jam,
         "gamma_cr": gamma_cr,
         "gamma_cr_note": gamma_cr_note,
+        "held": tr.held.as_dict() if tr.held else None,
+        "min_margin": _min_margin(setup, tr, d),
         "t_unjam": t_unjam,
         "t_recover": t_recover,
         "steady_shear_rate": float(setup.omega_ref),
@@ -117,36 +123,55 @@ def case_summary(
     }
 
 
-def _constant_level_until(schedule: Schedule, t_stop: float) -> float | None:
-    """The level if the traction is one constant from the first change after the pre-shear
-    until ``t_stop`` (inclusive), else None."""
-    levels = {
-        v for seg in schedule.segments() if seg.t1 > 0 and seg.t0 < t_stop for v in (seg.v0, seg.v1)
-    }
-    return levels.pop() if len(levels) == 1 else None
-
-
-def _gamma_cr(setup: Setup, schedule: Schedule, first: float, t_jam: float | None):
-    """``gamma_cr`` (strain space, asymptotic) for the traction the case has when it jams, and
-    a note saying why it is null where it is."""
+def _gamma_cr(setup: Setup, held: HeldReversal | None):
+    """``gamma_cr`` (strain space, asymptotic) of the first constant-traction stretch, and a
+    note saying what it applies to, or why it is null."""
     if setup.cells != 1 or setup.reduction != "planar":
         return None, "gamma_cr is computed for the homogeneous planar model only"
-    t_stop = t_jam if t_jam is not None else schedule.t_end
-    level = _constant_level_until(schedule, t_stop)
-    if level is None:
-        return None, (
-            "the traction changes before "
-            + ("the jam" if t_jam is not None else "the end")
-            + ": gamma_cr (a constant-traction reversal) does not apply"
+    if setup.jam_criterion != "margin":
+        return None, "gamma_cr is decided with the margin criterion only"
+    if held is None:
+        return (
+            None,
+            "the traction after t_hat = 0 is a ramp: gamma_cr (a held traction) does not apply",
         )
-    R = Reversal(
-        float(setup.rg[0]),
-        setup.mu_s,
-        setup.coupling,
-        s=float(np.sign(level)),
-        a0=np.asarray(setup.a0[0]),
+    if held.gamma_cr is None:
+        return None, f"level {held.level:g} never reaches tau_cr after the reversal"
+    return (
+        held.gamma_cr,
+        f"constant level {held.level:g} after the reversal (to t_hat {held.until:g})",
     )
-    g = R.gamma_cr(abs(level) * setup.tau_scale / R.tau_s)
-    if g is None:
-        return None, f"level {abs(level):g} never reaches tau_cr after the reversal"
-    return g, f"constant level {abs(level):g} after the reversal"
+
+
+def _jam_note(setup: Setup, held: HeldReversal | None, t_jam, jammed: bool) -> str:
+    """How the case jams (or why not), in words, with the criterion's tolerance."""
+    crit = (
+        f"stress margin <= {setup.jam_margin:g}"
+        if setup.jam_criterion == "margin"
+        else f"rate <= {setup.jam_rate_fraction:g} x steady"
+    )
+    if not jammed:
+        if held is not None:
+            return f"does not jam: the held level {held.level:g} stays above tau_cr (strain space)"
+        return f"no cell reached the criterion ({crit})"
+    how = jamming.approach(setup.beta)
+    if t_jam is not None:
+        return f"jammed at t_jam by the criterion ({crit}); approach {how}"
+    return (
+        f"jams in strain space (gamma_cr {held.gamma_cr:.6g}), approach {how}: the criterion "
+        f"({crit}) is met only at t_hat {held.t_at_margin:.4g} with the traction held, after "
+        f"the hold ends (t_hat {held.until:g})"
+    )
+
+
+def _min_margin(setup: Setup, tr: Trajectory, d: dict) -> float | None:
+    """Smallest stress margin of a flowing cell after t_hat = 0 (None if none flows)."""
+    arr = tr.arrays()
+    keep = arr["t"] >= 0
+    keep[0] = False  # the pre-shear's steady state (recorded at t_hat = 0)
+    flow = arr["flow"][keep] > 0
+    if not flow.any():
+        return None
+    tau = np.abs(arr["level"][keep]) * setup.tau_scale
+    m = jamming.stress_margin(tau[:, None], d["tau_cr_cells"][keep])
+    return float(m[flow].min())

@@ -231,10 +231,11 @@ def _parser() -> argparse.ArgumentParser:
     b.add_argument(
         "suite",
         nargs="?",
-        choices=("work-precision", "critical", "time-to-answer"),
+        choices=("work-precision", "critical", "time-to-answer", "jamming"),
         default="work-precision",
         help="which benchmark (default work-precision); time-to-answer times whole processes "
-        "(imports and set-up included) against plain SciPy scripts, alternately",
+        "(imports and set-up included) against plain SciPy scripts, alternately; jamming "
+        "measures the stress criterion (t_jam against jam_margin, the band's jammed cells)",
     )
     b.add_argument(
         "--quick",
@@ -499,7 +500,17 @@ def _bench(args) -> int:
         raise InputError(
             f"--quick: does not apply to the {args.suite} suite; allowed: with work-precision"
         )
+    if args.suite == "jamming" and args.shapes is not None:
+        raise InputError("--shapes: does not apply to the jamming suite; allowed: with "
+                         "critical or time-to-answer")  # fmt: skip
     args.shapes = 200 if args.shapes is None else args.shapes
+    if args.suite == "jamming":
+        from jamctl.bench import jamming
+
+        with staged_output(args.out, args.overwrite, "bench") as stage:
+            res = jamming.run(stage, args.quiet)
+        print(json.dumps(res, indent=1))
+        return 0
     if args.suite == "work-precision":
         from jamctl.bench.workprecision import run_bench
 

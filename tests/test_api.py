@@ -11,6 +11,7 @@ import pytest
 from matplotlib.figure import Figure
 
 import jamctl
+from jamctl.io.scene import PRESETS
 
 ROOT = Path(__file__).resolve().parents[1]
 PROBLEMS = ROOT / "problems"
@@ -19,7 +20,7 @@ REFERENCE = Path(__file__).parent / "data" / "reference"
 
 def test_api_example(tmp_path):
     scene = jamctl.load_scene(PROBLEMS / "fig4_double_reversal.toml", rg=0.5, accuracy="fast")
-    assert scene.parameters["rg"] == 0.5 and scene.solver["reltol"] == 1e-5
+    assert scene.parameters["rg"] == 0.5 and scene.solver["reltol"] == PRESETS["fast"]["reltol"]
     result = jamctl.simulate(scene)
     assert isinstance(result, jamctl.SimulationResult)
     assert "uniform" in result.model_reason and result.model == "homogeneous"

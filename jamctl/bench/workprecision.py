@@ -21,6 +21,7 @@ from jamctl.io.output import write_csv, write_json
 from jamctl.io.progress import log
 from jamctl.io.scene import load_scene
 from jamctl.io.schedule import Schedule
+from jamctl.io.settings import MARGIN_PER_RELTOL
 from jamctl.model import strain
 from jamctl.solvers.critical import Reversal
 from jamctl.solvers.simulate import Simulator
@@ -114,7 +115,7 @@ def _fig4_setup(reltol, cells=1, model="homogeneous", output_dt=1.0):
             ("abstol", reltol * 1e-2),
             ("output_dt", output_dt),
             ("cells", max(cells, 1)),
-            ("jam_margin", max(BENCH_MARGIN, 0.1 * reltol)),
+            ("jam_margin", max(BENCH_MARGIN, MARGIN_PER_RELTOL * reltol)),
         ],
     )
     choice = choose(scene, model)
@@ -230,7 +231,10 @@ def _layer_setup(cells, reltol):
             ("reltol", reltol),
             ("abstol", reltol * 1e-2),
             ("output_dt", T_LAYER),
-            ("jam_margin", max(BENCH_MARGIN, 0.1 * reltol)),  # no cell jams at this level
+            (
+                "jam_margin",
+                max(BENCH_MARGIN, MARGIN_PER_RELTOL * reltol),
+            ),  # no cell jams at this level
         ],
     )
     return build_setup(scene, choose(scene), -1.3)

@@ -23,7 +23,8 @@ DEFAULT_SOLVER: dict[str, Any] = SolverSettings.defaults()
 #: Accuracy presets: tolerances and grids set together (measured error and cost: README).
 #: Keys given explicitly in the scene or by --set win over the preset.
 PRESETS: dict[str, dict[str, Any]] = {
-    "fast": {"reltol": 1e-5, "abstol": 1e-7, "output_dt": 10.0, "strain_tol": 1e-8, "cells": 32},
+    # reltol 1e-7: the stress criterion's tolerance (1e-6) must be >= 10 reltol
+    "fast": {"reltol": 1e-7, "abstol": 1e-9, "output_dt": 10.0, "strain_tol": 1e-8, "cells": 32},
     "default": {
         "reltol": 1e-8,
         "abstol": 1e-10,

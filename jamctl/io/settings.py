@@ -96,9 +96,9 @@ class Parameters(Settings):
 
 
 #: Smallest jam_margin per unit of reltol: IDAS's error of the stress margin off the orientation
-#: path is 0.6-1.7 % of reltol (measured, reltol 1e-10 ... 1e-4; README), so at this bound it is
-#: at most ~20 % of the tolerance.
-MARGIN_PER_RELTOL = 0.1
+#: path is up to ~2 reltol (measured over beta, shapes, both pressure readings; README), so at
+#: this bound it is at most ~20 % of the tolerance.
+MARGIN_PER_RELTOL = 10.0
 
 
 @dataclass(frozen=True)

@@ -14,8 +14,9 @@ where m is.)
 
 Default ``eps = 1e-6``, the same at every accuracy preset, so that t_jam is one quantity computed
 more or less accurately. IDAS's errors in A lie mostly along the orientation path (a timing
-error); off the path the margin's error is 0.6-1.7 % of reltol (measured, reltol 1e-10 ... 1e-4),
-so eps >= 0.1 reltol is required (:class:`jamctl.io.settings.SolverSettings`).
+error); off the path the margin's error is up to ~2 reltol (measured over beta, shapes and both
+pressure readings), so ``eps >= 10 reltol`` is required
+(:class:`jamctl.io.settings.SolverSettings`).
 
 Homogeneous flow: every term of Eq. (2) is of degree one in the rate, so the orientation path
 A(gamma) after a reversal does not depend on the traction's magnitude. Whether a reversal held at

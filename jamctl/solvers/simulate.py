@@ -272,7 +272,7 @@ class Simulator:
         """Integrate through every segment of ``schedule``; the recorded :class:`Trajectory`."""
         tr = Trajectory()
         x, ld = self._start(schedule, tr)
-        tr.held = self._decide_hold(schedule, x)
+        tr.held = self._decide_hold(schedule)
         for seg in schedule.segments():
             ld = self._enter(x, ld, seg, tr)
             t = seg.t0
@@ -283,16 +283,21 @@ class Simulator:
                     progress(t)
         return tr
 
-    def _decide_hold(self, schedule: Schedule, x) -> jamming.HeldReversal | None:
-        """Strain-space decision of the first constant-traction stretch (homogeneous planar
-        model, margin criterion), or None where it does not apply."""
+    def _decide_hold(self, schedule: Schedule) -> jamming.HeldReversal | None:
+        """Strain-space decision of the first constant-traction stretch (margin criterion,
+        planar model), or None where it does not apply. It applies wherever the homogeneous
+        problem is exact: one cell, or a layer whose cells all start alike (same orientation and
+        r_g: with zero-flux faces a uniform layer stays uniform, MODEL.md), where every cell
+        then follows the same strain path."""
         S = self.setup
         hold = schedule.first_hold()
-        if not (self.by_margin and S.cells == 1 and S.reduction == "planar" and hold):
+        a0 = np.asarray(S.a0, float).reshape(S.cells, -1)
+        uniform = bool(np.all(a0 == a0[0]) and np.all(np.asarray(S.rg) == S.rg[0]))
+        if not (self.by_margin and uniform and S.reduction == "planar" and hold):
             return None
         level, until = hold
         return jamming.held_reversal(
-            x[:-1], float(np.sign(level)), abs(level), until, S.tau_scale, self.eps,
+            a0[0], float(np.sign(level)), abs(level), until, S.tau_scale, self.eps,
             float(S.rg[0]), S.mu_s, S.mu_1, S.beta, S.H_over_d, S.coupling,
         )  # fmt: skip
 

@@ -126,21 +126,19 @@ def case_summary(
 def _gamma_cr(setup: Setup, held: HeldReversal | None):
     """``gamma_cr`` (strain space, asymptotic) of the first constant-traction stretch, and a
     note saying what it applies to, or why it is null."""
-    if setup.cells != 1 or setup.reduction != "planar":
-        return None, "gamma_cr is computed for the homogeneous planar model only"
+    if held is not None:
+        if held.gamma_cr is None:
+            return None, f"level {held.level:g} never reaches tau_cr after the reversal"
+        return held.gamma_cr, (
+            f"constant level {held.level:g} after the reversal (to t_hat {held.until:g})"
+        )
     if setup.jam_criterion != "margin":
         return None, "gamma_cr is decided with the margin criterion only"
-    if held is None:
-        return (
-            None,
-            "the traction after t_hat = 0 is a ramp: gamma_cr (a held traction) does not apply",
-        )
-    if held.gamma_cr is None:
-        return None, f"level {held.level:g} never reaches tau_cr after the reversal"
-    return (
-        held.gamma_cr,
-        f"constant level {held.level:g} after the reversal (to t_hat {held.until:g})",
-    )
+    if setup.reduction != "planar":
+        return None, "gamma_cr is computed for the planar orientation model only"
+    if setup.cells > 1:
+        return None, "the layer is not uniform: no single strain path (gamma_cr) applies"
+    return None, "the traction after t_hat = 0 is a ramp: gamma_cr (a held traction) does not apply"
 
 
 def _jam_note(setup: Setup, held: HeldReversal | None, t_jam, jammed: bool) -> str:

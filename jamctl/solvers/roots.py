@@ -18,12 +18,14 @@ def illinois(
     xtol: float,
     rtol: float = 0.0,
     maxiter: int = 200,
+    ftol: float = 0.0,
 ) -> float:
     """Root of ``f`` in [a, b] with ``f(a) > 0 >= f(b)``, by the Illinois method (regula falsi
     with the stale end's value halved: superlinear, and never leaves the bracket).
 
     Returns the end of the final bracket where ``f <= 0`` (the first point at or past the
-    root), once the bracket is narrower than ``xtol + rtol |b|``."""
+    root), once the bracket is narrower than ``xtol + rtol |b|``, or a point with
+    ``-ftol <= f <= 0`` (for an ``f`` known only to a noise level, e.g. a re-integration)."""
     fa, fb = f(a), f(b)
     if not (fa > 0 >= fb):
         raise SolverError(f"root not bracketed on [{a:.6g}, {b:.6g}] (f = {fa:.3g}, {fb:.3g})")
@@ -42,7 +44,7 @@ def illinois(
             side = 1
         else:
             b, fb = c, fc
-            if fc == 0:
+            if fc >= -ftol:
                 return b
             if side == -1:
                 fa *= 0.5

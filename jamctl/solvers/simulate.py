@@ -386,16 +386,26 @@ class Simulator:
             tau = [abs(seg.level(t)) * tau_scale]
             return self._jam_distance(xt[None, :], tau, ld.s, np.atleast_2d(om))[0]
 
+        f_a = 1.0  # the start of the bracket, where the criterion is not met
+        if self.by_margin:  # its true value there (a better first secant)
+            m_a = self.margins(x, abs(seg.level(ta)) * tau_scale, ld.s)[flowing]
+            f_a = max(float(np.log(np.min(m_a) / self.eps)), 1e-12)
+
         def f(t):
             if t <= ta:
-                return 1.0
+                return f_a
             try:
                 xt, om = self._step(x, ld, ta, t)
             except _StepFailed:
                 # IDAS fails only past the jamming point (beta > 1 reaches u = 0 in finite
                 # time): treat as "jammed by then" so that the bracket shrinks towards ta
                 return -1.0
-            return float(np.min(dist(t, xt, om)[flowing]))
+            # in log form: the margin (or the rate) decays about exponentially near a jam, so
+            # log(m/eps) is nearly linear in t and regula falsi converges in a few steps
+            # (20 -> 5 per event on the Fig. 4 case); where m <= 0 (past gamma_cr, beta > 1)
+            # a negative sentinel, as for a failed step
+            d = float(np.min(dist(t, xt, om)[flowing]))
+            return float(np.log1p(d)) if d > -1.0 else -50.0
 
         # the chunk's integration met the criterion at tb; the re-integrated step (another
         # output grid, so another error of the size of the tolerances) may not yet: extend the
@@ -410,7 +420,10 @@ class Simulator:
                 f"re-integration up to t_hat={tb:.6g}: the tolerances are too loose for the "
                 "criterion; tighten solver.reltol or raise solver.jam_margin"
             )
-        tj = illinois(f, ta, tb, xtol=1e-12 * max(1.0, tb), rtol=0.0)
+        # f is known to the re-integration's noise (~1e-10 here): stop once |f| <= 1e-9, i.e.
+        # the criterion met to 1e-9 of its tolerance (13 -> 4 evaluations per event)
+        ftol = 1e-9 if self.by_margin else 0.0
+        tj = illinois(f, ta, tb, xtol=1e-12 * max(1.0, tb), rtol=0.0, ftol=ftol)
         xj, om = self._step(x, ld, ta, tj)
         return tj, xj, om, dist(tj, xj, om)
 

@@ -154,7 +154,13 @@ def _jam_note(setup: Setup, held: HeldReversal | None, t_jam, jammed: bool) -> s
         return f"no cell reached the criterion ({crit})"
     how = jamming.approach(setup.beta)
     if t_jam is not None:
-        return f"jammed at t_jam by the criterion ({crit}); approach {how}"
+        late = held is not None and t_jam > held.until
+        return f"jammed at t_jam by the criterion ({crit}); approach {how}" + (
+            f"; the jam comes after the first hold ended (t_hat {held.until:g}): gamma_cr and "
+            "held are that hold's"
+            if late
+            else ""
+        )
     return (
         f"jams in strain space (gamma_cr {held.gamma_cr:.6g}), approach {how}: the criterion "
         f"({crit}) is met only at t_hat {held.t_at_margin:.4g} with the traction held, after "

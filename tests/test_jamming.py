@@ -147,25 +147,28 @@ def test_band_flags_never_contradict_their_margins(beta):
         assert not jams and s["min_margin"] > EPS
 
 
-def test_no_chattering_at_the_jam_traction(write_scene):
-    """Jammed at 1.1, unloaded and reloaded to exactly 1.1: stays jammed; a load 1e-3 above
-    tau_cr of the frozen state unjams it once, and it flows on."""
-    text = """
+@pytest.mark.parametrize("coupling", [True, False])
+def test_no_chattering_at_the_jam_traction(write_scene, coupling):
+    """Jammed at 1.1, unloaded and reloaded to exactly 1.1: stays jammed; a load 2e-3 above
+    it beats tau_cr of the frozen state by more than the margin: unjams once and flows on."""
+    text = f"""
 description = "reload"
+[parameters]
+normal_stress_coupling = {"true" if coupling else "false"}
 [[cases]]
 label = "back"
 pre = -1.1
-schedule = [[0, 1.1], [800, 1.1], [850, 1.0], [900, 1.1], [1000, 1.1]]
+schedule = [[0, 1.1], [1000, 1.1], [1050, 1.0], [1100, 1.1], [1200, 1.1]]
 [[cases]]
 label = "above"
 pre = -1.1
-schedule = [[0, 1.1], [800, 1.1], [850, 1.0], [900, 1.102], [1000, 1.102]]
+schedule = [[0, 1.1], [1000, 1.1], [1050, 1.0], [1100, 1.102], [1200, 1.102]]
 """
     back, above = (r[4] for r in run(write_scene, text))
-    assert [e["kind"] for e in back["events"]] == ["jam"]
+    assert [e["kind"] for e in back["events"]] == ["jam"] and back["t_jam"] < 1000
     assert back["final_shear_rate"] == 0.0
     assert [e["kind"] for e in above["events"]] == ["jam", "unjam"]
-    assert 850 < above["events"][1]["t_hat"] < 900 and above["final_shear_rate"] > 0
+    assert 1050 < above["events"][1]["t_hat"] < 1100 and above["final_shear_rate"] > 0
 
 
 def test_time_to_margin_scales_as_predicted():

@@ -54,6 +54,8 @@ class Problem:
     degree: int
     verify_slack: float
     level_start: float | None = None  # the actuator's level at t = 0+ (None: free)
+    jam_criterion: str = "margin"  # of the verification runs (the scene's solver settings)
+    jam_margin: float = 1e-6
     jam_rate_fraction: float = 1e-3
     method_chosen: bool = False  # the method was asked for (scene key or --method): no fallback
 
@@ -131,6 +133,8 @@ def problem_from_scene(scene: Scene, method: str | None = None) -> Problem:
         degree=spec["degree"],
         verify_slack=spec["verify_slack"],
         level_start=ls,
+        jam_criterion=scene.solver["jam_criterion"],
+        jam_margin=scene.solver["jam_margin"],
         jam_rate_fraction=scene.solver["jam_rate_fraction"],
         method_chosen=method is not None or "method" in scene.protocol,
     )

@@ -148,11 +148,12 @@ class CriticalShear:
     mu_s: float
     record: dict = field(repr=False)  #: the ``jamctl critical --json`` object
     tol: float = 1e-12  #: relative tolerance of the strain-space solves
+    shape: tuple = equations.DEFAULT_SHAPE  #: the Eq. (5) shape vector (``SHAPE_VECTOR``)
 
     @property
     def _reversal(self):
         """The strain path of this shape (built on first use: curves are not always wanted)."""
-        return _reversal(self.rg, self.mu_s, self.normal_stress_coupling, self.tol)
+        return _reversal(self.rg, self.mu_s, self.normal_stress_coupling, self.tol, self.shape)
 
     def curve(self, gamma: Sequence[float] | np.ndarray) -> np.ndarray:
         """``tau_cr / tau_cr^s`` at the strains ``gamma`` (>= 0), integrated by CVODES."""
@@ -211,6 +212,22 @@ class CriticalShear:
         return dict(self.record)
 
 
+#: Keywords of the Eq. (5) model (scene keys of ``[parameters]``): its constants, lambda / psi /
+#: eta given directly (``lam``, ``psi``, ``eta``) and the ``rate_magnitude`` convention.
+SHAPE_KEYS = ("lambda_k", "psi_c", "psi_k", "eta_c", "eta_k", "lam", "psi", "eta", "rate_magnitude")
+
+
+def shape_vector(where: str = "api", **keys) -> tuple:
+    """The Eq. (5) shape vector from ``SHAPE_KEYS`` keywords, validated as scene keys."""
+    from jamctl.io.settings import Parameters
+
+    bad = set(keys) - set(SHAPE_KEYS)
+    if bad:
+        raise InputError(f"{where}: {sorted(bad)[0]}: unknown; allowed: {', '.join(SHAPE_KEYS)}")
+    P = Parameters.from_table({**Parameters.defaults(), **keys}, where)
+    return tuple(P.shape_vector())
+
+
 def critical_shear(
     rg: float | Sequence[float],
     levels: Sequence[float] = (),
@@ -219,8 +236,10 @@ def critical_shear(
     normal_stress_coupling: bool = True,
     tol: float = 1e-12,
     method: str = "newton",
+    **model_keys,
 ) -> CriticalShear | tuple[CriticalShear, ...]:
-    """tau_cr^max, tau_cr^min and gamma_cr(levels) of shape(s) ``rg`` (a tuple for a list)."""
+    """tau_cr^max, tau_cr^min and gamma_cr(levels) of shape(s) ``rg`` (a tuple for a list).
+    ``model_keys``: the Eq. (5) keys (``SHAPE_KEYS``, e.g. ``psi_c=0.9``)."""
     from jamctl.io import validate as v
     from jamctl.jobs.critical import critical_record, make_record
 
@@ -231,10 +250,11 @@ def critical_shear(
     tol = v.number("tol", tol, v.Range(1e-14, 1e-2))
     normal_stress_coupling = v.boolean("normal_stress_coupling", normal_stress_coupling)
     v.choice("method", method, ("newton", "nlp"))
+    shape = shape_vector("critical_shear", **model_keys)
     if many and method == "newton":  # shapes as a batch: every CasADi call mapped over them
         from jamctl.solvers.critical_batch import critical_records
 
-        batch = critical_records(rgs, levels, mu_s, normal_stress_coupling, tol)
+        batch = critical_records(rgs, levels, mu_s, normal_stress_coupling, tol, shape)
         recs = [
             make_record(r, c, c["a_steady"], c["steady_eigenvalues"], mu_s, normal_stress_coupling)
             for r, c in zip(rgs, batch)
@@ -248,7 +268,7 @@ def critical_shear(
                 normal_stress_coupling,
                 tol,
                 method,
-                reversal=_reversal(r, mu_s, normal_stress_coupling, tol),
+                reversal=_reversal(r, mu_s, normal_stress_coupling, tol, shape),
             )
             for r in rgs
         ]
@@ -259,17 +279,18 @@ def critical_shear(
             tau_cr_0_ratio=rec["tau_cr_0_ratio"],
             gamma_cr={float(lv): rec["gamma_cr"][f"{lv:g}"] for lv in levels},
             steady_A=np.array(rec["steady_A"]), steady_stable=rec["steady_stable"],
-            normal_stress_coupling=normal_stress_coupling, mu_s=mu_s, record=rec, tol=tol)
+            normal_stress_coupling=normal_stress_coupling, mu_s=mu_s, record=rec, tol=tol,
+            shape=shape)
         for r, rec in zip(rgs, recs)
     ]  # fmt: skip
     return tuple(out) if many else out[0]
 
 
 @cache
-def _reversal(rg: float, mu_s: float, coupling: bool, tol: float):
+def _reversal(rg: float, mu_s: float, coupling: bool, tol: float, shape: tuple):
     from jamctl.solvers.critical import Reversal
 
-    return Reversal(rg, mu_s, coupling, tol=tol)
+    return Reversal(rg, mu_s, coupling, tol=tol, shape=shape)
 
 
 # ---- jobs that write files ---------------------------------------------------------------------
@@ -449,8 +470,10 @@ def phase_diagram(
     scheduler: str | None = None,
     workers: int | None = None,
     quiet: bool = True,
+    **model_keys,
 ) -> PhaseDiagram:
-    """Jam/flow phase diagram over (r_g, level) and the pre-shear threshold (CSV, PNG, JSON)."""
+    """Jam/flow phase diagram over (r_g, level) and the pre-shear threshold (CSV, PNG, JSON).
+    ``model_keys``: the Eq. (5) keys (``SHAPE_KEYS``)."""
     from jamctl.io import validate as v
     from jamctl.jobs.critical import phase_diagram as job
     from jamctl.solvers.phase import Settings
@@ -467,7 +490,11 @@ def phase_diagram(
         mu_s=mu_s,
         workers=workers,
     )
-    st = Settings(a["mu_s"], v.boolean("normal_stress_coupling", normal_stress_coupling))
+    st = Settings(
+        a["mu_s"],
+        v.boolean("normal_stress_coupling", normal_stress_coupling),
+        shape=shape_vector("phase_diagram", **model_keys),
+    )
     v.choice("executor", executor, ("serial", "processes", "dask"))
     return _job(
         "phase_diagram",

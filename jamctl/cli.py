@@ -300,23 +300,26 @@ def _overrides(sets: list[str]) -> list[tuple[str, object]]:
     return [parse_override(s) for s in sets]
 
 
-def _strain_settings(sets: list[str]) -> tuple[float, bool]:
-    """mu_s and normal_stress_coupling from --set; any other key is refused (it does not enter
-    the strain-space answer)."""
+def _strain_settings(sets: list[str]) -> tuple[float, bool, dict]:
+    """mu_s, normal_stress_coupling and the Eq. (5) keys from --set; any other key is refused
+    (it does not enter the strain-space answer)."""
+    from jamctl.api import SHAPE_KEYS
     from jamctl.io import validate as v
 
-    mu_s, coupling = 0.38, True
+    mu_s, coupling, shape = 0.38, True, {}
     for key, value in _overrides(sets):
         if key == "mu_s":
             mu_s = v.number("--set mu_s", value, v.POSITIVE)
         elif key == "normal_stress_coupling":
             coupling = v.boolean("--set normal_stress_coupling", value)
+        elif key in SHAPE_KEYS:
+            shape[key] = value  # validated with the scene keys (api.critical_shear)
         else:
             raise InputError(
                 f"--set {key}: does not enter this command (shapes are --rg); "
-                "allowed: mu_s, normal_stress_coupling"
+                f"allowed: mu_s, normal_stress_coupling, {', '.join(SHAPE_KEYS)}"
             )
-    return mu_s, coupling
+    return mu_s, coupling, shape
 
 
 def _run(args) -> int:
@@ -355,10 +358,11 @@ def _critical(args) -> int:
     rgs = v.number_list("--rg", args.rg, v.OPEN_UNIT)
     levels = [] if args.levels is None else v.number_list("--levels", args.levels, v.POSITIVE)
     tol = v.number("--tol", args.tol, v.Range(1e-14, 1e-2))
-    mu_s, coupling = _strain_settings(args.set)
+    mu_s, coupling, shape = _strain_settings(args.set)
     res = critical_shear(
-        rgs, levels, mu_s=mu_s, normal_stress_coupling=coupling, tol=tol, method=args.method
-    )
+        rgs, levels, mu_s=mu_s, normal_stress_coupling=coupling, tol=tol, method=args.method,
+        **shape,
+    )  # fmt: skip
     recs = [c.to_dict() for c in res]
     if args.json:
         print(json.dumps(recs, indent=1, allow_nan=False))
@@ -388,7 +392,7 @@ def _phase(args) -> int:
         raise InputError(
             "--workers: does not apply to --executor serial; allowed: with processes or dask"
         )
-    mu_s, coupling = _strain_settings(args.set)
+    mu_s, coupling, shape = _strain_settings(args.set)
     solves = args.points * max(args.level_points, 1) + args.points * max(args.gamma0_points, 1)
     bounds.count(
         "phase-diagram",
@@ -413,6 +417,7 @@ def _phase(args) -> int:
         scheduler=args.scheduler,
         workers=args.workers,
         quiet=args.quiet,
+        **shape,
     )
     res.save(args.out, args.overwrite)
     return 0

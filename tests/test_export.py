@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 from conftest import PROBLEMS
 
+from jamctl.io.export import SHAPE, SHAPE_NAMES
 from jamctl.model import equations as model
 from jamctl.model import strain
 
@@ -71,7 +72,10 @@ def test_manifest_lists_every_function_and_file(exported):
     } <= names
     assert set(man["files"]) == {p.name for p in out.iterdir()} - {".jamctl-output"}
     assert man["casadi"] == ca.__version__ and man["cells"] == 6
-    assert man["parameter_order"]["stress.params"] == ["rg", "mu_s", "mu_1", "beta", "d", "rho_s"]
+    assert man["parameter_order"]["stress.params"] == [
+        "rg", "mu_s", "mu_1", "beta", "d", "rho_s", *SHAPE_NAMES
+    ]  # fmt: skip
+    assert man["parameter_order"]["dA_dgamma.q"][3:] == SHAPE_NAMES == list(model.SHAPE_VECTOR)
 
 
 def test_loaded_functions_equal_in_process_model(exported):
@@ -80,12 +84,13 @@ def test_loaded_functions_equal_in_process_model(exported):
     fn = strain.strain_functions("planar")
     a = strain.steady_state(0.4)
     assert np.array_equal(
-        np.array(F(a, 1.0, [0.4, 0.38, 1.0])), np.array(fn.rate(a, 1.0, [0.4, 0.38, 1.0]))
+        np.array(F(a, 1.0, [0.4, 0.38, 1.0, *SHAPE])),
+        np.array(fn.rate(a, 1.0, [0.4, 0.38, 1.0, *SHAPE])),
     )
     T = ca.Function.load(str(out / "tau_cr.casadi"))
     A = np.array(model.to_matrix(a, "planar"))
     ref = strain.critical_shear(a, 1.0, 0.4, 0.38, True) * 1000.0
-    assert float(T(A, 1.0, 1000.0, [0.4, 0.38, 1.0])) == pytest.approx(ref, rel=1e-14)
+    assert float(T(A, 1.0, 1000.0, [0.4, 0.38, 1.0, *SHAPE])) == pytest.approx(ref, rel=1e-14)
 
 
 @pytest.mark.skipif(not (shutil.which("cc") or shutil.which("gcc")), reason="no C compiler")
@@ -120,11 +125,12 @@ def test_no_nan_in_exported_jacobians_at_jamming_and_rg_zero(beta):
     funcs = {e["f"].name(): e["f"] for e in local_functions() + dae_functions(3, "planar", beta)}
     A0 = np.eye(3) / 3
     for rg in (0.0, 0.6):
-        J = list(funcs["A_dot_jac"](A0, np.zeros((3, 3)), rg))  # jammed: L = 0
-        J += list(funcs["stress_jac"](A0, np.zeros((3, 3)), 1.0, [rg, 0.38, 1.0, beta, 1e-3, 2500]))
-        J += list(funcs["tau_cr_jac"](A0, 1.0, 1.0, [rg, 0.38, 1.0]))
+        J = list(funcs["A_dot_jac"](A0, np.zeros((3, 3)), [rg, *SHAPE]))  # jammed: L = 0
+        q = [rg, 0.38, 1.0, beta, 1e-3, 2500, *SHAPE]
+        J += list(funcs["stress_jac"](A0, np.zeros((3, 3)), 1.0, q))
+        J += list(funcs["tau_cr_jac"](A0, 1.0, 1.0, [rg, 0.38, 1.0, *SHAPE]))
         a = np.tile([1 / 3, 1 / 3, 0.0], 3)
-        prm = np.r_[np.zeros(3), np.full(3, rg), [0.38, 45.2, 10.0, 1.0, 1.0]]
+        prm = np.r_[np.zeros(3), np.full(3, rg), [0.38, 45.2, 10.0, 1.0, 1.0], SHAPE]
         J += list(funcs["dae_jac"](a, np.tile([1.0, 0.0], 3), 0.0, [0.1, 1.0], prm))
         for M in J:
             assert np.all(np.isfinite(np.array(ca.densify(ca.DM(M)))))

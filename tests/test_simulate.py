@@ -88,7 +88,7 @@ def test_time_path_follows_the_strain_ode_and_jam_time_matches_quadrature():
     A = _orientations(setup, tr)[:, 0, :]
     t, gam = d["t"], d["gamma"]
     fn = strain.strain_functions("planar")
-    q = [0.6, setup.mu_s, 1.0]
+    q = strain._q(0.6, setup.mu_s, True)
     tau = 1.1 * setup.tau_scale
 
     def omega(a):

@@ -68,13 +68,17 @@ class LayerDAE:
     def nz(self) -> int:
         return self.dae["z"].numel()
 
-    def constants(self, rg, mu_s, mu_1, H_over_d, alpha, coupling) -> np.ndarray:
-        """The part of P fixed for a layer: Eq. (5) factors per cell and the global parameters."""
-        shape = model.shape_functions(ca.DM(np.broadcast_to(np.asarray(rg, float), self.cells)))
+    def constants(
+        self, rg, mu_s, mu_1, H_over_d, alpha, coupling, shape=model.DEFAULT_SHAPE
+    ) -> np.ndarray:
+        """The part of P fixed for a layer: Eq. (5) factors per cell (from the shape vector) and
+        the global parameters; alpha carries the rate-magnitude factor (it multiplies D')."""
+        rgs = ca.DM(np.broadcast_to(np.asarray(rg, float), self.cells))
+        factors = model.shape_functions(rgs, [float(v) for v in shape])
         return np.concatenate(
             [
-                *(np.array(f, float).ravel() for f in shape),
-                [mu_s, mu_1, H_over_d, alpha, 1.0 if coupling else 0.0],
+                *(np.array(f, float).ravel() for f in factors),
+                [mu_s, mu_1, H_over_d, alpha * float(shape[-1]), 1.0 if coupling else 0.0],
             ]
         )
 
@@ -254,7 +258,7 @@ def segment_integrator(
 def _closed_form_function(reduction: str, beta: float, cells: int = 1) -> ca.Function:
     """One cell's closed form as a CasADi Function, mapped over ``cells`` cells.
 
-    Inputs ``a, |tau_b|, s, rg, mu_s, mu_1, H_over_d, coupling``; outputs the flowing ``p``,
+    Inputs ``a, |tau_b|, s, rg, mu_s, mu_1, H_over_d, coupling, shape``; outputs the flowing ``p``,
     ``u``, ``omega`` (0 if ``u <= 0``), ``p_cr`` and the largest traction with a positive
     pressure, ``c/k`` (inf when ``k <= 0``).
     """
@@ -264,10 +268,11 @@ def _closed_form_function(reduction: str, beta: float, cells: int = 1) -> ca.Fun
     tau, s, rg, mu_s, mu_1, Hd, cpl = (
         ca.SX.sym(n) for n in ("tau", "s", "rg", "mu_s", "mu_1", "Hd", "cpl")
     )
-    _, _, eta = model.shape_functions(rg)
+    shape = ca.SX.sym("shape", model.SHAPE_SIZE)
+    _, _, eta = model.shape_functions(rg, shape)
     A_xy = model.shear_alignment(a, reduction)
-    p = model.flowing_pressure(tau, a, s, rg, cpl, reduction)
-    u = model.flowing_excess_friction(tau, p, a, rg, mu_s, mu_1)
+    p = model.flowing_pressure(tau, a, s, rg, cpl, reduction, shape)
+    u = model.flowing_excess_friction(tau, p, a, rg, mu_s, mu_1, shape)
     omega = Hd * inertia_from_excess(u, beta) * ca.sqrt(ca.fmax(p, 0.0))
     k = (2.0 / 3.0) * eta * s * A_xy * cpl
     tau_max = ca.if_else(
@@ -275,11 +280,15 @@ def _closed_form_function(reduction: str, beta: float, cells: int = 1) -> ca.Fun
     )
     p_cr = model.critical_pressure(mu_s, eta, s, A_xy, cpl)
     return ca.Function(
-        "closed_form_cell", [a, tau, s, rg, mu_s, mu_1, Hd, cpl], [p, u, omega, p_cr, tau_max]
+        "closed_form_cell",
+        [a, tau, s, rg, mu_s, mu_1, Hd, cpl, shape],
+        [p, u, omega, p_cr, tau_max],
     )
 
 
-def closed_form_cells(a, tau_abs, s, rg, mu_s, mu_1, beta, H_over_d, coupling, reduction):
+def closed_form_cells(
+    a, tau_abs, s, rg, mu_s, mu_1, beta, H_over_d, coupling, reduction, shape=model.DEFAULT_SHAPE
+):
     """``(p, u, omega)`` arrays of N cells ``a`` (shape (N, n)) at tractions ``tau_abs`` (scalar
     or one per cell): flowing values, or ``(p_cr, 0, 0)`` where ``|tau_b| <= tau_cr``.
 
@@ -300,6 +309,7 @@ def closed_form_cells(a, tau_abs, s, rg, mu_s, mu_1, beta, H_over_d, coupling, r
         mu_1,
         H_over_d,
         1.0 if coupling else 0.0,
+        np.asarray(shape, float),
     )
     p, u, omega, p_cr, tau_max = (np.array(o, float).ravel() for o in out)
     if np.any(p <= 0):
@@ -316,10 +326,12 @@ def closed_form_cells(a, tau_abs, s, rg, mu_s, mu_1, beta, H_over_d, coupling, r
     return np.where(jammed, p_cr, p), np.where(jammed, 0.0, u), np.where(jammed, 0.0, omega)
 
 
-def closed_form_cell(a, tau_abs, s, rg, mu_s, mu_1, beta, H_over_d, coupling, reduction):
+def closed_form_cell(
+    a, tau_abs, s, rg, mu_s, mu_1, beta, H_over_d, coupling, reduction, shape=model.DEFAULT_SHAPE
+):
     """:func:`closed_form_cells` for one cell: floats ``(p, u, omega)``."""
     p, u, omega = closed_form_cells(
-        a, tau_abs, s, rg, mu_s, mu_1, beta, H_over_d, coupling, reduction
+        a, tau_abs, s, rg, mu_s, mu_1, beta, H_over_d, coupling, reduction, shape
     )
     return float(p[0]), float(u[0]), float(omega[0])
 
@@ -330,7 +342,9 @@ def _critical_shear_map(reduction: str, n: int) -> ca.Function:
     return strain_functions(reduction).tau_cr.map(n)
 
 
-def critical_shear_cells(a, s, rg, mu_s, coupling, reduction) -> np.ndarray:
+def critical_shear_cells(
+    a, s, rg, mu_s, coupling, reduction, shape=model.DEFAULT_SHAPE
+) -> np.ndarray:
     """Eq. (7) ``tau_cr`` (units of sigma_n) of many cells at once: ``a`` of shape (M, n),
     ``s`` and ``rg`` scalars or one per row; one CasADi call."""
     a = np.atleast_2d(np.asarray(a, float))
@@ -340,6 +354,7 @@ def critical_shear_cells(a, s, rg, mu_s, coupling, reduction) -> np.ndarray:
             np.broadcast_to(np.asarray(rg, float), M),
             np.full(M, float(mu_s)),
             np.full(M, 1.0 if coupling else 0.0),
+            np.tile(np.asarray(shape, float)[:, None], (1, M)),
         ]
     )
     s_row = np.broadcast_to(np.asarray(s, float), M)[None, :]

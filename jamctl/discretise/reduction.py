@@ -63,7 +63,11 @@ def initial_orientation(scene: Scene, y: np.ndarray, s_pre: float) -> tuple[np.n
     rg_band = I["band_rg"] if I["band_rg"] is not None else P["rg"]
     rgs = P["rg"] + (rg_band - P["rg"]) * w
     if I["state"] == "steady":  # one Newton solve per distinct shape (cached in strain)
-        base = {r: model.matrices(strain.steady_state(float(r), s_pre), "planar") for r in set(rgs)}
+        shape = scene.parameters.shape_vector()
+        base = {
+            r: model.matrices(strain.steady_state(float(r), s_pre, shape=shape), "planar")
+            for r in set(rgs)
+        }
         A = np.array([base[r] for r in rgs])
     elif I["state"] == "isotropic":
         A = np.broadcast_to(np.eye(3) / 3.0, (len(y), 3, 3))
@@ -124,13 +128,16 @@ def reference_state(scene: Scene, s_pre: float):
     must have a negative real part, else the run stops with a SolverError.
     """
     P = scene.parameters
-    a = strain.steady_state(P["rg"], s_pre)
-    eig = strain.stability(a, P["rg"], s_pre)
+    shape = P.shape_vector()
+    a = strain.steady_state(P["rg"], s_pre, shape=shape)
+    eig = strain.stability(a, P["rg"], s_pre, shape=shape)
     if not np.all(eig.real < 0):
         raise strain.SolverError(
             f"steady state at rg={P['rg']} is not stable (eigenvalues {np.round(eig, 6).tolist()})"
         )
-    tau_s = strain.critical_shear(a, s_pre, P["rg"], P["mu_s"], P["normal_stress_coupling"])
+    tau_s = strain.critical_shear(
+        a, s_pre, P["rg"], P["mu_s"], P["normal_stress_coupling"], shape=shape
+    )
     return a, tau_s
 
 
@@ -154,6 +161,7 @@ def build_setup(scene: Scene, choice: Choice, pre_level: float) -> Setup:
         P["H_over_d"],
         P["normal_stress_coupling"],
         "planar",
+        P.shape_vector(),
     )
     if omega_ref <= 0:
         raise SceneError(
@@ -179,4 +187,5 @@ def build_setup(scene: Scene, choice: Choice, pre_level: float) -> Setup:
         reltol=S["reltol"],
         abstol=S["abstol"],
         output_dt=S["output_dt"],
+        shape=tuple(P.shape_vector()),
     )

@@ -7,6 +7,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from jamctl.model.equations import DEFAULT_SHAPE
+
 
 @dataclass
 class Setup:
@@ -30,3 +32,4 @@ class Setup:
     reltol: float = 1e-8
     abstol: float = 1e-10
     output_dt: float = 1.0
+    shape: tuple = DEFAULT_SHAPE  # Eq. (5) shape vector (jamctl.model.equations.SHAPE_VECTOR)

@@ -26,6 +26,10 @@ from jamctl.model import equations as model
 from jamctl.model import strain
 
 FORMATS = ("casadi", "c")
+#: The Eq. (5) shape vector at the end of every params vector: names and the printed values
+#: (used for the samples of the check).
+SHAPE_NAMES = list(model.SHAPE_VECTOR)
+SHAPE = list(model.DEFAULT_SHAPE)
 
 
 # --------------------------------------------------------------------------------------------
@@ -60,42 +64,45 @@ def local_functions() -> list[tuple[ca.Function, str]]:
     p = ca.SX.sym("p")
     s = ca.SX.sym("s")
     sig_n = ca.SX.sym("sigma_n")
-    rg = ca.SX.sym("rg")
-    lam, psi, eta = model.shape_functions(rg)
+    K = model.SHAPE_SIZE
+    g = ca.SX.sym("g", 1 + K)  # rg, shape vector
+    lam, psi, _ = model.shape_functions(g[0], g[1:])
     out = _with_jacobians(
         "A_dot",
-        [A, L, rg],
+        [A, L, g],
         ["A", "L", "params"],
         [model.orientation_rate(A, L, lam, psi)],
         ["A_dot"],
-        [0, 1],
-        "Eq. (2) without diffusion: A_dot(A, L), Jeffery sign W A - A W; params = [rg]",
+        [0, 1, 2],
+        "Eq. (2) without diffusion: A_dot(A, L), Jeffery sign W A - A W; params = [rg, "
+        "*shape] (shape: the Eq. (5) vector, manifest)",
     )
-    q = ca.SX.sym("q", 6)  # rg, mu_s, mu_1, beta, d, rho_s
+    q = ca.SX.sym("q", 6 + K)  # rg, mu_s, mu_1, beta, d, rho_s, shape vector
     I = model.inertia_number(model.rate_magnitude(D), p, q[4], q[5])
     mu = model.friction(I, q[1], q[2], q[3])
-    _, _, eta_q = model.shape_functions(q[0])
+    _, _, eta_q = model.shape_functions(q[0], q[6:])
     out += _with_jacobians(
         "stress",
         [A, D, p, q],
         ["A", "D", "p", "params"],
         [model.stress(A, D, p, mu, eta_q)],
         ["sigma"],
-        [0, 1, 2],
-        "Eq. (1): Cauchy stress (units of p); params = [rg, mu_s, mu_1, beta, d, rho_s] (SI)",
+        [0, 1, 2, 3],
+        "Eq. (1): Cauchy stress (units of p); params = [rg, mu_s, mu_1, beta, d, rho_s, *shape] "
+        "(SI)",
     )
-    c = ca.SX.sym("c", 3)  # rg, mu_s, coupling
+    c = ca.SX.sym("c", 3 + K)  # rg, mu_s, coupling, shape vector
     a = model.from_matrix(A, "full")
-    tau = model.critical_shear(a, s, c[0], c[1], c[2], "full") * sig_n
+    tau = model.critical_shear(a, s, c[0], c[1], c[2], "full", c[3:]) * sig_n
     out += _with_jacobians(
         "tau_cr",
         [A, s, sig_n, c],
         ["A", "s", "sigma_n", "params"],
         [tau],
         ["tau_cr"],
-        [0, 2],
+        [0, 2, 3],
         "Eq. (7): critical shear (units of sigma_n times sigma_n); s = traction direction; "
-        "params = [rg, mu_s, normal_stress_coupling]",
+        "params = [rg, mu_s, normal_stress_coupling, *shape]",
     )
     return out
 
@@ -106,17 +113,20 @@ def dae_functions(cells: int, reduction: str, beta: float):
     x, z, P = L.dae["x"], L.dae["z"], L.dae["p"]
     t = ca.SX.sym("t")
     tau = ca.SX.sym("tau_b", 2)  # [|tau_b|/sigma_n, s]
-    prm = ca.SX.sym("params", 2 * cells + dae.N_GLOBAL)  # flow_i, rg_i, mu_s, mu_1, H/d, alpha, c
-    flow, rg = prm[:cells], prm[cells : 2 * cells]
-    shape = model.shape_functions(rg)  # the DAE takes Eq. (5) factors per cell
+    # flow_i, rg_i, mu_s, mu_1, H/d, alpha, coupling, shape vector
+    n0 = 2 * cells + dae.N_GLOBAL
+    prm = ca.SX.sym("params", n0 + model.SHAPE_SIZE)
+    flow, rg, glob, k = prm[:cells], prm[cells : 2 * cells], prm[2 * cells : n0], prm[n0:]
+    factors = model.shape_functions(rg, k)  # the DAE takes Eq. (5) factors per cell
+    glob = ca.vertcat(glob[:3], glob[3] * k[-1], glob[4])  # alpha times the rate factor
     subs = ca.vertcat(
         1.0,
         tau[0],
         tau[0],
         tau[1],
         flow,
-        *shape,  # T = 1: d/dt_hat,
-        prm[2 * cells :],
+        *factors,  # T = 1: d/dt_hat,
+        glob,
     )  # constant traction
     F = ca.vertcat(L.dae["ode"], L.dae["alg"], L.dae["quad"])
     F = ca.substitute(F, ca.vertcat(P, L.dae["t"]), ca.vertcat(subs, 0.0))
@@ -132,7 +142,7 @@ def dae_functions(cells: int, reduction: str, beta: float):
     doc = (
         "semi-explicit DAE: F = [dx/dt_hat; alg (= 0); d gamma/dt_hat] with x = cell "
         "orientations, z = [p_i, u_i] per cell; tau_b = [|tau_b|/sigma_n, s]; params = "
-        "[flow_1..N, rg_1..N, mu_s, mu_1, H_over_d, alpha, coupling]"
+        "[flow_1..N, rg_1..N, mu_s, mu_1, H_over_d, alpha, coupling, *shape]"
     )
     spec = [("dF_dx", 0, 0), ("dF_dz", 0, 1), ("dF_dparams", 0, 4)]
     return [_entry(Ff, doc), _entry(Jf, "Jacobians of dae_residual (sparse)", "dae_residual", spec)]
@@ -144,7 +154,7 @@ def strain_export():
         _entry(
             fn.rate,
             "strain-space model dA/dgamma = F(a, s, q), a = [A_xx, A_yy, A_xy],"
-            " q = [rg, mu_s, coupling]",
+            " q = [rg, mu_s, coupling, *shape]",
         ),
         _entry(fn.jac, "Jacobian dF/da of the strain-space model", "dA_dgamma", [("J", 0, 0)]),
     ]
@@ -351,11 +361,11 @@ def _inputs_for(name: str, choice: Choice, cells: int, beta: float, rng):
         if not jammed:
             Lm -= np.trace(Lm) / 3 * np.eye(3)
         if name == "A_dot":
-            out.append([A, Lm, rg])
+            out.append([A, Lm, [rg, *SHAPE]])
         elif name == "stress":
-            out.append([A, 0.5 * (Lm + Lm.T), 1.3, [rg, 0.38, 0.64, beta, 1e-3, 2500.0]])
+            out.append([A, 0.5 * (Lm + Lm.T), 1.3, [rg, 0.38, 0.64, beta, 1e-3, 2500.0, *SHAPE]])
         elif name == "tau_cr":
-            out.append([A, 1.0 if rg >= 0 else -1.0, 1000.0, [rg, 0.38, 1.0]])
+            out.append([A, 1.0 if rg >= 0 else -1.0, 1000.0, [rg, 0.38, 1.0, *SHAPE]])
         elif name == "dae_residual":
             x = np.tile(a, cells) * (1 + 1e-3 * rng.normal(size=a.size * cells))
             z = np.tile([0.98, 0.0 if jammed else 0.05], cells)
@@ -363,11 +373,12 @@ def _inputs_for(name: str, choice: Choice, cells: int, beta: float, rng):
                 np.full(cells, 0.0 if jammed else 1.0),
                 np.full(cells, rg),
                 [0.38, 45.2, 10.0, 1.0, 1.0],
+                SHAPE,
             ]
             out.append([x, z, 0.0, [0.1, 1.0], prm])
         elif name in ("dA_dgamma", "dF_da"):
             ap = np.array(model.from_matrix(A, "planar")).ravel()
-            out.append([ap, 1.0, [rg, 0.38, 1.0]])
+            out.append([ap, 1.0, [rg, 0.38, 1.0, *SHAPE]])
     return out
 
 
@@ -403,7 +414,7 @@ def run_export(
     order = {
         "dae_residual.params": [f"flow_{i}" for i in range(cells)]
         + [f"rg_{i}" for i in range(cells)]
-        + ["mu_s", "mu_1", "H_over_d", "alpha", "normal_stress_coupling"],
+        + ["mu_s", "mu_1", "H_over_d", "alpha", "normal_stress_coupling", *SHAPE_NAMES],
         "dae_residual.tau_b": ["tau_b_abs_over_sigma_n", "s"],
         "dae_residual.x": f"[a_1..a_{cells}], a = "
         + (
@@ -412,10 +423,15 @@ def run_export(
             else "[A_xx, A_yy, A_zz, A_xy, A_xz, A_yz]"
         ),
         "dae_residual.z": "[p_1, u_1, ..., p_N, u_N]; u = (mu - mu_s)/mu_1 = I^beta",
-        "stress.params": ["rg", "mu_s", "mu_1", "beta", "d", "rho_s"],
-        "tau_cr.params": ["rg", "mu_s", "normal_stress_coupling"],
-        "A_dot.params": ["rg"],
-        "dA_dgamma.q": ["rg", "mu_s", "normal_stress_coupling"],
+        "stress.params": ["rg", "mu_s", "mu_1", "beta", "d", "rho_s", *SHAPE_NAMES],
+        "tau_cr.params": ["rg", "mu_s", "normal_stress_coupling", *SHAPE_NAMES],
+        "A_dot.params": ["rg", *SHAPE_NAMES],
+        "dA_dgamma.q": ["rg", "mu_s", "normal_stress_coupling", *SHAPE_NAMES],
+        "shape": "the Eq. (5) shape vector: lambda = (2/pi) atan(lambda_k rg), psi = psi_c "
+        "exp(-psi_k rg^2), eta = eta_c atan(eta_k |rg|); *_w = 1 replaces the factor by *_v "
+        "(given directly); rate_scale multiplies the psi term and the diffusion (1: D' = "
+        "sqrt(2 D':D'), 1/sqrt(2): sqrt(D':D')); this scene's values: shape_values",
+        "shape_values": dict(zip(SHAPE_NAMES, P.shape_vector())),
         "beta (compiled into dae_*)": P["beta"],
     }
     manifest = write_export(out, funcs, formats, scene.name, choice, cells, order)

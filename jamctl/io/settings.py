@@ -77,6 +77,15 @@ class Settings(Mapping):
         return asdict(self)
 
 
+def _optional(allowed):
+    """A checker: None, or a number in ``allowed``."""
+
+    def check(key, val, where):
+        return None if val is None else v.number(key, val, allowed, where)
+
+    return check
+
+
 @dataclass(frozen=True)
 class Parameters(Settings):
     """``[parameters]``: the model's physical parameters (Eqs. 1, 2, 5 and the layer)."""
@@ -93,6 +102,26 @@ class Parameters(Settings):
     )
     cells: int = _spec(64, v.Range(1, 100000, integer=True), "finite volumes (layered model)")
     sigma_n: float = _spec(1000.0, v.POSITIVE, "normal traction sigma_n, Pa (outputs: its units)")
+    # Eq. (5), opened: the printed constants are the defaults
+    lambda_k: float = _spec(5.5, v.POSITIVE, "Eq. 5: lambda = (2/pi) atan(lambda_k r_g)")
+    psi_c: float = _spec(0.85, v.POSITIVE, "Eq. 5: psi = psi_c exp(-psi_k r_g^2)")
+    psi_k: float = _spec(4.0, v.NON_NEGATIVE, "Eq. 5: psi = psi_c exp(-psi_k r_g^2)")
+    eta_c: float = _spec(0.746, v.NON_NEGATIVE, "Eq. 5: eta = eta_c atan(eta_k |r_g|)")
+    eta_k: float = _spec(4.266, v.NON_NEGATIVE, "Eq. 5: eta = eta_c atan(eta_k |r_g|)")
+    lam: float | None = _spec(None, _optional(v.Range(-1, 1)), "lambda given directly (one shape)")
+    psi: float | None = _spec(None, _optional(v.POSITIVE), "psi given directly (one shape)")
+    eta: float | None = _spec(None, _optional(v.Range(0, 1, False, True)), "eta given directly")
+    rate_magnitude: str = _spec(
+        "letter", ("letter", "frobenius"), "D' = sqrt(2 D':D') (letter) or sqrt(D':D')"
+    )
+
+    def shape_vector(self) -> list[float]:
+        """The Eq. (5) shape vector every solver carries (``model.SHAPE_VECTOR``)."""
+        from jamctl.model.equations import shape_vector
+
+        consts = {k: self[k] for k in ("lambda_k", "psi_c", "psi_k", "eta_c", "eta_k")}
+        over = {"lambda": self.lam, "psi": self.psi, "eta": self.eta}
+        return shape_vector(consts, over, self.rate_magnitude)
 
 
 #: Smallest jam_margin per unit of reltol: IDAS's error of the stress margin off the orientation

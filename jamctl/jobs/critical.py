@@ -38,7 +38,7 @@ def critical_record(
 ) -> dict:
     """The ``jamctl critical --json`` object of one shape (``reversal``: reuse its strain path)."""
     R = reversal or Reversal(rg, mu_s, coupling, tol=tol)
-    eig = strain.stability(R.a_steady, rg, -1.0)
+    eig = strain.stability(R.a_steady, rg, -1.0, shape=R.shape)
     return make_record(rg, R.critical(levels, method=method), R.a_steady, eig, mu_s, coupling)
 
 
@@ -91,7 +91,7 @@ def run_critical_scene(scene: Scene, out: Path, quiet: bool = False) -> dict:
     for j, coupling in enumerate(readings):
         for rg in spec["rg"]:
             tol = scene.solver["strain_tol"]
-            R = Reversal(float(rg), P["mu_s"], coupling, tol=tol)
+            R = Reversal(float(rg), P["mu_s"], coupling, tol=tol, shape=P.shape_vector())
             gam, tau, Ap, _ = R.curves(spec["gamma_end"], spec["points"])
             rec = critical_record(float(rg), spec["levels"], P["mu_s"], coupling, tol, reversal=R)
             records.append(rec)

@@ -26,18 +26,55 @@ REDUCTIONS = ("planar", "full")
 # --------------------------------------------------------------------------------------------
 # Eq. (5): shape functions
 # --------------------------------------------------------------------------------------------
-def shape_functions(rg):
-    """Eq. (5): ``(lambda, psi, eta)`` for aspect ratio ``rg = (l - d)/(l + d)`` in (-1, 1).
+#: The constants of Eq. (5) as printed (the defaults), in the order of a shape vector.
+SHAPE_CONSTANTS = {"lambda_k": 5.5, "psi_c": 0.85, "psi_k": 4.0, "eta_c": 0.746, "eta_k": 4.266}
+#: The shape vector ``k`` every solver carries: the five constants, then for each of lambda,
+#: psi, eta a weight w in {0, 1} and a value v (``w = 1``: the factor is v, overriding Eq. 5),
+#: then the rate-magnitude factor c of the psi term (and the diffusion): 1 for the Letter's
+#: ``D' = sqrt(2 D':D')``, 1/sqrt(2) for ``sqrt(D':D')``.
+SHAPE_VECTOR = (*SHAPE_CONSTANTS, "lambda_w", "lambda_v", "psi_w", "psi_v", "eta_w", "eta_v",
+                "rate_scale")  # fmt: skip
+SHAPE_SIZE = len(SHAPE_VECTOR)
+#: ``rate_magnitude`` conventions and their factor c.
+RATE_MAGNITUDES = {"letter": 1.0, "frobenius": 2.0**-0.5}
 
-    ``lambda`` (alignment) is odd in rg (oblate grains, rg < 0, have lambda < 0); ``psi``
-    (relaxation to isotropy) and ``eta`` (anisotropic friction reduction, uses |rg|) are even.
-    Works on floats and CasADi expressions. ``eta``'s derivative at rg = 0 is the zero
-    subgradient (CasADi's ``fabs'(0) = sign(0) = 0``), never NaN.
+
+def shape_vector(constants=None, overrides=None, rate_magnitude: str = "letter") -> list:
+    """The shape vector (``SHAPE_VECTOR``) from Eq. (5) constants (missing: the printed ones),
+    overrides ``{"lambda": v, "psi": v, "eta": v}`` (None or missing: Eq. 5) and a
+    ``rate_magnitude`` convention."""
+    c = {**SHAPE_CONSTANTS, **(constants or {})}
+    o = overrides or {}
+    k = [float(c[n]) for n in SHAPE_CONSTANTS]
+    for name in ("lambda", "psi", "eta"):
+        v = o.get(name)
+        k += [0.0, 0.0] if v is None else [1.0, float(v)]
+    return k + [RATE_MAGNITUDES[rate_magnitude]]
+
+
+DEFAULT_SHAPE = tuple(shape_vector())
+
+
+def shape_functions(rg, k=DEFAULT_SHAPE):
+    """Eq. (5): ``(lambda, psi, eta)`` for aspect ratio ``rg = (l - d)/(l + d)`` in (-1, 1):
+
+        lambda = (2/pi) atan(lambda_k rg),  psi = psi_c exp(-psi_k rg^2),
+        eta = eta_c atan(eta_k |rg|),
+
+    with the constants, overrides and rate factor of the shape vector ``k`` (``SHAPE_VECTOR``;
+    default: the Letter's printed constants). ``psi`` is returned times the rate factor c (it
+    multiplies D' in Eq. 2). ``lambda`` (alignment) is odd in rg (oblate grains, rg < 0, have
+    lambda < 0); ``psi`` and ``eta`` (uses |rg|) are even. Works on floats and CasADi
+    expressions; every factor is differentiable in every entry of ``k``. ``eta``'s derivative at
+    rg = 0 is the zero subgradient (CasADi's ``fabs'(0) = sign(0) = 0``), never NaN.
     """
-    lam = (2.0 / ca.pi) * ca.atan(5.5 * rg)
-    psi = 0.85 * ca.exp(-4.0 * rg**2)
-    eta = 0.746 * ca.atan(4.266 * ca.fabs(rg))
-    return lam, psi, eta
+    lam = (2.0 / ca.pi) * ca.atan(k[0] * rg)
+    psi = k[1] * ca.exp(-k[2] * rg**2)
+    eta = k[3] * ca.atan(k[4] * ca.fabs(rg))
+    lam = k[5] * k[6] + (1 - k[5]) * lam
+    psi = k[7] * k[8] + (1 - k[7]) * psi
+    eta = k[9] * k[10] + (1 - k[9]) * eta
+    return lam, k[11] * psi, eta
 
 
 # --------------------------------------------------------------------------------------------
@@ -225,28 +262,28 @@ def critical_pressure(mu_s, eta, s, A_xy, coupling):
     return 1.0 / (1.0 + coupling * (2.0 / 3.0) * eta * mu_s * s * A_xy)
 
 
-def critical_shear(a, s, rg, mu_s, coupling, reduction: str):
+def critical_shear(a, s, rg, mu_s, coupling, reduction: str, shape=DEFAULT_SHAPE):
     """Eq. (7): ``tau_cr = p_cr mu_s (1 - eta A_p)`` in units of sigma_n."""
-    _, _, eta = shape_functions(rg)
+    _, _, eta = shape_functions(rg, shape)
     p_cr = critical_pressure(mu_s, eta, s, shear_alignment(a, reduction), coupling)
     return shear_resistance(p_cr, mu_s, eta, shear_ordering(a))
 
 
-def flowing_pressure(tau_abs, a, s, rg, coupling, reduction: str):
+def flowing_pressure(tau_abs, a, s, rg, coupling, reduction: str, shape=DEFAULT_SHAPE):
     """Closed-form pressure of homogeneous flow at traction ``|tau_b|`` (units of sigma_n).
 
     From ``p mu c = |tau_b|`` and ``p (1 + k mu) = 1`` with ``c = 1 - eta A_p``,
     ``k = coupling (2/3) eta s A_xy``: ``p = 1 - k |tau_b| / c``. Used as an initial guess and a
     test oracle; the DAEs keep p as an algebraic variable.
     """
-    _, _, eta = shape_functions(rg)
+    _, _, eta = shape_functions(rg, shape)
     c = 1.0 - eta * shear_ordering(a)
     k = coupling * (2.0 / 3.0) * eta * s * shear_alignment(a, reduction)
     return 1.0 - k * tau_abs / c
 
 
-def flowing_excess_friction(tau_abs, p, a, rg, mu_s, mu_1):
+def flowing_excess_friction(tau_abs, p, a, rg, mu_s, mu_1, shape=DEFAULT_SHAPE):
     """``u = (mu - mu_s)/mu_1`` of homogeneous flow at pressure p:
     ``mu = |tau_b|/(p (1 - eta A_p))`` (Eq. 6); u <= 0 means ``|tau_b| <= tau_cr`` (jammed)."""
-    _, _, eta = shape_functions(rg)
+    _, _, eta = shape_functions(rg, shape)
     return (tau_abs / (p * (1.0 - eta * shear_ordering(a))) - mu_s) / mu_1

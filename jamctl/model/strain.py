@@ -22,13 +22,16 @@ from jamctl.model import equations as model
 
 #: CVODES/Newton tolerances used for strain-space answers unless the caller asks otherwise.
 DEFAULT_TOL = 1e-12
+#: Length of the parameter vector q of the strain functions: rg, mu_s, coupling, the shape vector.
+Q_SIZE = 3 + model.SHAPE_SIZE
 
 
 @dataclass(frozen=True)
 class StrainFunctions:
     """Compiled CasADi functions of the strain-space model for one reduction.
 
-    ``q = [rg, mu_s, coupling]`` is the parameter vector of every function.
+    ``q = [rg, mu_s, coupling, *shape]`` is the parameter vector of every function (``shape``
+    the Eq. 5 shape vector, ``model.SHAPE_VECTOR``; ``Q_SIZE`` entries in all).
     """
 
     reduction: str
@@ -46,11 +49,11 @@ def strain_functions(reduction: str = "planar") -> StrainFunctions:
     n = model.state_size(reduction)
     a = ca.SX.sym("a", n)
     s = ca.SX.sym("s")
-    q = ca.SX.sym("q", 3)
-    rg, mu_s, coupling = q[0], q[1], q[2]
-    lam, psi, _ = model.shape_functions(rg)
+    q = ca.SX.sym("q", Q_SIZE)
+    rg, mu_s, coupling, shape = q[0], q[1], q[2], q[3:]
+    lam, psi, _ = model.shape_functions(rg, shape)
     F = model.orientation_rate_strain(a, s, lam, psi, reduction)
-    tau = model.critical_shear(a, s, rg, mu_s, coupling, reduction)
+    tau = model.critical_shear(a, s, rg, mu_s, coupling, reduction, shape)
     g = ca.dot(ca.gradient(tau, a), F)  # d tau_cr / d gamma along the flow
     g2 = ca.dot(ca.gradient(g, a), F)  # d2 tau_cr / d gamma2
     g3 = ca.dot(ca.gradient(g2, a), F)  # d3 tau_cr / d gamma3
@@ -81,8 +84,8 @@ def _integrators(reduction: str, tol: float, npts: int, method: str = "cvodes", 
     fn = strain_functions(reduction)
     n = model.state_size(reduction)
     a = ca.SX.sym("a", n)
-    par = ca.SX.sym("par", 5)  # [h, s, rg, mu_s, coupling]
-    ode = par[0] * fn.rate(a, par[1], par[2:5])
+    par = ca.SX.sym("par", 2 + Q_SIZE)  # [h, s, *q]
+    ode = par[0] * fn.rate(a, par[1], par[2:])
     dae = {"x": a, "p": par, "ode": ode}
     out = list(np.arange(1, npts + 1) / npts)
     if method == "cvodes":
@@ -121,22 +124,23 @@ def probe_function(tol: float, method: str = "cvodes", steps: int = 0) -> ca.Fun
     step, _ = _integrators("planar", tol, 1, method, steps)
     fn = strain_functions("planar")
     a = ca.MX.sym("a", 3)
-    par = ca.MX.sym("par", 5)  # [h, s, rg, mu_s, coupling]
+    par = ca.MX.sym("par", 2 + Q_SIZE)  # [h, s, *q]
     ah = step(x0=a, p=par)["xf"]
-    return ca.Function("probe", [a, par], [ca.vertcat(ah, fn.derivs(ah, par[1], par[2:5]))])
+    return ca.Function("probe", [a, par], [ca.vertcat(ah, fn.derivs(ah, par[1], par[2:]))])
 
 
-def _q(rg: float, mu_s: float, coupling: bool) -> list[float]:
-    return [float(rg), float(mu_s), 1.0 if coupling else 0.0]
+def _q(rg: float, mu_s: float, coupling: bool, shape=model.DEFAULT_SHAPE) -> list[float]:
+    """The parameter vector q of the strain functions."""
+    return [float(rg), float(mu_s), 1.0 if coupling else 0.0, *map(float, shape)]
 
 
 @cache
 def _steady_rootfinder(tol: float):
-    """CasADi Newton root finder for ``F(a, s) = 0`` (planar), parameters ``[rg, s]``."""
+    """CasADi Newton root finder for ``F(a, s) = 0`` (planar), parameters ``[rg, s, *shape]``."""
     fn = strain_functions("planar")
     a = ca.SX.sym("a", 3)
-    par = ca.SX.sym("par", 2)
-    G = ca.Function("G", [a, par], [fn.rate(a, par[1], ca.vertcat(par[0], 0, 0))])
+    par = ca.SX.sym("par", 2 + model.SHAPE_SIZE)
+    G = ca.Function("G", [a, par], [fn.rate(a, par[1], ca.vertcat(par[0], 0, 0, par[2:]))])
     return ca.rootfinder(
         "steady_state",
         "newton",
@@ -146,42 +150,55 @@ def _steady_rootfinder(tol: float):
 
 
 def steady_state(
-    rg: float, s: float = 1.0, guess=None, reduction: str = "planar", tol: float = DEFAULT_TOL
+    rg: float,
+    s: float = 1.0,
+    guess=None,
+    reduction: str = "planar",
+    tol: float = DEFAULT_TOL,
+    shape=model.DEFAULT_SHAPE,
 ) -> np.ndarray:
-    """Steady orientation ``F(A, s) = 0`` by Newton continuation in rg from the isotropic state.
+    """Steady orientation ``F(A, s) = 0`` by Newton continuation from the isotropic state.
 
-    At rg = 0 (lambda = 0) the steady state is exactly ``I/3``; rg is then raised in steps of at
-    most 0.1, each CasADi Newton solve warm-started from the previous one. With ``guess`` (a nearby
-    steady state, as in a sweep) a single solve is made. Returns ``[A_xx, A_yy, A_xy]`` (or the full
-    6-vector for ``reduction="full"``). Raises :class:`SolverError` if Newton fails.
+    At lambda = 0 the steady state is exactly ``I/3``; rg is then raised in steps of at most 0.1
+    (or, where ``shape`` gives lambda directly, lambda in as many steps), each CasADi Newton
+    solve warm-started from the previous one. With ``guess`` (a nearby steady state, as in a
+    sweep) a single solve is made. Returns ``[A_xx, A_yy, A_xy]`` (or the full 6-vector for
+    ``reduction="full"``). Raises :class:`SolverError` if Newton fails.
     """
+    shape = tuple(map(float, shape))
     if guess is None:
-        a = _steady_cold(float(rg), float(s), tol).copy()
+        a = _steady_cold(float(rg), float(s), tol, shape).copy()
         if reduction == "full":
             return np.array([a[0], a[1], 1 - a[0] - a[1], a[2], 0.0, 0.0])
         return a
-    return _steady_solve(rg, s, guess, reduction, tol)
+    return _steady_solve(rg, s, guess, reduction, tol, shape)
 
 
 @lru_cache(maxsize=4096)
-def _steady_cold(rg: float, s: float, tol: float) -> np.ndarray:
+def _steady_cold(rg: float, s: float, tol: float, shape: tuple) -> np.ndarray:
     """Cold-start steady state (continuation from isotropy), cached: it is asked for per case,
     per cell and per critical-shear solve with the same arguments."""
-    return _steady_solve(rg, s, None, "planar", tol)
+    return _steady_solve(rg, s, None, "planar", tol, shape)
 
 
-def _steady_solve(rg, s, guess, reduction, tol) -> np.ndarray:
+def _steady_solve(rg, s, guess, reduction, tol, shape) -> np.ndarray:
     rf = _steady_rootfinder(tol)
     if guess is not None:
         g = np.asarray(guess, float)
-        path, a = [float(rg)], g[[0, 1, 2 if len(g) == 3 else 3]]
+        steps, a = [(float(rg), shape)], g[[0, 1, 2 if len(g) == 3 else 3]]
     else:
         nsteps = max(1, int(np.ceil(abs(rg) / 0.1)))
-        path, a = list(np.linspace(0.0, rg, nsteps + 1)[1:]), np.array([1 / 3, 1 / 3, 0.0])
-    for r in path:
-        a = np.array(rf(a, [r, s])).ravel()
+        a = np.array([1 / 3, 1 / 3, 0.0])
+        if shape[5] == 0.0:  # lambda from Eq. (5): continuation in rg (lambda(0) = 0)
+            steps = [(r, shape) for r in np.linspace(0.0, rg, nsteps + 1)[1:]]
+        else:  # lambda given: continuation in lambda itself
+            lam = shape[6]
+            steps = [(float(rg), (*shape[:6], lam * th, *shape[7:]))
+                     for th in np.linspace(0.0, 1.0, nsteps + 1)[1:]]  # fmt: skip
+    for r, k in steps:
+        a = np.array(rf(a, [r, s, *k])).ravel()
     fn = strain_functions("planar")
-    res = np.max(np.abs(np.array(fn.rate(a, s, _q(rg, 0.0, False))).ravel()))
+    res = np.max(np.abs(np.array(fn.rate(a, s, _q(rg, 0.0, False, shape))).ravel()))
     if not np.isfinite(res) or res > 1e3 * tol:
         raise SolverError(f"steady state: Newton did not converge at rg={rg} (residual {res:.2e})")
     if reduction == "full":
@@ -189,15 +206,19 @@ def _steady_solve(rg, s, guess, reduction, tol) -> np.ndarray:
     return a
 
 
-def stability(a_ss, rg: float, s: float = 1.0, reduction: str = "planar") -> np.ndarray:
+def stability(
+    a_ss, rg: float, s: float = 1.0, reduction: str = "planar", shape=model.DEFAULT_SHAPE
+) -> np.ndarray:
     """Eigenvalues of ``dF/dA`` at a steady state (per unit strain); stable if all Re < 0."""
-    J = np.array(strain_functions(reduction).jac(a_ss, s, _q(rg, 0.0, False)))
+    J = np.array(strain_functions(reduction).jac(a_ss, s, _q(rg, 0.0, False, shape)))
     return np.linalg.eigvals(J)
 
 
-def critical_shear(a, s, rg, mu_s, coupling, reduction: str = "planar") -> float:
+def critical_shear(
+    a, s, rg, mu_s, coupling, reduction: str = "planar", shape=model.DEFAULT_SHAPE
+) -> float:
     """Eq. (7) at a numeric state, units of sigma_n."""
-    return float(strain_functions(reduction).tau_cr(a, s, _q(rg, mu_s, coupling)))
+    return float(strain_functions(reduction).tau_cr(a, s, _q(rg, mu_s, coupling, shape)))
 
 
 def integrate(
@@ -211,12 +232,13 @@ def integrate(
     tol: float = DEFAULT_TOL,
     method: str = "cvodes",
     steps: int = 0,
+    shape=model.DEFAULT_SHAPE,
 ):
     """Orientation after a strain ``gamma >= 0`` sheared in direction ``s``."""
     if gamma == 0:
         return np.asarray(a0, float)
     step, _ = _integrators(reduction, tol, 64, method, steps)
-    par = [gamma, s] + _q(rg, mu_s, coupling)
+    par = [gamma, s] + _q(rg, mu_s, coupling, shape)
     return np.array(step(x0=a0, p=par)["xf"]).ravel()
 
 
@@ -232,10 +254,11 @@ def trajectory(
     tol: float = DEFAULT_TOL,
     method: str = "cvodes",
     steps: int = 0,
+    shape=model.DEFAULT_SHAPE,
 ):
     """States on the uniform strain grid ``gamma_end * k/npts``, k = 0..npts (rows)."""
     _, grid = _integrators(reduction, tol, npts, method, steps)
-    par = [gamma_end, s] + _q(rg, mu_s, coupling)
+    par = [gamma_end, s] + _q(rg, mu_s, coupling, shape)
     xf = np.array(grid(x0=a0, p=par)["xf"]).T
     gam = gamma_end * np.arange(npts + 1) / npts
     return gam, np.vstack([np.asarray(a0, float)[None, :], xf])

@@ -21,6 +21,7 @@ from functools import cache
 import casadi as ca
 import numpy as np
 
+from jamctl.model import equations as model
 from jamctl.model import strain
 from jamctl.model.strain import SolverError, strain_functions
 from jamctl.solvers.strain_roots import newton_roots
@@ -48,16 +49,18 @@ class Reversal:
     steady_guess: np.ndarray | None = None
     integrator: str = "cvodes"  # or "rk" / "collocation" (work-precision studies)
     steps: int = 0  # elements per 1/8 strain for the fixed-step integrators
+    shape: tuple = model.DEFAULT_SHAPE  # Eq. (5) shape vector (model.SHAPE_VECTOR)
     a_steady: np.ndarray = field(init=False)
     tau_s: float = field(init=False)
     Ap_s: float = field(init=False)
 
     def __post_init__(self):
+        self.shape = tuple(map(float, self.shape))
         self.a_steady = strain.steady_state(
-            self.rg, -self.s, guess=self.steady_guess, tol=min(self.tol, 1e-12)
+            self.rg, -self.s, guess=self.steady_guess, tol=min(self.tol, 1e-12), shape=self.shape
         )
         self.a0 = self.a_steady if self.a0 is None else np.asarray(self.a0, float)
-        self.q = [self.rg, self.mu_s, 1.0 if self.coupling else 0.0]
+        self.q = strain._q(self.rg, self.mu_s, self.coupling, self.shape)
         self.fn = strain_functions("planar")
         self.tau_s = float(self.fn.tau_cr(self.a_steady, -self.s, self.q))
         self.Ap_s = float(self.a_steady[0] + self.a_steady[1])
@@ -78,6 +81,7 @@ class Reversal:
             tol=self.tol,
             method=self.integrator,
             steps=self.steps,
+            shape=self.shape,
         )
 
     def ratio(self, a) -> float:
@@ -97,6 +101,7 @@ class Reversal:
             tol=self.tol,
             method=self.integrator,
             steps=self.steps,
+            shape=self.shape,
         )
         tau = np.array(self.fn.tau_cr.map(len(gam))(X.T, self.s, self.q)).ravel() / self.tau_s
         return gam, tau, (X[:, 0] + X[:, 1]) / self.Ap_s, X
@@ -123,6 +128,7 @@ class Reversal:
             tol=self.tol,
             method=self.integrator,
             steps=self.steps,
+            shape=self.shape,
         )
         gam, X = np.r_[gam, gam[-1] + g[1:]], np.vstack([X, Xc[1:]])
         D = np.array(self.fn.derivs.map(len(gam))(X.T, self.s, self.q)).T
@@ -294,8 +300,8 @@ def _nlp_solver(tol: float):
     step, _ = strain._integrators("planar", tol, 1)
     fn = strain_functions("planar")
     h = ca.MX.sym("h")
-    par = ca.MX.sym("par", 8)
-    a_lo, s, q, tau_s = par[0:3], par[3], par[4:7], par[7]
+    par = ca.MX.sym("par", 5 + strain.Q_SIZE)
+    a_lo, s, q, tau_s = par[0:3], par[3], par[4 : 4 + strain.Q_SIZE], par[4 + strain.Q_SIZE]
     a = step(x0=a_lo, p=ca.vertcat(h, s, q))["xf"]
     f = -fn.tau_cr(a, s, q) / tau_s
     opts = {

@@ -18,6 +18,7 @@ from functools import cache
 import numpy as np
 
 from jamctl.errors import SolverError
+from jamctl.model import equations as model
 from jamctl.model import strain
 from jamctl.solvers.critical import CHUNK, CHUNK_POINTS, Reversal
 from jamctl.solvers.strain_roots import newton_roots
@@ -37,35 +38,49 @@ def _mapped(name: str, tol: float, n: int):
     return getattr(fn, name).map(n)
 
 
-def _steady_states(rgs: np.ndarray, s: float, tol: float) -> np.ndarray:
+def _columns(shape, M: int) -> np.ndarray:
+    """The shape vector as M columns."""
+    return np.tile(np.asarray(shape, float)[:, None], (1, M))
+
+
+def _steady_states(rgs: np.ndarray, s: float, tol: float, shape) -> np.ndarray:
     """Steady states (M, 3) by Newton continuation from isotropy in steps of at most 0.1 in r_g,
-    as :func:`jamctl.model.strain.steady_state` (shapes grouped by their number of steps)."""
+    as :func:`jamctl.model.strain.steady_state` (shapes grouped by their number of steps); where
+    lambda is given directly (no continuation in r_g) shape by shape, as there."""
     M = len(rgs)
+    if shape[5] != 0.0:
+        return np.array([strain.steady_state(r, s, tol=tol, shape=shape) for r in rgs])
     out = np.empty((M, 3))
     nsteps = np.maximum(1, np.ceil(np.abs(rgs) / 0.1).astype(int))
     for n in np.unique(nsteps):
         idx = np.nonzero(nsteps == n)[0]
         a = np.tile([1 / 3, 1 / 3, 0.0], (len(idx), 1))
         rf = _mapped("steady", tol, len(idx))
+        K = _columns(shape, len(idx))
         for k in range(1, n + 1):
             path = rgs[idx] * k / n
-            a = np.array(rf(a.T, np.vstack([path, np.full(len(idx), s)]))).T
+            a = np.array(rf(a.T, np.vstack([path, np.full(len(idx), s), K]))).T
         out[idx] = a
-    res = np.array(_mapped("rate", 0.0, M)(out.T, s, np.vstack([rgs, 0 * rgs, 0 * rgs])))
+    q0 = np.vstack([rgs, 0 * rgs, 0 * rgs, _columns(shape, M)])
+    res = np.array(_mapped("rate", 0.0, M)(out.T, s, q0))
     bad = ~np.isfinite(res).all(axis=0) | (np.abs(res).max(axis=0) > 1e3 * tol)
     if bad.any():
         raise SolverError(f"steady state: Newton did not converge at rg={rgs[bad][0]}")
     return out
 
 
-def critical_records(rgs, levels, mu_s: float, coupling: bool, tol: float) -> list[dict]:
+def critical_records(
+    rgs, levels, mu_s: float, coupling: bool, tol: float, shape=model.DEFAULT_SHAPE
+) -> list[dict]:
     """:meth:`Reversal.critical` for every shape of ``rgs`` (``method = "newton"``): a list of
     dicts with ``tau_cr_0_ratio, gamma_at_max, tau_cr_max_ratio, gamma_at_min,
-    tau_cr_min_ratio, gamma_cr`` plus ``a_steady`` and ``steady_eigenvalues``."""
+    tau_cr_min_ratio, gamma_cr`` plus ``a_steady`` and ``steady_eigenvalues``. ``shape``: the
+    Eq. (5) shape vector, the same for every r_g."""
     rgs = np.asarray(rgs, float)
+    shape = tuple(map(float, shape))
     M, s, c = len(rgs), 1.0, 1.0 if coupling else 0.0
-    q = np.vstack([rgs, np.full(M, mu_s), np.full(M, c)])
-    a_ss = _steady_states(rgs, -s, min(tol, 1e-12))
+    q = np.vstack([rgs, np.full(M, mu_s), np.full(M, c), _columns(shape, M)])
+    a_ss = _steady_states(rgs, -s, min(tol, 1e-12), shape)
     tau_s = np.array(_mapped("tau_cr", 0.0, M)(a_ss.T, -s, q)).ravel()
     # the bracketing scan, chunk by chunk (one mapped call per chunk), each shape only as far as
     # it needs: until its minimum after the first maximum is bracketed (or SCAN_CHUNKS chunks)
@@ -175,11 +190,12 @@ def critical_records(rgs, levels, mu_s: float, coupling: bool, tol: float) -> li
             )
             for i, g in zip(pi, gl):
                 recs[i]["gamma_cr"][lv] = float(g)
-    J = np.array(_mapped("jac", 0.0, M)(a_ss.T, -s, np.vstack([rgs, 0 * rgs, 0 * rgs])))
+    q0 = np.vstack([rgs, 0 * rgs, 0 * rgs, _columns(shape, M)])
+    J = np.array(_mapped("jac", 0.0, M)(a_ss.T, -s, q0))
     eig = np.linalg.eigvals(J.reshape(3, M, 3).transpose(1, 0, 2))
     for i in range(M):
         if recs[i] is None:  # outside the batch's scan: the one-shape path, unchanged
-            R = Reversal(float(rgs[i]), mu_s, coupling, tol=tol)
+            R = Reversal(float(rgs[i]), mu_s, coupling, tol=tol, shape=shape)
             recs[i] = R.critical(levels)
         recs[i]["a_steady"] = a_ss[i]
         recs[i]["steady_eigenvalues"] = eig[i]

@@ -132,10 +132,11 @@ def held_reversal(
     H_over_d: float,
     coupling: bool,
     tol: float = strain.DEFAULT_TOL,
+    shape=model.DEFAULT_SHAPE,
 ) -> HeldReversal:
     """Decide in strain space whether holding ``|tau_b| = level tau_scale`` in direction ``s``
     from the planar state ``a0`` jams, and where and when the margin reaches ``eps``."""
-    R = Reversal(rg, mu_s, coupling, s=s, a0=np.asarray(a0, float), tol=tol)
+    R = Reversal(rg, mu_s, coupling, s=s, a0=np.asarray(a0, float), tol=tol, shape=shape)
     tau_abs = level * tau_scale
     ratio = tau_abs / R.tau_s
     g_cr = R.gamma_cr(ratio)
@@ -145,7 +146,7 @@ def held_reversal(
     t_eps = 0.0
     if g_eps > 0:
         F = _time_in_strain(float(beta), tol)
-        par = [g_eps, tau_abs, s, rg, mu_s, mu_1, H_over_d, 1.0 if coupling else 0.0]
+        par = [g_eps, tau_abs, s, rg, mu_s, mu_1, H_over_d, 1.0 if coupling else 0.0, *shape]
         try:
             L = float(np.array(F(x0=np.r_[np.asarray(a0, float), 0.0], p=par)["xf"])[-1, 0])
         except RuntimeError as err:
@@ -162,7 +163,7 @@ def held_reversal(
 def _time_in_strain(beta: float, tol: float) -> ca.Function:
     """CVODES on ``[a, L]`` over scaled strain sigma in [0, 1] (gamma = G sigma), with
     ``L = ln(1 + t)``: ``da/dsigma = G F(a, s)``, ``dL/dsigma = G exp(-L) / gamma_dot(a, tau_b)``;
-    parameters ``[G, |tau_b|, s, rg, mu_s, mu_1, H_over_d, coupling]``.
+    parameters ``[G, |tau_b|, s, rg, mu_s, mu_1, H_over_d, coupling, *shape]``.
 
     The log keeps the step control sane where t grows by many decades near gamma_eps (beta < 1:
     t ~ 1e25 at beta = 0.25); plain ``dt/dgamma`` fails there with CV_TOO_MUCH_WORK (measured),
@@ -170,12 +171,13 @@ def _time_in_strain(beta: float, tol: float) -> ca.Function:
     other strain integrators (non-stiff)."""
     a = ca.SX.sym("a", 3)
     t = ca.SX.sym("t")
-    par = ca.SX.sym("par", 8)
+    par = ca.SX.sym("par", 8 + model.SHAPE_SIZE)
     G, tau, s, rg, mu_s, mu_1, Hd, cpl = (par[k] for k in range(8))
-    lam, psi, _ = model.shape_functions(rg)
+    shape = par[8:]
+    lam, psi, _ = model.shape_functions(rg, shape)
     F = model.orientation_rate_strain(a, s, lam, psi, "planar")
-    p = model.flowing_pressure(tau, a, s, rg, cpl, "planar")
-    u = model.flowing_excess_friction(tau, p, a, rg, mu_s, mu_1)
+    p = model.flowing_pressure(tau, a, s, rg, cpl, "planar", shape)
+    u = model.flowing_excess_friction(tau, p, a, rg, mu_s, mu_1, shape)
     rate = Hd * inertia_from_excess(u, beta) * ca.sqrt(p)
     dae = {"x": ca.vertcat(a, t), "p": par, "ode": G * ca.vertcat(F, ca.exp(-t) / rate)}
     return integrator(

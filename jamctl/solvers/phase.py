@@ -14,6 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from jamctl.model import equations as model
 from jamctl.model import strain
 from jamctl.solvers.critical import Reversal
 
@@ -23,6 +24,7 @@ class Settings:
     mu_s: float = 0.38
     coupling: bool = True
     tol: float = strain.DEFAULT_TOL
+    shape: tuple = model.DEFAULT_SHAPE  # Eq. (5) shape vector
 
 
 def boundary_chunk(job: list) -> list[dict]:
@@ -30,7 +32,7 @@ def boundary_chunk(job: list) -> list[dict]:
     out, prev = [], None
     for rg, levels, st in job:
         guess = prev["a_steady"] if prev is not None and abs(rg - prev["rg"]) <= 0.1 else None
-        R = Reversal(rg, st.mu_s, st.coupling, tol=st.tol, steady_guess=guess)
+        R = Reversal(rg, st.mu_s, st.coupling, tol=st.tol, steady_guess=guess, shape=st.shape)
         fold = None
         if prev is not None and prev["gamma_at_max"] > 0:
             fold = R.fold_max(prev["gamma_at_max"])
@@ -60,11 +62,13 @@ def preshear_chunk(job: list) -> list[dict]:
     out = []
     for g0, rg, st in job:
         a0 = strain.integrate(
-            np.array([1 / 3, 1 / 3, 0.0]), -1.0, g0, rg, st.mu_s, st.coupling, tol=st.tol
-        )
-        R = Reversal(rg, st.mu_s, st.coupling, a0=a0, tol=st.tol)
+            np.array([1 / 3, 1 / 3, 0.0]), -1.0, g0, rg, st.mu_s, st.coupling, tol=st.tol,
+            shape=st.shape,
+        )  # fmt: skip
+        R = Reversal(rg, st.mu_s, st.coupling, a0=a0, tol=st.tol, shape=st.shape)
         ex = R.extrema()
-        tau_pre = strain.critical_shear(a0, -1.0, rg, st.mu_s, st.coupling) / R.tau_s
+        tau_pre = strain.critical_shear(a0, -1.0, rg, st.mu_s, st.coupling, shape=st.shape)
+        tau_pre /= R.tau_s
         out.append(
             {
                 "gamma0": g0,

@@ -80,8 +80,9 @@ class Simulator:
         )
         self.rates_chunk = daemod.mapped_rates(setup.cells, setup.reduction, setup.beta, CHUNK)
         self.constants = self.layer.constants(
-            setup.rg, setup.mu_s, setup.mu_1, setup.H_over_d, setup.alpha, setup.coupling
-        )
+            setup.rg, setup.mu_s, setup.mu_1, setup.H_over_d, setup.alpha, setup.coupling,
+            setup.shape,
+        )  # fmt: skip
         self.n = model.state_size(setup.reduction)
         self.threshold = setup.jam_rate_fraction * setup.omega_ref
         self.by_margin = setup.jam_criterion == "margin"
@@ -112,6 +113,7 @@ class Simulator:
             S.H_over_d,
             S.coupling,
             S.reduction,
+            S.shape,
         )
 
     def _z_guess(self, x, tau_abs, s, flow):
@@ -123,7 +125,9 @@ class Simulator:
     def margins(self, x, tau_abs, s) -> np.ndarray:
         """Stress margin ``|tau_b|/tau_cr(A_i) - 1`` of every cell of state ``x`` (Eq. 7)."""
         S = self.setup
-        tcr = daemod.critical_shear_cells(self._cells(x), s, S.rg, S.mu_s, S.coupling, S.reduction)
+        tcr = daemod.critical_shear_cells(
+            self._cells(x), s, S.rg, S.mu_s, S.coupling, S.reduction, S.shape
+        )
         return jamming.stress_margin(tau_abs, tcr)
 
     def _jam_distance(self, X, taus, s, omegas):
@@ -136,7 +140,7 @@ class Simulator:
         K = X.shape[0]
         cells = X[:, :-1].reshape(K * S.cells, self.n)
         tcr = daemod.critical_shear_cells(
-            cells, s, np.tile(S.rg, K), S.mu_s, S.coupling, S.reduction
+            cells, s, np.tile(S.rg, K), S.mu_s, S.coupling, S.reduction, S.shape
         ).reshape(K, S.cells)
         m = jamming.stress_margin(np.asarray(taus, float)[:, None], tcr)
         return m / self.eps - 1.0
@@ -172,7 +176,7 @@ class Simulator:
         if self.by_margin:
             S = self.setup
             tcr = daemod.critical_shear_cells(
-                self._cells(x), s, S.rg, S.mu_s, S.coupling, S.reduction
+                self._cells(x), s, S.rg, S.mu_s, S.coupling, S.reduction, S.shape
             )
             return np.where(jammed, (1 + self.eps * (1 + jamming.UNJAM_SLACK)) * tcr, np.inf)
         thr = self.threshold * (1 + UNJAM_MARGIN)
@@ -298,7 +302,7 @@ class Simulator:
         level, until = hold
         return jamming.held_reversal(
             a0[0], float(np.sign(level)), abs(level), until, S.tau_scale, self.eps,
-            float(S.rg[0]), S.mu_s, S.mu_1, S.beta, S.H_over_d, S.coupling,
+            float(S.rg[0]), S.mu_s, S.mu_1, S.beta, S.H_over_d, S.coupling, shape=S.shape,
         )  # fmt: skip
 
     def _start(self, schedule: Schedule, tr: Trajectory) -> tuple[np.ndarray, Loading]:

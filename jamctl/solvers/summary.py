@@ -25,7 +25,7 @@ def _steady_rate(setup: Setup, level: float) -> float:
     """Homogeneous steady rate of the bulk grains at a traction level (d gamma/d t_hat)."""
     s = float(np.sign(level))
     rg = float(setup.rg[0]) if setup.cells == 1 else float(np.median(setup.rg))
-    a = strain.steady_state(rg, s)
+    a = strain.steady_state(rg, s, shape=setup.shape)
     return dae.closed_form_cell(
         a,
         abs(level) * setup.tau_scale,
@@ -37,6 +37,7 @@ def _steady_rate(setup: Setup, level: float) -> float:
         setup.H_over_d,
         setup.coupling,
         "planar",
+        setup.shape,
     )[2]
 
 
@@ -47,12 +48,11 @@ def derived(setup: Setup, tr: Trajectory, schedule: Schedule) -> dict:
     s_ref = float(np.sign(schedule.first_level()))
     X = arr["x"]
     cells = X[:, :-1].reshape(len(X), setup.cells, n)
-    fn = strain.strain_functions(setup.reduction)
     K = len(X)
-    tau = np.empty((K, setup.cells))
-    for i in range(setup.cells):
-        q = np.array([[setup.rg[i], setup.mu_s, 1.0 if setup.coupling else 0.0]] * K).T
-        tau[:, i] = np.array(fn.tau_cr.map(K)(cells[:, i, :].T, arr["sign"][None, :], q)).ravel()
+    tau = dae.critical_shear_cells(
+        cells.reshape(K * setup.cells, n), np.repeat(arr["sign"], setup.cells),
+        np.tile(setup.rg, K), setup.mu_s, setup.coupling, setup.reduction, setup.shape,
+    ).reshape(K, setup.cells)  # fmt: skip
     return {
         "t": arr["t"],
         "level": arr["level"],

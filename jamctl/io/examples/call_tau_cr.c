@@ -6,9 +6,13 @@
 
 int main(void) {
   /* isotropic-like orientation, traction in +x, sigma_n = 1000 Pa, rg = 0.6, mu_s = 0.38,
-     normal_stress_coupling = 1 */
+     normal_stress_coupling = 1, then the Eq. (5) shape vector (manifest.json, "shape"): the
+     printed constants lambda_k, psi_c, psi_k, eta_c, eta_k, no factor given directly
+     (w = 0, v = 0 for lambda, psi, eta) and rate_scale 1 */
   const casadi_real A[9] = {0.7, 0.11, 0.0, 0.11, 0.12, 0.0, 0.0, 0.0, 0.18};
-  const casadi_real s = 1.0, sigma_n = 1000.0, params[3] = {0.6, 0.38, 1.0};
+  const casadi_real s = 1.0, sigma_n = 1000.0;
+  const casadi_real params[15] = {0.6, 0.38, 1.0, 5.5, 0.85, 4.0, 0.746, 4.266,
+                                  0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0};
   casadi_real tau = 0.0;
   const casadi_real *arg[4] = {A, &s, &sigma_n, params};
   casadi_real *res[1] = {&tau};

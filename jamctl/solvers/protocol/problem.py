@@ -58,6 +58,7 @@ class Problem:
     jam_margin: float = 1e-6
     jam_rate_fraction: float = 1e-3
     method_chosen: bool = False  # the method was asked for (scene key or --method): no fallback
+    shape: tuple = model.DEFAULT_SHAPE  # Eq. (5) shape vector
 
 
 # --------------------------------------------------------------------------------------------
@@ -72,8 +73,9 @@ def problem_from_scene(scene: Scene, method: str | None = None) -> Problem:
     T, ls = spec.T, spec.level_start
     P = scene.parameters
     rg, mu_s, coupling = P["rg"], P["mu_s"], P["normal_stress_coupling"]
-    a_pre = strain.steady_state(rg, -1.0)
-    tau_s = strain.critical_shear(a_pre, -1.0, rg, mu_s, coupling)
+    shape = tuple(P.shape_vector())
+    a_pre = strain.steady_state(rg, -1.0, shape=shape)
+    tau_s = strain.critical_shear(a_pre, -1.0, rg, mu_s, coupling, shape=shape)
     if spec["start"] == "steady":
         a0, s, jammed = a_pre, 1.0, False
     elif spec["start"] == "run":
@@ -83,7 +85,7 @@ def problem_from_scene(scene: Scene, method: str | None = None) -> Problem:
     else:
         # the state a reversal at start_level jammed in (gamma_cr, strain space); the protocol
         # then reverses again (direction -1), as the Letter's second reversal
-        R = Reversal(rg, mu_s, coupling)
+        R = Reversal(rg, mu_s, coupling, shape=shape)
         g = R.gamma_cr(spec["start_level"])
         if g is None:
             raise SceneError(
@@ -105,6 +107,7 @@ def problem_from_scene(scene: Scene, method: str | None = None) -> Problem:
         P["H_over_d"],
         coupling,
         "planar",
+        shape,
     )[2]
     return Problem(
         rg=rg,
@@ -119,7 +122,7 @@ def problem_from_scene(scene: Scene, method: str | None = None) -> Problem:
         omega_ref=omega_ref,
         start_jammed=jammed,
         start_level=spec["start_level"],
-        gamma_goal=_goal_strain(spec, rg, mu_s, coupling, a0, s, key),
+        gamma_goal=_goal_strain(spec, rg, mu_s, coupling, a0, s, key, shape),
         T=T,
         T_max=spec["T_max"],
         level_min=spec["level_min"],
@@ -137,6 +140,7 @@ def problem_from_scene(scene: Scene, method: str | None = None) -> Problem:
         jam_margin=scene.solver["jam_margin"],
         jam_rate_fraction=scene.solver["jam_rate_fraction"],
         method_chosen=method is not None or "method" in scene.protocol,
+        shape=shape,
     )
 
 
@@ -185,15 +189,15 @@ def _state_from_run(scene: Scene, spec: ProtocolSettings, key) -> tuple[np.ndarr
     return np.array([A[0, 0], A[1, 1], A[0, 1]]), float(case["tau_b_ratio"])
 
 
-def _goal_strain(spec, rg, mu_s, coupling, a0, s, key) -> float:
+def _goal_strain(spec, rg, mu_s, coupling, a0, s, key, shape) -> float:
     """The goal as a strain. An orientation goal (|A - A_s| <= tol, A_s the steady state in the
     protocol direction) is converted exactly: A(gamma) does not depend on the protocol, so the
     goal is the strain after which the path stays within tol."""
     tol = spec["goal_orientation_tol"]
     if tol is None:
         return float(spec["goal_strain"])
-    a_s = strain.steady_state(rg, s)
-    gam, X = strain.trajectory(a0, s, 60.0, rg, mu_s, coupling, npts=6000)
+    a_s = strain.steady_state(rg, s, shape=shape)
+    gam, X = strain.trajectory(a0, s, 60.0, rg, mu_s, coupling, npts=6000, shape=shape)
     dist = np.max(np.abs(X - a_s), axis=1)
     outside = np.nonzero(dist > tol)[0]
     if len(outside) and outside[-1] == len(gam) - 1:
@@ -213,7 +217,7 @@ def _cell(prob: Problem):
         tau,
         prob.s,
         1.0,
-        model.shape_functions(prob.rg),
+        model.shape_functions(prob.rg, prob.shape),
         prob.mu_s,
         prob.mu_1,
         prob.H_over_d,
@@ -222,12 +226,13 @@ def _cell(prob: Problem):
         prob.beta,
     )
     tcr = model.critical_shear(
-        a, prob.s, prob.rg, prob.mu_s, 1.0 if prob.coupling else 0.0, "planar"
+        a, prob.s, prob.rg, prob.mu_s, 1.0 if prob.coupling else 0.0, "planar", prob.shape
     )
     f = ca.Function("f", [a, z, tau], [adot, alg, ca.vertcat(om, tau * om, tau**2)])
     # consistent algebraic start from the closed form (flowing cell): p, u
-    p = model.flowing_pressure(tau, a, prob.s, prob.rg, 1.0 if prob.coupling else 0.0, "planar")
-    u = model.flowing_excess_friction(tau, p, a, prob.rg, prob.mu_s, prob.mu_1)
+    cpl = 1.0 if prob.coupling else 0.0
+    p = model.flowing_pressure(tau, a, prob.s, prob.rg, cpl, "planar", prob.shape)
+    u = model.flowing_excess_friction(tau, p, a, prob.rg, prob.mu_s, prob.mu_1, prob.shape)
     z0 = ca.Function("z0", [a, tau], [ca.vertcat(p, u)])
     return f, z0, ca.Function("tau_cr", [a], [tcr])
 
@@ -239,7 +244,7 @@ def path_facts(prob: Problem) -> dict:
     :mod:`jamctl.critical`, or an end point); the time to the goal at a constant level is the
     integral of d gamma / omega(A(gamma)), integrated with the path by CVODES.
     """
-    R = Reversal(prob.rg, prob.mu_s, prob.coupling, s=prob.s, a0=prob.a0)
+    R = Reversal(prob.rg, prob.mu_s, prob.coupling, s=prob.s, a0=prob.a0, shape=prob.shape)
     ex = R.extrema(minimum=False)
     cands = [(ex["tau_cr_0_ratio"], 0.0), (R.ratio(R.state(prob.gamma_goal)), prob.gamma_goal)]
     if 0 < ex["gamma_at_max"] <= prob.gamma_goal:

@@ -38,12 +38,13 @@ def verify(prob: Problem, times, levels, points_per_interval: int = 20) -> dict:
         reltol=1e-10,
         abstol=1e-12,
         output_dt=(times[-1] - times[0]) / (len(times) - 1) / points_per_interval,
+        shape=prob.shape,
     )
     pre = prob.start_level * (-s) if prob.start_jammed else -s * max(levels[0], 1.0 + 1e-3)
     pts = tuple((float(t), float(s * lv)) for t, lv in zip(times, levels))
     tr = Simulator(setup).run(Schedule(pre=pre, points=pts))
     fn = strain.strain_functions("planar")
-    q = [prob.rg, prob.mu_s, 1.0 if prob.coupling else 0.0]
+    q = strain._q(prob.rg, prob.mu_s, prob.coupling, prob.shape)
     X = np.asarray(tr.x)
     t = np.asarray(tr.t)
     keep = t > 0

@@ -77,7 +77,8 @@ def test_layered_fields_and_xarray(tmp_path):
 #: Fields left out of the comparison (wall times vary). The references were rewritten when
 #: jamming became decided by the stress (issue 13): the non-jamming cases (Fig. 5 1.25 and 1.3,
 #: the layered band) were then bit-identical to the former references; the jamming cases changed
-#: in t_jam, gamma_jam (now at the margin 1e-6) and what follows from them, by design.
+#: in t_jam, gamma_jam (now at the margin 1e-6) and what follows from them, by design. When Eq. (5)
+#: was opened (issue 14) only the new parameter keys were added: every number stayed bit-identical.
 NEW_FIELDS = {"wall_s"}
 
 

@@ -7,6 +7,8 @@ import sys
 import pytest
 from conftest import PROBLEMS
 
+import jamctl.api
+
 GOOD = """
 description = "ok"
 [parameters]
@@ -52,6 +54,7 @@ def test_run_writes_summary_csv_and_plots(tmp_path):
         "alpha",
         "normal_stress_coupling",
         "cells",
+        *jamctl.api.SHAPE_KEYS,
     }
     keys = {
         "label",

@@ -27,6 +27,16 @@ SUMMARY_KEYS = (
     "alpha",
     "normal_stress_coupling",
     "cells",
+    # Eq. (5), opened (issue 14)
+    "lambda_k",
+    "psi_c",
+    "psi_k",
+    "eta_c",
+    "eta_k",
+    "lam",
+    "psi",
+    "eta",
+    "rate_magnitude",
 )
 
 

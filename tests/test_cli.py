@@ -7,7 +7,7 @@ import sys
 import pytest
 from conftest import PROBLEMS
 
-import jamctl.api
+from jamctl.api import SHAPE_KEYS
 
 GOOD = """
 description = "ok"
@@ -54,7 +54,7 @@ def test_run_writes_summary_csv_and_plots(tmp_path):
         "alpha",
         "normal_stress_coupling",
         "cells",
-        *jamctl.api.SHAPE_KEYS,
+        *SHAPE_KEYS,
     }
     keys = {
         "label",

@@ -6,6 +6,7 @@ The public API (imported lazily, so ``import jamctl`` is cheap)::
     result = jamctl.simulate(scene)          # SimulationResult; result["1.1"] a CaseResult
     crit = jamctl.critical_shear(rg=0.6, levels=(1.1, 1.13))
     jamctl.phase_diagram(...), jamctl.design_protocol(scene), jamctl.export(scene, "out/x")
+    jamctl.calibrate("problems/letter_fit.toml")  # fit Eq. (5) constants to data
     jamctl.load_result("out/fig4")
 """
 
@@ -19,6 +20,8 @@ _API = {
     "critical_shear": "jamctl.api",
     "phase_diagram": "jamctl.api",
     "design_protocol": "jamctl.api",
+    "calibrate": "jamctl.api",
+    "SHAPE_KEYS": "jamctl.api",
     "export": "jamctl.api",
     "CriticalShear": "jamctl.api",
     "JobResult": "jamctl.api",

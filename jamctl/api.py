@@ -532,6 +532,30 @@ def design_protocol(
     return _job("protocol", lambda out: run_protocol(scene, out, method, quiet), ProtocolDesign)
 
 
+def calibrate(
+    scene: Scene | str | Path,
+    *,
+    executor: str = "serial",
+    workers: int | None = None,
+    scheduler: str | None = None,
+    quiet: bool = True,
+) -> JobResult:
+    """Fit the model to the data of a ``kind = "calibrate"`` scene (``data`` is
+    ``calibration.json``; files: ``residuals.csv``, ``fit.png``, ``fitted.toml``). Starts run
+    through the sweep ``executor`` (serial, processes, dask)."""
+    from jamctl.io import validate as v
+    from jamctl.jobs.calibrate import run_calibration
+
+    scene = _as_scene(scene)
+    if scene.kind != "calibrate":
+        raise InputError(f'{scene.path}: kind: {scene.kind!r}; calibrate needs kind = "calibrate"')
+    v.choice("executor", executor, ("serial", "processes", "dask"))
+    return _job(
+        "calibrate",
+        lambda out: run_calibration(scene, out, executor, workers, scheduler, quiet),
+    )
+
+
 def work_precision(*, quick: bool = True, repeats: int = 1, quiet: bool = True) -> JobResult:
     """The work-precision study of ``jamctl bench`` (``data`` is its summary.json)."""
     from jamctl.bench.workprecision import run_bench

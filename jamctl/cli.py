@@ -207,6 +207,19 @@ def _parser() -> argparse.ArgumentParser:
     pr.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help=SET_HELP)
     _add_quiet(pr)
 
+    c = sub.add_parser(
+        "calibrate", help="fit the model's parameters to data (weighted least squares)",
+        epilog=EPILOG,
+    )  # fmt: skip
+    c.add_argument("scene", help='scene file with kind = "calibrate"')
+    _add_out(c, "calibration.json, residuals.csv, fit.png and fitted.toml")
+    c.add_argument("--executor", choices=("serial", "processes", "dask"), default="serial",
+                   help="how the starts run (calibrate.starts of the scene)")  # fmt: skip
+    c.add_argument("--workers", type=int, default=None, help="processes or Dask workers")
+    c.add_argument("--scheduler", default=None, help="Dask scheduler address")
+    c.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help=SET_HELP)
+    _add_quiet(c)
+
     e = sub.add_parser(
         "export", help="export functions and exact Jacobians (CasADi, C)", epilog=EPILOG
     )
@@ -453,6 +466,25 @@ def _protocol(args) -> int:
     return _protocol_status(res.data)
 
 
+def _calibrate(args) -> int:
+    from jamctl.api import calibrate
+    from jamctl.io.output import check_target
+    from jamctl.io.scene import load_scene
+
+    check_target(args.out, args.overwrite)
+    if args.scheduler is not None and args.executor != "dask":
+        raise InputError("--scheduler: applies to --executor dask only")
+    if args.workers is not None and args.executor == "serial":
+        raise InputError(
+            "--workers: does not apply to --executor serial; allowed: with processes or dask"
+        )
+    scene = load_scene(args.scene, _overrides(args.set))
+    res = calibrate(scene, executor=args.executor, workers=args.workers,
+                    scheduler=args.scheduler, quiet=args.quiet)  # fmt: skip
+    res.save(args.out, args.overwrite)
+    return 0
+
+
 def _export(args) -> int:
     from jamctl.api import export
     from jamctl.io.export import FORMATS
@@ -563,6 +595,7 @@ COMMANDS = {
     "bench": _bench,
     "export": _export,
     "protocol": _protocol,
+    "calibrate": _calibrate,
 }
 
 

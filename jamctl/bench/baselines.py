@@ -10,14 +10,41 @@ from __future__ import annotations
 import numpy as np
 from scipy.sparse import block_diag, diags, kron
 
+#: The constants of Eq. (5) as printed.
+PRINTED = {"lambda_k": 5.5, "psi_c": 0.85, "psi_k": 4.0, "eta_c": 0.746, "eta_k": 4.266}
 
-def shape_functions(rg):
-    """Eq. (5), NumPy."""
+
+def shape_functions(rg, c=None):
+    """Eq. (5), NumPy, with constants ``c`` (missing ones: the printed values)."""
+    c = {**PRINTED, **(c or {})}
     rg = np.asarray(rg, float)
     return (
-        (2 / np.pi) * np.arctan(5.5 * rg),
-        0.85 * np.exp(-4 * rg**2),
-        0.746 * np.arctan(4.266 * np.abs(rg)),
+        (2 / np.pi) * np.arctan(c["lambda_k"] * rg),
+        c["psi_c"] * np.exp(-c["psi_k"] * rg**2),
+        c["eta_c"] * np.arctan(c["eta_k"] * np.abs(rg)),
+    )
+
+
+def reversal_curves(rg, gammas, c=None, mu_s=0.38, coupling=True, rtol=1e-12):
+    """``tau_cr/tau_cr^s`` and ``A_p/A_p^s`` at strains ``gammas`` after a reversal from the
+    steady state in -x, with Eq. (5) constants ``c``: steady state by a long ``solve_ivp``
+    integration polished by ``fsolve``, the path by ``solve_ivp`` DOP853 (SciPy only)."""
+    from scipy.integrate import solve_ivp
+    from scipy.optimize import fsolve
+
+    lam, psi, eta = (float(v) for v in shape_functions(rg, c))
+    f = lambda a, s: strain_rate(a, s, lam, psi)  # noqa: E731
+    a = solve_ivp(lambda g, y: f(y, -1.0), (0, 200), [1 / 3, 1 / 3, 0.0], rtol=1e-10,
+                  atol=1e-12, method="LSODA").y[:, -1]  # fmt: skip
+    a = fsolve(lambda x: f(x, -1.0), a, xtol=1e-14)
+    tau_s = critical_shear(a, -1.0, eta, mu_s, coupling)
+    g = np.asarray(gammas, float)
+    sol = solve_ivp(lambda t, y: f(y, 1.0), (0, float(g.max())), a, method="DOP853",
+                    rtol=rtol, atol=rtol * 1e-2, t_eval=g)  # fmt: skip
+    X = sol.y.T
+    return (
+        critical_shear(X, 1.0, eta, mu_s, coupling) / tau_s,
+        (X[:, 0] + X[:, 1]) / (a[0] + a[1]),
     )
 
 

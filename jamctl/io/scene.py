@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import copy
 import tomllib
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -49,8 +49,8 @@ TABLES = {
     "initial": DEFAULT_INITIAL,
     "loading": DEFAULT_LOADING,
 }
-TOP_KEYS = {"description", "kind", "cases", "critical", "protocol", *TABLES}
-KINDS = ("simulate", "critical", "protocol")
+TOP_KEYS = {"description", "kind", "cases", "critical", "protocol", "calibrate", "data", *TABLES}
+KINDS = ("simulate", "critical", "protocol", "calibrate")
 MAX_SCENE_BYTES = 2**20  #: a scene file is settings, not data
 
 
@@ -72,6 +72,8 @@ class Scene:
     cases: list
     critical: dict
     protocol: dict
+    calibrate: dict = field(default_factory=dict)  # kind = "calibrate": [calibrate] table
+    data: list = field(default_factory=list)  # kind = "calibrate": the [[data]] sets
 
 
 def _err(path, key, msg):
@@ -163,7 +165,7 @@ def load_scene(path: str | Path, overrides: list[tuple[str, Any]] = ()) -> Scene
         table, dot, sub = key.partition(".")
         if not dot:
             plain.append((key, value))
-        elif table in {*TABLES, "critical", "protocol"} and sub and "." not in sub:
+        elif table in {*TABLES, "critical", "protocol", "calibrate"} and sub and "." not in sub:
             tab = raw.setdefault(table, {})
             if not isinstance(tab, dict):
                 raise _err(path, table, "must be a table")
@@ -171,7 +173,7 @@ def load_scene(path: str | Path, overrides: list[tuple[str, Any]] = ()) -> Scene
         else:
             raise SceneError(
                 f"{path}: --set {key}: unknown table; allowed: "
-                f"{', '.join(sorted({*TABLES, 'critical', 'protocol'}))}"
+                f"{', '.join(sorted({*TABLES, 'critical', 'protocol', 'calibrate'}))}"
             )
     tables = {name: merge_table(path, name, raw.get(name, {}), d) for name, d in TABLES.items()}
     given = {k for n in ("parameters", "solver") for k in raw.get(n, {})}
@@ -193,9 +195,15 @@ def load_scene(path: str | Path, overrides: list[tuple[str, Any]] = ()) -> Scene
     cases = _cases(path, raw, tables["loading"]) if kind == "simulate" else []
     crit = raw.get("critical", {})
     prot = raw.get("protocol", {})
-    for name, tab in (("critical", crit), ("protocol", prot)):
+    cal = raw.get("calibrate", {})
+    data = raw.get("data", [])
+    for name, tab in (("critical", crit), ("protocol", prot), ("calibrate", cal)):
         if not isinstance(tab, dict):
             raise _err(path, name, "must be a table")
+    if not isinstance(data, list) or not all(isinstance(d, dict) for d in data):
+        raise _err(path, "data", "must be an array of tables ([[data]])")
+    if (cal or data) and kind != "calibrate":
+        raise _err(path, "calibrate" if cal else "data", 'applies to kind = "calibrate" only')
     return Scene(
         path=path,
         name=path.stem,
@@ -207,6 +215,8 @@ def load_scene(path: str | Path, overrides: list[tuple[str, Any]] = ()) -> Scene
         cases=cases,
         critical=crit,
         protocol=prot,
+        calibrate=cal,
+        data=data,
     )
 
 

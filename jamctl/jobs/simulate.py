@@ -130,6 +130,11 @@ def run_scene(
 
         with staged_output(out, overwrite, "protocol") as stage:
             return run_protocol(scene, stage, quiet=quiet)
+    if scene.kind == "calibrate":
+        from jamctl.jobs.calibrate import run_calibration
+
+        with staged_output(out, overwrite, "calibrate") as stage:
+            return run_calibration(scene, stage, quiet=quiet)
     if scene.kind == "critical":
         from jamctl.jobs.critical import run_critical_scene
 

@@ -1,0 +1,202 @@
+"""Data and settings of a ``kind = "calibrate"`` scene, validated into a fit problem.
+
+``[calibrate.free]``: ``name = [lower, start, upper]`` for names of
+:data:`jamctl.solvers.calibration.FITTABLE`; ``[calibrate]``: ``starts`` (multi-start count,
+default 1: the given start), ``absolute_sigma`` (default false), ``seed``. ``[[data]]`` sets:
+
+* ``kind = "critical_curve"``: CSV ``file`` (relative to the scene) with columns ``gamma,
+  tau_cr_ratio`` and optional ``rg``, ``sigma`` (else the set's ``rg`` and ``sigma`` keys);
+* ``kind = "orientation_curve"``: columns ``gamma, A_p_ratio`` (same optional columns);
+* ``kind = "targets"``: inline ``name = [value, tolerance]`` for ``tau_cr_max_ratio``,
+  ``tau_cr_min_ratio`` and ``gamma_cr.LEVEL``, at the set's ``rg``.
+
+Every problem is a one-line error naming the file or key and what is allowed.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+from pathlib import Path
+
+import numpy as np
+
+from jamctl.errors import InputError
+from jamctl.io import validate as v
+from jamctl.solvers.calibration import FITTABLE, Problem, Series, Target
+
+CURVES = {"critical_curve": "tau_cr_ratio", "orientation_curve": "A_p_ratio"}
+DATA_KINDS = (*CURVES, "targets")
+OPTIONS = {"free", "starts", "absolute_sigma", "seed"}
+MAX_POINTS = 200000
+
+
+def problem_from_scene(scene) -> tuple[Problem, dict]:
+    """The fit problem of a calibrate scene and its options ``{starts, seed}``."""
+    where = str(scene.path)
+    cal = scene.calibrate
+    unknown = sorted(set(cal) - OPTIONS)
+    if unknown:
+        raise InputError(f"{where}: calibrate.{unknown[0]}: unknown; allowed: {sorted(OPTIONS)}")
+    free = cal.get("free")
+    if not isinstance(free, dict) or not free:
+        raise InputError(
+            f"{where}: calibrate.free: required, name = [lower, start, upper]; allowed names: "
+            + ", ".join(FITTABLE)
+        )
+    names, lo, st, hi = [], [], [], []
+    for name, b in free.items():
+        key = f"calibrate.free.{name}"
+        if name not in FITTABLE:
+            raise InputError(f"{where}: {key}: unknown; allowed: {', '.join(FITTABLE)}")
+        if not (isinstance(b, list) and len(b) == 3):
+            raise InputError(f"{where}: {key}: allowed: [lower, start, upper]")
+        a, s0, c = (v.number(f"{key}[{i}]", x, v.Range(), where) for i, x in enumerate(b))
+        if not a <= s0 <= c or a == c:
+            raise InputError(
+                f"{where}: {key}: {b}; allowed: lower <= start <= upper, lower < upper"
+            )
+        names.append(name)
+        lo.append(a)
+        st.append(s0)
+        hi.append(c)
+    starts = v.number("calibrate.starts", cal.get("starts", 1), v.Range(1, 1000, integer=True),
+                      where)  # fmt: skip
+    seed = v.number("calibrate.seed", cal.get("seed", 0), v.Range(0, 2**31, integer=True), where)
+    absolute = v.boolean("calibrate.absolute_sigma", cal.get("absolute_sigma", False), where)
+    P = scene.parameters
+    q0 = np.r_[P["rg"], P["mu_s"], 1.0 if P["normal_stress_coupling"] else 0.0, P.shape_vector()]
+    series, targets = [], []
+    if not scene.data:
+        raise InputError(f"{where}: data: at least one [[data]] set is required")
+    for k, d in enumerate(scene.data):
+        s, t = _data_set(scene, k, d)
+        series += s
+        targets += t
+    prob = Problem(tuple(names), np.array(lo), np.array(hi), np.array(st), q0, series, targets,
+                   absolute)  # fmt: skip
+    if prob.n_points < len(names):
+        raise InputError(
+            f"{where}: data: {prob.n_points} points for {len(names)} free parameters; allowed: "
+            "at least as many points as free parameters (more for intervals)"
+        )
+    return prob, {"starts": int(starts), "seed": int(seed)}
+
+
+def _data_set(scene, k: int, d: dict) -> tuple[list[Series], list[Target]]:
+    where, key = str(scene.path), f"data[{k}]"
+    kind = v.choice(f"{key}.kind", d.get("kind"), DATA_KINDS, where)
+    rg_default = d.get("rg")
+    if rg_default is not None:
+        rg_default = v.number(f"{key}.rg", rg_default, v.OPEN_UNIT, where)
+    if kind == "targets":
+        return [], _targets(where, key, d, rg_default)
+    extra = sorted(set(d) - {"kind", "file", "rg", "sigma", "label"})
+    if extra:
+        raise InputError(f"{where}: {key}.{extra[0]}: unknown; allowed: file, rg, sigma, label")
+    if "file" not in d:
+        raise InputError(f"{where}: {key}.file: required (a CSV file, relative to the scene)")
+    path = (Path(scene.path).parent / str(d["file"])).resolve()
+    ycol = CURVES[kind]
+    cols = _read_csv(path, ("gamma", ycol), ("rg", "sigma"))
+    sig_set = d.get("sigma")
+    if sig_set is not None:
+        sig_set = v.number(f"{key}.sigma", sig_set, v.POSITIVE, where)
+    n = len(cols["gamma"])
+    rg = cols.get("rg")
+    if rg is None:
+        if rg_default is None:
+            raise InputError(f"{path}: rg: no rg column and no {key}.rg; allowed: either")
+        rg = np.full(n, rg_default)
+    sigma = cols.get("sigma")
+    if sigma is None:
+        if sig_set is None:
+            raise InputError(f"{path}: sigma: no sigma column and no {key}.sigma; allowed: either")
+        sigma = np.full(n, sig_set)
+    if np.any(sigma <= 0):
+        raise InputError(f"{path}: sigma: allowed: positive numbers")
+    if np.any(np.abs(rg) >= 1):
+        raise InputError(f"{path}: rg: allowed: numbers in (-1, 1)")
+    if np.any(cols["gamma"] < 0):
+        raise InputError(f"{path}: gamma: allowed: strains >= 0 after the reversal")
+    out = []
+    label = str(d.get("label", f"{key}:{path.name}"))
+    for r in dict.fromkeys(rg.tolist()):
+        m = rg == r
+        g = cols["gamma"][m]
+        if np.any(np.diff(g) <= 0):
+            raise InputError(
+                f"{path}: gamma: not increasing for rg = {r:g}; allowed: strictly increasing "
+                "strains per shape"
+            )
+        out.append(Series(f"{label}:rg={r:g}", float(r), ycol, g, cols[ycol][m], sigma[m]))
+    return out, []
+
+
+def _targets(where: str, key: str, d: dict, rg) -> list[Target]:
+    if rg is None:
+        raise InputError(f"{where}: {key}.rg: required for targets (the shape they describe)")
+    out = []
+    for name, val in d.items():
+        if name in ("kind", "rg", "label"):
+            continue
+        what, level = name, None
+        if name.startswith("gamma_cr."):
+            what = "gamma_cr"
+            level = v.number(f"{key}.{name} (level)", _level(where, key, name), v.POSITIVE, where)
+        elif name not in ("tau_cr_max_ratio", "tau_cr_min_ratio"):
+            raise InputError(
+                f"{where}: {key}.{name}: unknown target; allowed: tau_cr_max_ratio, "
+                "tau_cr_min_ratio, gamma_cr.LEVEL"
+            )
+        if not (isinstance(val, list) and len(val) == 2):
+            raise InputError(f"{where}: {key}.{name}: allowed: [value, tolerance]")
+        y = v.number(f"{key}.{name}[0]", val[0], v.Range(), where)
+        s = v.number(f"{key}.{name}[1]", val[1], v.POSITIVE, where)
+        out.append(Target(f"{key}:{name}@rg={rg:g}", rg, what, y, s, level))
+    if not out:
+        raise InputError(f"{where}: {key}: no targets; allowed: tau_cr_max_ratio, ...")
+    return out
+
+
+def _level(where, key, name) -> float:
+    try:
+        return float(name.split(".", 1)[1])
+    except ValueError:
+        raise InputError(
+            f"{where}: {key}.{name}: allowed: gamma_cr.LEVEL, e.g. gamma_cr.1.1"
+        ) from None
+
+
+def _read_csv(path: Path, required: tuple, optional: tuple) -> dict[str, np.ndarray]:
+    """Numeric columns of a CSV file (header row), checked: required present, all finite."""
+    if not path.is_file():
+        raise InputError(f"{path}: file: no such data file")
+    with path.open(newline="") as f:
+        rows = list(csv.reader(f))
+    if not rows:
+        raise InputError(f"{path}: file: empty; allowed: a header row and data rows")
+    head = [h.strip() for h in rows[0]]
+    missing = [c for c in required if c not in head]
+    if missing:
+        raise InputError(f"{path}: {missing[0]}: missing column; required: {', '.join(required)}")
+    if len(rows) - 1 > MAX_POINTS:
+        raise InputError(f"{path}: file: {len(rows) - 1} rows; allowed: at most {MAX_POINTS}")
+    out = {}
+    for c in (*required, *optional):
+        if c not in head:
+            continue
+        j = head.index(c)
+        vals = []
+        for i, row in enumerate(rows[1:], start=2):
+            try:
+                x = float(row[j])
+            except (ValueError, IndexError):
+                raise InputError(f"{path}: {c}: row {i}: not a number") from None
+            if not math.isfinite(x):
+                raise InputError(f"{path}: {c}: row {i}: {row[j]}; allowed: a finite number")
+            vals.append(x)
+        out[c] = np.array(vals)
+    if len(out[required[0]]) == 0:
+        raise InputError(f"{path}: file: no data rows")
+    return out

@@ -1,0 +1,147 @@
+"""``jamctl calibrate SCENE --out DIR``: fit the model to a user's data (a ``kind = "calibrate"``
+scene) and write ``calibration.json``, ``residuals.csv``, ``fit.png`` and ``fitted.toml`` (a
+``kind = "critical"`` scene that runs the fitted model on the data's shapes)."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import numpy as np
+
+from jamctl.errors import SolverError
+from jamctl.io import plots
+from jamctl.io.data import problem_from_scene
+from jamctl.io.output import write_csv, write_json
+from jamctl.io.progress import log
+from jamctl.solvers import calibration as cal
+from jamctl.solvers.sweep import run_sweep
+
+
+def start_points(prob: cal.Problem, n: int, seed: int) -> list[np.ndarray]:
+    """The scene's start, then ``n - 1`` scrambled Halton points inside the bounds."""
+    pts = [prob.start.copy()]
+    if n > 1:
+        from scipy.stats import qmc
+
+        u = qmc.Halton(d=len(prob.free), scramble=True, seed=seed).random(n - 1)
+        pts += list(prob.lower + u * (prob.upper - prob.lower))
+    return pts
+
+
+def fit_chunk(job: list) -> list[dict]:
+    """Fits from several starts (module level: any sweep executor can run it)."""
+    out = []
+    for prob, start in job:
+        try:
+            f = cal.levenberg_marquardt(prob, start)
+            out.append({"start": start.tolist(), "theta": f.theta.tolist(), "cost": f.cost,
+                        "status": f.status, "iterations": f.iterations})  # fmt: skip
+        except SolverError as err:
+            out.append({"start": start.tolist(), "theta": None, "cost": None,
+                        "status": f"failed: {err}", "iterations": None})  # fmt: skip
+    return out
+
+
+def run_calibration(
+    scene, out: Path, executor: str = "serial", workers=None, scheduler=None, quiet=False
+) -> dict:
+    """The whole job (files into ``out``); returns the ``calibration.json`` object."""
+    prob, opts = problem_from_scene(scene)
+    t0 = time.perf_counter()
+    starts = start_points(prob, opts["starts"], opts["seed"])
+    runs = run_sweep(fit_chunk, [(prob, s) for s in starts], executor, scheduler, workers,
+                     chunk=1, label="calibrate", quiet=quiet)  # fmt: skip
+    ok = [r for r in runs if r["cost"] is not None and r["status"].startswith("converged")]
+    if not ok:
+        raise SolverError(f"calibrate: no start converged ({runs[0]['status']})")
+    best = min(ok, key=lambda r: r["cost"])
+    theta = np.array(best["theta"])
+    r, J, vals = cal.residuals(prob, theta)
+    fit = cal.Fit(theta, 0.5 * float(r @ r), best["status"], best["iterations"], r, J)
+    res = cal.statistics(prob, fit)
+    for name, st in zip(prob.free, prob.start):
+        res["parameters"][name]["start"] = float(st)
+    res["starts"] = [{"start": dict(zip(prob.free, s["start"])), "cost": s["cost"],
+                      "status": s["status"]} for s in runs]  # fmt: skip
+    res["solver"] = {
+        "method": "bounded Levenberg-Marquardt, exact Jacobians (CasADi: rootfinder + CVODES)",
+        "status": best["status"],
+        "iterations": best["iterations"],
+        "starts": len(starts),
+        "executor": executor,
+        "wall_s": round(time.perf_counter() - t0, 3),
+    }
+    res["data"] = {"series": len(prob.series), "targets": len(prob.targets),
+                   "points": prob.n_points}  # fmt: skip
+    res["scene"] = scene.name
+    _write_residuals(out / "residuals.csv", prob, vals, r)
+    write_json(out / "calibration.json", res)
+    _write_fitted(out / "fitted.toml", scene, prob, theta)
+    plots.save(_plot(prob, vals, r), out / "fit.png")
+    if not quiet:
+        for name, p in res["parameters"].items():
+            se = "unidentifiable" if p["stderr"] is None else f"+- {p['stderr']:.3g}"
+            log.info(f"  {name} = {p['value']:.6g} {se}")
+    return res
+
+
+def _write_residuals(path: Path, prob, vals, r) -> None:
+    rows, k = [], 0
+    for s, m in zip(prob.series, vals):
+        for g, y, mm, sg in zip(s.gamma, s.y, m, s.sigma):
+            rows.append([s.label, s.what, s.rg, g, y, mm, mm - y, (mm - y) / sg])
+            k += 1
+    for t, m in zip(prob.targets, vals[len(prob.series) :]):
+        rows.append([t.label, t.what, t.rg, t.level, t.y, m[0], m[0] - t.y, (m[0] - t.y) / t.sigma])
+    write_csv(path, ["set", "quantity", "rg", "gamma_or_level", "data", "model", "residual",
+                     "weighted_residual"], rows)  # fmt: skip
+
+
+def _write_fitted(path: Path, scene, prob, theta) -> None:
+    """A runnable ``kind = "critical"`` scene with the fitted values (clearly labelled)."""
+    P = dict(scene.parameters)
+    P.update({n: float(t) for n, t in zip(prob.free, theta)})
+    rgs = sorted({s.rg for s in prob.series} | {t.rg for t in prob.targets})
+    levels = sorted({t.level for t in prob.targets if t.level is not None}) or [1.1, 1.13]
+    lines = [
+        f'description = "FITTED by jamctl calibrate to {scene.name} (not a prediction): '
+        'the critical shear of the fitted model"',
+        'kind = "critical"',
+        "",
+        "[parameters]",
+    ]
+    for k, val in P.items():
+        if val is None:
+            continue
+        lines.append(f"{k} = {_toml(val)}")
+    reading = "coupled" if P["normal_stress_coupling"] else "uncoupled"
+    lines += ["", "[critical]", f"rg = {[float(r) for r in rgs]}", f"levels = {levels}",
+              "# fitted with one pressure reading: the scene keeps it",
+              f'pressure = "{reading}"', ""]  # fmt: skip
+    path.write_text("\n".join(lines))
+
+
+def _toml(val) -> str:
+    if isinstance(val, bool):
+        return "true" if val else "false"
+    if isinstance(val, str):
+        return f'"{val}"'
+    return repr(val)
+
+
+def _plot(prob, vals, r):
+    fig, ax = plots.subplots(1, 2, figsize=(11, 4))
+    k = 0
+    for s, m in zip(prob.series, vals):
+        line = ax[0].plot(s.gamma, s.y, "o", ms=3, label=s.label)[0]
+        ax[0].plot(s.gamma, m, "-", color=line.get_color())
+        n = len(s.y)
+        ax[1].plot(s.gamma, r[k : k + n], ".", color=line.get_color())
+        k += n
+    ax[0].set(xlabel="gamma after the reversal", ylabel="ratio", title="data (o) and fit (-)")
+    ax[1].axhline(0, color="k", lw=0.5)
+    ax[1].set(xlabel="gamma", ylabel="(model - data)/sigma", title="weighted residuals")
+    if prob.series:
+        ax[0].legend(fontsize=7)
+    return fig

@@ -1,0 +1,336 @@
+"""Weighted least squares of the strain-space model to a user's data (``jamctl calibrate``).
+
+Model: the critical-shear curve ``tau_cr(gamma)/tau_cr^s`` and the shear ordering
+``A_p(gamma)/A_p^s`` after a reversal from the steady state (Eqs. 2, 5, 7 in strain space,
+:mod:`jamctl.model.strain`), as functions of the free parameters (Eq. 5 constants, factors given
+directly, mu_s). Every residual and its Jacobian come from one CasADi graph: the steady state
+through CasADi's Newton ``rootfinder`` (derivatives by the implicit-function theorem), the path
+through a CVODES integrator on the data's strain grid (forward sensitivities). Targets on
+extrema use the same graph at the extremum's strain (held fixed: the envelope theorem, since
+d tau_cr/d gamma = 0 there); a target on ``gamma_cr`` uses the implicit-function theorem,
+``d gamma_cr/d theta = -(d f/d theta)/(d f/d gamma)``.
+
+Solver: bounded Levenberg-Marquardt (a Gauss-Newton method with a trust damping, steps projected
+on the bounds), exact first derivatives. Statistics at the optimum from the weighted Jacobian:
+covariance ``s^2 (J^T J)^-1`` (s^2 = weighted residual sum / dof, unless the sigmas are taken as
+absolute), 95 % intervals with Student's t, correlations, and identifiability from the singular
+values of J scaled by the parameter magnitudes: a right singular vector with a singular value
+below ``IDENTIFIABILITY_TOL`` x the largest is a combination of parameters the data cannot fix.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from functools import cache
+
+import casadi as ca
+import numpy as np
+
+from jamctl.errors import SolverError
+from jamctl.integrators import integrator
+from jamctl.model import strain
+from jamctl.solvers.critical import Reversal
+
+#: Parameters a fit may free, and their index in the strain model's q = [rg, mu_s, coupling,
+#: *shape] (lam, psi, eta: the value v; its weight w is set to 1 when freed).
+FITTABLE = {
+    "mu_s": 1,
+    "lambda_k": 3,
+    "psi_c": 4,
+    "psi_k": 5,
+    "eta_c": 6,
+    "eta_k": 7,
+    "lam": 9,
+    "psi": 11,
+    "eta": 13,
+}
+#: Relative singular value below which a parameter combination is reported unidentifiable.
+IDENTIFIABILITY_TOL = 1e-6
+TOL = 1e-10  # CVODES / Newton tolerance of the fit's strain-space solves
+
+
+@dataclass(frozen=True)
+class Series:
+    """One group of points sharing a shape: strains ``gamma`` (sorted), observed ``y``, weights
+    ``1/sigma``; ``what`` is ``tau_cr_ratio`` or ``A_p_ratio``."""
+
+    label: str
+    rg: float
+    what: str
+    gamma: np.ndarray
+    y: np.ndarray
+    sigma: np.ndarray
+
+
+@dataclass(frozen=True)
+class Target:
+    """A named scalar: ``tau_cr_max_ratio``, ``tau_cr_min_ratio`` or ``gamma_cr`` (at
+    ``level``) of shape ``rg``, observed ``y`` with tolerance ``sigma``."""
+
+    label: str
+    rg: float
+    what: str
+    y: float
+    sigma: float
+    level: float | None = None
+
+
+@dataclass
+class Problem:
+    """The fit: free names with bounds and starts, the fixed q template, the data."""
+
+    free: tuple[str, ...]
+    lower: np.ndarray
+    upper: np.ndarray
+    start: np.ndarray
+    q0: np.ndarray  # strain-model parameter template (rg entry is set per series)
+    series: list[Series] = field(default_factory=list)
+    targets: list[Target] = field(default_factory=list)
+    absolute_sigma: bool = False
+
+    def q(self, theta) -> np.ndarray:
+        """The strain-model q (without rg) at free values ``theta``."""
+        q = self.q0.copy()
+        for name, val in zip(self.free, theta):
+            q[FITTABLE[name]] = val
+            if name in ("lam", "psi", "eta"):
+                q[FITTABLE[name] - 1] = 1.0
+        return q
+
+    @property
+    def n_points(self) -> int:
+        return sum(len(s.y) for s in self.series) + len(self.targets)
+
+
+# --------------------------------------------------------------------------------------------
+# the model graph
+# --------------------------------------------------------------------------------------------
+@cache
+def _path_function(gammas: tuple) -> ca.Function:
+    """``(q, a_guess) -> [tau_cr/tau_cr^s, A_p/A_p^s]`` at the strains ``gammas`` (sorted,
+    > 0) after a reversal from the steady state in -x, differentiable in q."""
+    fn = strain.strain_functions("planar")
+    rf = strain._steady_rootfinder(min(TOL, 1e-12))
+    q = ca.MX.sym("q", strain.Q_SIZE)
+    guess = ca.MX.sym("guess", 3)
+    a_ss = rf(guess, ca.vertcat(q[0], -1.0, q[3:]))
+    tau_s = fn.tau_cr(a_ss, -1.0, q)
+    g = np.asarray(gammas, float)
+    G = float(g[-1])
+    a = ca.MX.sym("a", 3)
+    par = ca.MX.sym("par", 1 + strain.Q_SIZE)  # [s, q]
+    dae = {"x": a, "p": par, "ode": G * fn.rate(a, par[0], par[1:])}
+    F = integrator("fit_path", "cvodes", dae, list(g / G), rtol=TOL, atol=TOL * 1e-2,
+                   max_num_steps=200000)  # fmt: skip
+    X = F(x0=a_ss, p=ca.vertcat(1.0, q))["xf"]
+    n = len(g)
+    tau = fn.tau_cr.map(n)(X, 1.0, ca.repmat(q, 1, n)) / tau_s
+    ap = (X[0, :] + X[1, :]) / (a_ss[0] + a_ss[1])
+    return ca.Function("fit_path", [q, guess], [ca.vertcat(tau, ap)])
+
+
+@cache
+def _point_function() -> ca.Function:
+    """``(q, a_guess, gamma) -> [tau_cr/tau_cr^s, d/d gamma of it]`` at one strain gamma > 0,
+    differentiable in q and gamma (targets on extrema and gamma_cr)."""
+    fn = strain.strain_functions("planar")
+    rf = strain._steady_rootfinder(min(TOL, 1e-12))
+    step, _ = strain._integrators("planar", TOL, 1)
+    q = ca.MX.sym("q", strain.Q_SIZE)
+    guess = ca.MX.sym("guess", 3)
+    gam = ca.MX.sym("gamma")
+    a_ss = rf(guess, ca.vertcat(q[0], -1.0, q[3:]))
+    tau_s = fn.tau_cr(a_ss, -1.0, q)
+    a = step(x0=a_ss, p=ca.vertcat(gam, 1.0, q))["xf"]
+    d = fn.derivs(a, 1.0, q)
+    return ca.Function("fit_point", [q, guess, gam], [ca.vertcat(d[0], d[1]) / tau_s])
+
+
+def _guess(rg: float, q: np.ndarray) -> np.ndarray:
+    """Newton start for the steady state: the continuation solve at these parameters."""
+    return strain.steady_state(rg, -1.0, tol=1e-12, shape=q[3:])
+
+
+def residuals(prob: Problem, theta) -> tuple[np.ndarray, np.ndarray, list[np.ndarray]]:
+    """Weighted residuals ``(model - data)/sigma``, their Jacobian in theta (exact), and the
+    model values per series and target (unweighted)."""
+    q_base = prob.q(theta)
+    idx = [FITTABLE[n] for n in prob.free]
+    r, J, vals = [], [], []
+    for s in prob.series:
+        q = q_base.copy()
+        q[0] = s.rg
+        F = _path_function(tuple(s.gamma))
+        guess = _guess(s.rg, q)
+        out = np.array(F(q, guess)).reshape(2, -1)
+        Jq = np.array(_jacobian(F)(q, guess))
+        row = 0 if s.what == "tau_cr_ratio" else 1
+        m = out[row]
+        Jm = Jq[row::2]  # vec(out) is column-major: rows alternate tau, A_p
+        vals.append(m)
+        r.append((m - s.y) / s.sigma)
+        J.append(Jm[:, idx] / s.sigma[:, None])
+    for t in prob.targets:
+        q = q_base.copy()
+        q[0] = t.rg
+        v, jac = _target(t, q)
+        vals.append(np.array([v]))
+        r.append(np.array([(v - t.y) / t.sigma]))
+        J.append(jac[idx][None, :] / t.sigma)
+    return np.concatenate(r), np.vstack(J), vals
+
+
+@cache
+def _jacobian(F: ca.Function) -> ca.Function:
+    """d out / d q of a path function (rows: out in column-major order)."""
+    q = ca.MX.sym("q", strain.Q_SIZE)
+    g = ca.MX.sym("g", 3)
+    out = F(q, g)
+    return ca.Function("J", [q, g], [ca.jacobian(ca.vec(out), q)])
+
+
+@cache
+def _point_jacobian() -> ca.Function:
+    P = _point_function()
+    q = ca.MX.sym("q", strain.Q_SIZE)
+    g = ca.MX.sym("g", 3)
+    gam = ca.MX.sym("gamma")
+    out = P(q, g, gam)
+    return ca.Function("Jp", [q, g, gam], [ca.jacobian(out, q), ca.jacobian(out, gam)])
+
+
+def _target(t: Target, q: np.ndarray) -> tuple[float, np.ndarray]:
+    """Value and d value / d q of a target (envelope theorem / implicit-function theorem)."""
+    R = Reversal(t.rg, float(q[1]), bool(q[2]), tol=TOL, shape=tuple(q[3:]))
+    if t.what == "gamma_cr":
+        g = R.gamma_cr(t.level)
+        if g is None or g == 0.0:
+            raise SolverError(
+                f"calibrate: target gamma_cr.{t.level:g} at rg={t.rg:g}: the level is "
+                + ("never reached" if g is None else "reached at once")
+                + " at these parameters (no derivative)"
+            )
+    else:
+        ex = R.extrema()
+        g = ex["gamma_at_max"] if t.what == "tau_cr_max_ratio" else ex["gamma_at_min"]
+        if g == 0.0:
+            raise SolverError(
+                f"calibrate: target {t.what} at rg={t.rg:g}: the maximum is at the reversal "
+                "(gamma = 0) at these parameters"
+            )
+    guess = _guess(t.rg, q)
+    f = np.array(_point_function()(q, guess, g)).ravel()
+    Jq, Jg = (np.array(M) for M in _point_jacobian()(q, guess, g))
+    if t.what == "gamma_cr":
+        return float(g), -Jq[0] / f[1]  # d gamma_cr/dq = -(df/dq)/(df/dgamma)
+    return float(f[0]), Jq[0]  # df/dgamma = 0 at the extremum: the envelope theorem
+
+
+# --------------------------------------------------------------------------------------------
+# the solver and the statistics
+# --------------------------------------------------------------------------------------------
+@dataclass
+class Fit:
+    theta: np.ndarray
+    cost: float  # 0.5 sum of weighted squared residuals
+    status: str
+    iterations: int
+    r: np.ndarray
+    J: np.ndarray
+
+
+def levenberg_marquardt(prob: Problem, start, max_iter: int = 100) -> Fit:
+    """Bounded Levenberg-Marquardt from ``start`` (steps projected on the bounds)."""
+    lo, hi = prob.lower, prob.upper
+    th = np.clip(np.asarray(start, float), lo, hi)
+    r, J, _ = residuals(prob, th)
+    cost, mu = 0.5 * r @ r, 1e-3
+    for it in range(1, max_iter + 1):
+        g = J.T @ r
+        A = J.T @ J
+        d = np.diag(A).copy()
+        d[d <= 0] = 1.0
+        # projected gradient small: converged (a bound-active parameter has g pushing outward)
+        free = ~(((th <= lo) & (g > 0)) | ((th >= hi) & (g < 0)))
+        if np.linalg.norm(g[free]) <= 1e-12 * max(1.0, 2 * cost) and it > 1:
+            return Fit(th, cost, "converged (gradient)", it, r, J)
+        while True:
+            step = np.zeros_like(th)
+            if free.any():
+                Af = A[np.ix_(free, free)] + mu * np.diag(d[free])
+                step[free] = np.linalg.solve(Af, -g[free])
+            new = np.clip(th + step, lo, hi)
+            try:
+                r_n, J_n, _ = residuals(prob, new)
+                c_n = 0.5 * r_n @ r_n
+            except SolverError:
+                c_n = np.inf
+            if c_n < cost:
+                small = np.all(np.abs(new - th) <= 1e-10 * (np.abs(th) + 1e-8))
+                rel = (cost - c_n) / max(cost, 1e-300)
+                th, r, J, cost = new, r_n, J_n, c_n
+                mu = max(mu / 3, 1e-12)
+                if small or rel < 1e-14:
+                    return Fit(th, cost, "converged (step)", it, r, J)
+                break
+            mu *= 4
+            if mu > 1e12:
+                return Fit(th, cost, "converged (no descent at the tolerance)", it, r, J)
+    return Fit(th, cost, "max_iter", max_iter, r, J)
+
+
+def statistics(prob: Problem, fit: Fit) -> dict:
+    """Standard errors, 95 % intervals, correlations and identifiability at the optimum."""
+    from scipy.stats import t as student
+
+    J, r, th = fit.J, fit.r, fit.theta
+    m, n = J.shape
+    dof = m - n
+    s2 = 1.0 if prob.absolute_sigma else (float(r @ r) / dof if dof > 0 else np.nan)
+    scale = np.where(np.abs(th) > 0, np.abs(th), 1.0)
+    U, sv, Vt = np.linalg.svd(J * scale, full_matrices=False)
+    rel = sv / sv[0] if sv[0] > 0 else np.zeros_like(sv)
+    weak = [k for k in range(n) if rel[k] < IDENTIFIABILITY_TOL]
+    combos = []
+    for k in weak:
+        v = Vt[k] / np.max(np.abs(Vt[k]))
+        combos.append(
+            {
+                "relative_singular_value": float(rel[k]),
+                "direction": {name: float(c) for name, c in zip(prob.free, v) if abs(c) > 1e-3},
+            }
+        )
+    involved = {name for c in combos for name in c["direction"]}
+    cov = None
+    if not weak and dof > 0:
+        cov = s2 * np.linalg.inv(J.T @ J)
+    tq = float(student.ppf(0.975, dof)) if dof > 0 else np.nan
+    params = {}
+    for i, name in enumerate(prob.free):
+        se = None if cov is None or name in involved else float(np.sqrt(cov[i, i]))
+        params[name] = {
+            "value": float(th[i]),
+            "stderr": se,
+            "ci95": None if se is None else [float(th[i] - tq * se), float(th[i] + tq * se)],
+            "start": None,
+            "bound_active": bool(th[i] <= prob.lower[i] or th[i] >= prob.upper[i]),
+        }
+    corr = None
+    if cov is not None:
+        d = np.sqrt(np.diag(cov))
+        corr = (cov / np.outer(d, d)).tolist()
+    return {
+        "parameters": params,
+        "cost": float(fit.cost),
+        "residual_rms": float(np.sqrt(np.mean(r**2))),
+        "dof": int(dof),
+        "sigma_scale": "absolute" if prob.absolute_sigma else "estimated from the residuals",
+        "residual_variance": float(s2) if np.isfinite(s2) else None,
+        "correlation": corr,
+        "identifiability": {
+            "singular_values": [float(v) for v in sv],
+            "relative_singular_values": [float(v) for v in rel],
+            "scaled_by": "the parameter values (J diag |theta|)",
+            "unidentifiable": combos,
+        },
+    }

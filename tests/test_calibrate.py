@@ -1,0 +1,198 @@
+"""jamctl calibrate (issue 14): recovery of known parameters from data made by the independent
+NumPy/SciPy baseline, intervals that cover the truth, identifiability, bounds, multi-start,
+targets, exact derivatives, bad data."""
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+import jamctl
+from jamctl.bench import baselines
+from jamctl.errors import InputError
+from jamctl.io.data import problem_from_scene
+from jamctl.solvers import calibration as cal
+
+TRUTH = {"psi_c": 1.05, "lambda_k": 4.2, "eta_c": 0.7}
+RGS = (0.3, 0.5, 0.7)
+
+
+def write_data(tmp_path, noise=0.0, seed=0, n=40, coupling=False, name="curve.csv"):
+    """Critical-shear curves from the SciPy baseline (not jamctl's code path), plus noise."""
+    rng = np.random.default_rng(seed)
+    lines = ["gamma,tau_cr_ratio,rg,sigma"]
+    for rg in RGS:
+        g = np.linspace(0.0, 6.0, n)
+        t, _ = baselines.reversal_curves(rg, g, TRUTH, coupling=coupling)
+        t = t + noise * rng.normal(size=n)
+        lines += [
+            f"{a!r},{b!r},{rg!r},{max(noise, 1e-3)!r}" for a, b in zip(g.tolist(), t.tolist())
+        ]
+    (tmp_path / name).write_text("\n".join(lines) + "\n")
+
+
+def scene(tmp_path, free=None, extra="", data=None, coupling=False, cal_opts=""):
+    free = free or {"psi_c": [0.1, 0.85, 2.0], "lambda_k": [1.0, 5.5, 20.0],
+                    "eta_c": [0.1, 0.746, 0.9]}  # fmt: skip
+    fr = "\n".join(f"{k} = {v}" for k, v in free.items())
+    data = data or '[[data]]\nkind = "critical_curve"\nfile = "curve.csv"\n'
+    p = tmp_path / "fit.toml"
+    p.write_text(
+        f'description = "synthetic fit"\nkind = "calibrate"\n[parameters]\n'
+        f"normal_stress_coupling = {'true' if coupling else 'false'}\n{extra}\n"
+        f"[calibrate]\n{cal_opts}\n[calibrate.free]\n{fr}\n{data}"
+    )
+    return p
+
+
+def test_noise_free_recovery(tmp_path):
+    write_data(tmp_path)
+    res = jamctl.calibrate(scene(tmp_path))
+    for k, v in TRUTH.items():
+        assert res["parameters"][k]["value"] == pytest.approx(v, rel=1e-6)
+    assert res["solver"]["status"].startswith("converged")
+    assert not res["identifiability"]["unidentifiable"]
+    assert {"calibration.json", "residuals.csv", "fit.png", "fitted.toml"} <= set(res.files)
+
+
+def coverage(tmp_path, seeds, noise=2e-3):
+    inside = {k: 0 for k in TRUTH}
+    for seed in seeds:
+        write_data(tmp_path, noise=noise, seed=seed, n=25)
+        res = jamctl.calibrate(scene(tmp_path))
+        for k, v in TRUTH.items():
+            lo, hi = res["parameters"][k]["ci95"]
+            inside[k] += lo <= v <= hi
+    return inside
+
+
+def test_intervals_cover_the_truth_few_seeds(tmp_path):
+    inside = coverage(tmp_path, range(3))
+    assert sum(inside.values()) >= 8, inside  # of 9 (parameter, seed) pairs
+
+
+@pytest.mark.slow
+def test_intervals_cover_the_truth_50_seeds(tmp_path):
+    inside = coverage(tmp_path, range(50))
+    assert all(n >= 45 for n in inside.values()), inside  # >= 90 % for every parameter
+
+
+def test_unidentifiable_combination_is_flagged(tmp_path):
+    """With p = sigma_n, tau_cr/tau_cr^s does not depend on mu_s (it cancels): a fit that frees
+    mu_s must say so, not return an interval."""
+    write_data(tmp_path)
+    free = {"psi_c": [0.1, 0.85, 2.0], "mu_s": [0.1, 0.5, 1.0]}
+    res = jamctl.calibrate(scene(tmp_path, free, "lambda_k = 4.2\neta_c = 0.7"))
+    bad = res["identifiability"]["unidentifiable"]
+    assert len(bad) == 1 and set(bad[0]["direction"]) == {"mu_s"}
+    assert res["parameters"]["mu_s"]["stderr"] is None and res["parameters"]["mu_s"]["ci95"] is None
+    # with the pressure coupling mu_s enters, and is then identified
+    write_data(tmp_path, coupling=True)
+    res = jamctl.calibrate(scene(tmp_path, free, "lambda_k = 4.2\neta_c = 0.7", coupling=True))
+    assert not res["identifiability"]["unidentifiable"]
+    assert res["parameters"]["mu_s"]["value"] == pytest.approx(0.38, rel=1e-5)
+
+
+def test_lambda_given_directly_hides_lambda_k(tmp_path):
+    write_data(tmp_path)
+    free = {"lambda_k": [1.0, 5.5, 20.0], "psi_c": [0.1, 0.85, 2.0]}
+    res = jamctl.calibrate(scene(tmp_path, free, extra="lam = 0.6"))
+    dirs = [set(c["direction"]) for c in res["identifiability"]["unidentifiable"]]
+    assert {"lambda_k"} in dirs
+
+
+def test_bounds_and_multistart(tmp_path):
+    write_data(tmp_path)
+    free = {"psi_c": [0.1, 0.85, 1.0], "lambda_k": [1.0, 5.5, 20.0], "eta_c": [0.1, 0.746, 0.9]}
+    res = jamctl.calibrate(scene(tmp_path, free, cal_opts="starts = 3\nseed = 1"))
+    assert res["parameters"]["psi_c"]["value"] == 1.0 and res["parameters"]["psi_c"]["bound_active"]
+    assert len(res["starts"]) == 3 and res["solver"]["starts"] == 3
+    assert res["starts"][0]["start"] == {"psi_c": 0.85, "lambda_k": 5.5, "eta_c": 0.746}
+
+
+def test_targets_fit_exactly(tmp_path):
+    """One free constant, one target: the fitted model reproduces the target (checked by the
+    critical-shear solver at the fitted value)."""
+    data = '[[data]]\nkind = "targets"\nrg = 0.6\ntau_cr_max_ratio = [1.19, 0.01]\n'
+    data += '[[data]]\nkind = "targets"\nrg = 0.6\n"gamma_cr.1.1" = [0.62, 0.02]\n'
+    free = {"psi_c": [0.2, 0.85, 3.0], "eta_c": [0.2, 0.746, 0.9]}
+    res = jamctl.calibrate(scene(tmp_path, free, data=data))
+    p = {k: v["value"] for k, v in res["parameters"].items()}
+    c = jamctl.critical_shear(0.6, (1.1,), normal_stress_coupling=False, **p)
+    assert c.tau_cr_max_ratio == pytest.approx(1.19, abs=1e-6)
+    assert c.gamma_cr[1.1] == pytest.approx(0.62, abs=1e-6)
+
+
+def test_residual_jacobian_is_exact(tmp_path):
+    """d residuals / d theta (CasADi: rootfinder IFT + CVODES sensitivities; envelope and
+    implicit-function theorems for targets) against central differences, every parameter."""
+    write_data(tmp_path, n=15)
+    data = '[[data]]\nkind = "critical_curve"\nfile = "curve.csv"\n'
+    data += '[[data]]\nkind = "targets"\nrg = 0.6\ntau_cr_max_ratio = [1.2, 0.01]\n'
+    data += 'tau_cr_min_ratio = [0.98, 0.01]\n"gamma_cr.1.1" = [0.5, 0.02]\n'
+    free = {k: [0.01, v, 50.0] for k, v in
+            {"lambda_k": 5.0, "psi_c": 0.9, "psi_k": 3.5, "eta_c": 0.7, "eta_k": 4.0,
+             "mu_s": 0.4}.items()}  # fmt: skip
+    prob, _ = problem_from_scene(jamctl.load_scene(scene(tmp_path, free, data=data, coupling=True)))
+    th = prob.start
+    _, J, _ = cal.residuals(prob, th)
+    for j in range(len(th)):
+        h = 1e-6 * th[j]
+        e = np.zeros_like(th)
+        e[j] = h
+        fd = (cal.residuals(prob, th + e)[0] - cal.residuals(prob, th - e)[0]) / (2 * h)
+        np.testing.assert_allclose(J[:, j], fd, rtol=2e-5, atol=1e-6 * np.abs(J[:, j]).max())
+
+
+def test_fitted_scene_runs(tmp_path):
+    write_data(tmp_path)
+    res = jamctl.calibrate(scene(tmp_path))
+    out = tmp_path / "o"
+    res.save(out)
+    assert "FITTED" in (out / "fitted.toml").read_text()
+    r = subprocess.run(
+        [sys.executable, "-m", "jamctl.cli", "run", str(out / "fitted.toml"), "--out",
+         str(tmp_path / "run"), "--quiet"], capture_output=True, text=True,
+    )  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    summ = json.loads((tmp_path / "run" / "summary.json").read_text())
+    assert summ  # the Fig. 2/3 job of the fitted model on the data's shapes
+
+
+@pytest.mark.parametrize(
+    "csv, match",
+    [
+        ("gamma,rg,sigma\n0,0.5,0.01\n", "tau_cr_ratio: missing column"),
+        ("gamma,tau_cr_ratio,rg,sigma\n0,1,0.5,0.01\n1,nan,0.5,0.01\n", "row 3: nan"),
+        (
+            "gamma,tau_cr_ratio,rg,sigma\n0,1,0.5,0.01\n2,1,0.5,0.01\n1,1,0.5,0.01\n",
+            "not increasing for rg = 0.5",
+        ),
+        ("gamma,tau_cr_ratio,rg,sigma\n0,1,0.5,0.01\n1,1.02,0.5,0.01\n", "2 points for 3 free"),
+        ("gamma,tau_cr_ratio,rg,sigma\n0,1,1.5,0.01\n", "rg: allowed"),
+    ],
+)
+def test_bad_data_is_a_one_line_error(tmp_path, csv, match):
+    (tmp_path / "curve.csv").write_text(csv)
+    p = scene(tmp_path)
+    with pytest.raises(InputError, match=match):
+        jamctl.calibrate(p)
+    r = subprocess.run(
+        [sys.executable, "-m", "jamctl.cli", "calibrate", str(p), "--out", str(tmp_path / "o")],
+        capture_output=True, text=True,
+    )  # fmt: skip
+    assert r.returncode == 2 and r.stderr.count("\n") == 1
+    assert not (tmp_path / "o").exists()
+
+
+def test_bad_settings_are_one_line_errors(tmp_path):
+    write_data(tmp_path)
+    with pytest.raises(InputError, match="calibrate.free.beta: unknown; allowed: mu_s"):
+        jamctl.calibrate(scene(tmp_path, {"beta": [0.5, 1.0, 2.0]}))
+    with pytest.raises(InputError, match=r"lower <= start <= upper"):
+        jamctl.calibrate(scene(tmp_path, {"psi_c": [1.0, 0.5, 2.0]}))
+    data = '[[data]]\nkind = "time_series"\nfile = "x.csv"\n'
+    with pytest.raises(InputError, match="data\\[0\\].kind"):
+        jamctl.calibrate(scene(tmp_path, data=data))

@@ -244,11 +244,12 @@ def _parser() -> argparse.ArgumentParser:
     b.add_argument(
         "suite",
         nargs="?",
-        choices=("work-precision", "critical", "time-to-answer", "jamming"),
+        choices=("work-precision", "critical", "time-to-answer", "jamming", "calibrate"),
         default="work-precision",
         help="which benchmark (default work-precision); time-to-answer times whole processes "
         "(imports and set-up included) against plain SciPy scripts, alternately; jamming "
-        "measures the stress criterion (t_jam against jam_margin, the band's jammed cells)",
+        "measures the stress criterion (t_jam against jam_margin, the band's jammed cells); "
+        "calibrate times a Fig. 2-sized fit against scipy.optimize.least_squares",
     )
     b.add_argument(
         "--quick",
@@ -537,9 +538,16 @@ def _bench(args) -> int:
         raise InputError(
             f"--quick: does not apply to the {args.suite} suite; allowed: with work-precision"
         )
-    if args.suite == "jamming" and args.shapes is not None:
-        raise InputError("--shapes: does not apply to the jamming suite; allowed: with "
+    if args.suite in ("jamming", "calibrate") and args.shapes is not None:
+        raise InputError(f"--shapes: does not apply to the {args.suite} suite; allowed: with "
                          "critical or time-to-answer")  # fmt: skip
+    if args.suite == "calibrate":
+        from jamctl.bench import calibrate as bc
+
+        with staged_output(args.out, args.overwrite, "bench") as stage:
+            res = bc.run(stage, args.repeats, args.quiet)
+        print(json.dumps(res, indent=1))
+        return 0
     args.shapes = 200 if args.shapes is None else args.shapes
     if args.suite == "jamming":
         from jamctl.bench import jamming

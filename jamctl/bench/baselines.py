@@ -7,6 +7,8 @@ layer becomes an ODE in the cell orientations that ``scipy.integrate.solve_ivp``
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 from scipy.sparse import block_diag, diags, kron
 
@@ -36,7 +38,9 @@ def reversal_curves(rg, gammas, c=None, mu_s=0.38, coupling=True, rtol=1e-12):
     f = lambda a, s: strain_rate(a, s, lam, psi)  # noqa: E731
     a = solve_ivp(lambda g, y: f(y, -1.0), (0, 200), [1 / 3, 1 / 3, 0.0], rtol=1e-10,
                   atol=1e-12, method="LSODA").y[:, -1]  # fmt: skip
-    a = fsolve(lambda x: f(x, -1.0), a, xtol=1e-14)
+    with warnings.catch_warnings():  # "not making good progress": already at round-off
+        warnings.simplefilter("ignore", RuntimeWarning)
+        a = fsolve(lambda x: f(x, -1.0), a, xtol=1e-14)
     tau_s = critical_shear(a, -1.0, eta, mu_s, coupling)
     g = np.asarray(gammas, float)
     sol = solve_ivp(lambda t, y: f(y, 1.0), (0, float(g.max())), a, method="DOP853",

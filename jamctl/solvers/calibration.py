@@ -160,16 +160,13 @@ def residuals(prob: Problem, theta) -> tuple[np.ndarray, np.ndarray, list[np.nda
     for s in prob.series:
         q = q_base.copy()
         q[0] = s.rg
-        F = _path_function(tuple(s.gamma))
-        guess = _guess(s.rg, q)
-        out = np.array(F(q, guess)).reshape(2, -1)
-        Jq = np.array(_jacobian(F)(q, guess))
         row = 0 if s.what == "tau_cr_ratio" else 1
-        m = out[row]
-        Jm = Jq[row::2]  # vec(out) is column-major: rows alternate tau, A_p
+        m, Jm = (np.array(M) for M in _with_jacobian(tuple(s.gamma), row, tuple(idx))(
+            q, _guess(s.rg, q)))  # fmt: skip
+        m = m.ravel()
         vals.append(m)
         r.append((m - s.y) / s.sigma)
-        J.append(Jm[:, idx] / s.sigma[:, None])
+        J.append(Jm / s.sigma[:, None])
     for t in prob.targets:
         q = q_base.copy()
         q[0] = t.rg
@@ -181,12 +178,18 @@ def residuals(prob: Problem, theta) -> tuple[np.ndarray, np.ndarray, list[np.nda
 
 
 @cache
-def _jacobian(F: ca.Function) -> ca.Function:
-    """d out / d q of a path function (rows: out in column-major order)."""
-    q = ca.MX.sym("q", strain.Q_SIZE)
+def _with_jacobian(gammas: tuple, row: int, idx: tuple) -> ca.Function:
+    """``(q, guess) -> (values, d values / d q[idx])`` of one output row of a path function:
+    sensitivities only in the free entries (3 instead of all 15: ~4x less CVODES work)."""
+    F = _path_function(gammas)
+    qfull = ca.MX.sym("q", strain.Q_SIZE)
+    th = ca.MX.sym("theta", len(idx))
+    q = ca.vertcat(*[th[idx.index(i)] if i in idx else qfull[i] for i in range(strain.Q_SIZE)])
     g = ca.MX.sym("g", 3)
-    out = F(q, g)
-    return ca.Function("J", [q, g], [ca.jacobian(ca.vec(out), q)])
+    out = F(q, g)[row, :].T
+    J = ca.jacobian(out, th)
+    f = ca.Function("vj", [qfull, th, g], [out, J])
+    return ca.Function("vJ", [qfull, g], f(qfull, qfull[list(idx)], g))
 
 
 @cache

@@ -1,0 +1,114 @@
+"""Calibration speed (``jamctl bench calibrate``): a Fig. 2-sized fit (8 shapes x 200 points of
+tau_cr/tau_cr^s, 3 free Eq. 5 constants) by jamctl (exact Jacobians, Levenberg-Marquardt)
+against ``scipy.optimize.least_squares`` on the SciPy baseline with finite differences (what a
+user would write), from the same start, in the same run; medians of ``repeats``.
+
+Data: the SciPy baseline (:func:`jamctl.bench.baselines.reversal_curves`, DOP853 rtol 1e-12) at
+known constants plus seeded Gaussian noise (sigma 1e-3), p = sigma_n.
+"""
+
+from __future__ import annotations
+
+import statistics
+import time
+from pathlib import Path
+
+import numpy as np
+
+from jamctl.bench import baselines
+from jamctl.solvers import calibration as cal
+
+TRUTH = {"psi_c": 1.05, "lambda_k": 4.2, "eta_c": 0.7}
+START = {"psi_c": 0.85, "lambda_k": 5.5, "eta_c": 0.746}
+BOUNDS = {"psi_c": (0.1, 2.0), "lambda_k": (1.0, 20.0), "eta_c": (0.1, 0.9)}
+RGS = (0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9)
+SIGMA = 1e-3
+
+
+def synthetic(points: int = 200, seed: int = 0) -> list[tuple[float, np.ndarray, np.ndarray]]:
+    rng = np.random.default_rng(seed)
+    g = np.linspace(0.0, 20.0, points)
+    out = []
+    for rg in RGS:
+        t, _ = baselines.reversal_curves(rg, g, TRUTH, coupling=False)
+        out.append((rg, g, t + SIGMA * rng.normal(size=points)))
+    return out
+
+
+def jamctl_problem(data) -> cal.Problem:
+    from jamctl.model import equations as model
+
+    names = tuple(TRUTH)
+    q0 = np.r_[0.0, 0.38, 0.0, model.DEFAULT_SHAPE]
+    series = [cal.Series(f"rg={rg}", rg, "tau_cr_ratio", g, y, np.full(len(g), SIGMA))
+              for rg, g, y in data]  # fmt: skip
+    return cal.Problem(names, np.array([BOUNDS[n][0] for n in names]),
+                       np.array([BOUNDS[n][1] for n in names]),
+                       np.array([START[n] for n in names]), q0, series)  # fmt: skip
+
+
+def scipy_fit(data, rtol: float):
+    """least_squares (trust region reflective, 2-point finite differences) on the baseline."""
+    from scipy.optimize import least_squares
+
+    names = tuple(TRUTH)
+
+    def fun(x):
+        c = dict(zip(names, x))
+        return np.concatenate(
+            [
+                (baselines.reversal_curves(rg, g, c, coupling=False, rtol=rtol)[0] - y) / SIGMA
+                for rg, g, y in data
+            ]  # fmt: skip
+        )
+
+    r = least_squares(fun, [START[n] for n in names],
+                      bounds=([BOUNDS[n][0] for n in names], [BOUNDS[n][1] for n in names]),
+                      xtol=1e-12, ftol=1e-12, gtol=1e-12)  # fmt: skip
+    return r.x, 0.5 * float(r.fun @ r.fun), int(r.nfev)
+
+
+def run(out: Path, repeats: int = 3, quiet: bool = False) -> dict:
+    from jamctl.io.output import write_json
+    from jamctl.io.progress import log
+
+    say = (lambda m: None) if quiet else (lambda m: log.info("  " + m))
+    data = synthetic()
+    prob = jamctl_problem(data)
+    cal.levenberg_marquardt(prob, prob.start)  # warm-up: CasADi functions built once per process
+    jt, st = [], {1e-8: [], 1e-10: []}
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        f = cal.levenberg_marquardt(prob, prob.start)
+        jt.append(time.perf_counter() - t0)
+        for rtol in st:
+            t0 = time.perf_counter()
+            x, c, nfev = scipy_fit(data, rtol)
+            st[rtol].append((time.perf_counter() - t0, x, c, nfev))
+    res = {
+        "problem": f"{len(RGS)} shapes x {len(data[0][1])} points, free {list(TRUTH)}, "
+        f"noise sigma {SIGMA}, p = sigma_n, data from the SciPy baseline",
+        "repeats": repeats,
+        "jamctl": {
+            "median_s": statistics.median(jt),
+            "cost": f.cost,
+            "iterations": f.iterations,
+            "theta": dict(zip(TRUTH, f.theta.tolist())),
+            "status": f.status,
+        },
+        "truth": TRUTH,
+    }
+    for rtol, runs in st.items():
+        tm = statistics.median(r[0] for r in runs)
+        res[f"scipy_least_squares_rtol_{rtol:g}"] = {
+            "median_s": tm,
+            "cost": runs[-1][2],
+            "nfev": runs[-1][3],
+            "theta": dict(zip(TRUTH, runs[-1][1].tolist())),
+            "ratio_scipy_over_jamctl": tm / statistics.median(jt),
+            "cost_rel_diff_vs_jamctl": (runs[-1][2] - f.cost) / f.cost,
+        }
+        say(f"calibrate: jamctl {statistics.median(jt):.2f} s (cost {f.cost:.6g}), SciPy "
+            f"rtol {rtol:g} {tm:.2f} s (cost {runs[-1][2]:.6g})")  # fmt: skip
+    write_json(out / "bench_calibrate.json", res)
+    return res

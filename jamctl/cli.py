@@ -244,12 +244,20 @@ def _parser() -> argparse.ArgumentParser:
     b.add_argument(
         "suite",
         nargs="?",
-        choices=("work-precision", "critical", "time-to-answer", "jamming", "calibrate"),
+        choices=(
+            "work-precision",
+            "critical",
+            "time-to-answer",
+            "jamming",
+            "calibrate",
+            "letter",
+        ),  # fmt: skip
         default="work-precision",
         help="which benchmark (default work-precision); time-to-answer times whole processes "
         "(imports and set-up included) against plain SciPy scripts, alternately; jamming "
         "measures the stress criterion (t_jam against jam_margin, the band's jammed cells); "
-        "calibrate times a Fig. 2-sized fit against scipy.optimize.least_squares",
+        "calibrate times a Fig. 2-sized fit against scipy.optimize.least_squares; letter fits "
+        "readings of the model to the Letter's numbers",
     )
     b.add_argument(
         "--quick",
@@ -538,6 +546,13 @@ def _bench(args) -> int:
         raise InputError(
             f"--quick: does not apply to the {args.suite} suite; allowed: with work-precision"
         )
+    if args.suite == "letter":
+        from jamctl.bench import letter
+
+        with staged_output(args.out, args.overwrite, "bench") as stage:
+            res = letter.run(stage, args.quiet)
+        print(json.dumps({"best": res["best"]}, indent=1))
+        return 0
     if args.suite in ("jamming", "calibrate") and args.shapes is not None:
         raise InputError(f"--shapes: does not apply to the {args.suite} suite; allowed: with "
                          "critical or time-to-answer")  # fmt: skip

@@ -277,8 +277,10 @@ def levenberg_marquardt(prob: Problem, start, max_iter: int = 100) -> Fit:
                     return Fit(th, cost, "converged (step)", it, r, J)
                 break
             mu *= 4
-            if mu > 1e12:
-                return Fit(th, cost, "converged (no descent at the tolerance)", it, r, J)
+            if mu > 1e12:  # no step decreases the cost: a minimum to the residuals' precision
+                gn = float(np.linalg.norm(g[free]))
+                return Fit(th, cost, f"converged (no further descent; |projected gradient| "
+                           f"{gn:.1e}, cost {cost:.6g})", it, r, J)  # fmt: skip
     return Fit(th, cost, "max_iter", max_iter, r, J)
 
 

@@ -189,10 +189,54 @@ def test_bad_data_is_a_one_line_error(tmp_path, csv, match):
 
 def test_bad_settings_are_one_line_errors(tmp_path):
     write_data(tmp_path)
-    with pytest.raises(InputError, match="calibrate.free.beta: unknown; allowed: mu_s"):
+    with pytest.raises(InputError, match="calibrate.free.beta: unknown; allowed: mu_1, H_over_d, mu_s"):
         jamctl.calibrate(scene(tmp_path, {"beta": [0.5, 1.0, 2.0]}))
     with pytest.raises(InputError, match=r"lower <= start <= upper"):
         jamctl.calibrate(scene(tmp_path, {"psi_c": [1.0, 0.5, 2.0]}))
-    data = '[[data]]\nkind = "time_series"\nfile = "x.csv"\n'
+    data = '[[data]]\nkind = "steady_orientation"\nfile = "x.csv"\n'
     with pytest.raises(InputError, match="data\\[0\\].kind"):
         jamctl.calibrate(scene(tmp_path, data=data))
+
+
+def write_run(tmp_path, what="shear_rate", mu_1=30.0, name="run.csv"):
+    """A held reversal from the SciPy baseline (ODE form, LSODA), psi_c = 1.05, mu_1 given."""
+    t = np.linspace(5.0, 300.0, 40)
+    om, g = baselines.held_run(0.6, 1.1, t, {"psi_c": 1.05}, mu_1=mu_1, rtol=1e-12)
+    y = om if what == "shear_rate" else g
+    lines = [f"t_hat,{what}"] + [f"{a!r},{b!r}" for a, b in zip(t.tolist(), y.tolist())]
+    (tmp_path / name).write_text("\n".join(lines) + "\n")
+
+
+RUN = '[[data]]\nkind = "time_series"\nfile = "run.csv"\nrg = 0.6\nlevel = 1.1\nsigma = {s}\n'
+
+
+@pytest.mark.parametrize("what, sigma", [("shear_rate", 1e-5), ("gamma", 1e-4)])
+def test_time_series_recovery(tmp_path, what, sigma):
+    """mu_1 and psi_c from a run (IDAS with forward sensitivities through the steady state)."""
+    write_run(tmp_path, what)
+    free = {"psi_c": [0.2, 0.85, 3.0], "mu_1": [5.0, 45.2, 200.0]}
+    res = jamctl.calibrate(scene(tmp_path, free, data=RUN.format(s=sigma), coupling=True))
+    assert res["parameters"]["psi_c"]["value"] == pytest.approx(1.05, rel=1e-6)
+    assert res["parameters"]["mu_1"]["value"] == pytest.approx(30.0, rel=1e-6)
+
+
+def test_time_series_hd_over_mu1_is_unidentifiable(tmp_path):
+    """With beta = 1 every rate scales as (H/d)/mu_1: freeing both is flagged, with the
+    direction d ln mu_1 = d ln (H/d)."""
+    write_run(tmp_path)
+    free = {"mu_1": [5.0, 45.2, 200.0], "H_over_d": [2.0, 10.0, 50.0]}
+    res = jamctl.calibrate(scene(tmp_path, free, "psi_c = 1.05", RUN.format(s=1e-5), True))
+    bad = res["identifiability"]["unidentifiable"]
+    assert len(bad) == 1 and set(bad[0]["direction"]) == {"mu_1", "H_over_d"}
+    d = bad[0]["direction"]
+    th = {k: v["value"] for k, v in res["parameters"].items()}
+    # J diag(theta) v = 0 with v = (1, 1): equal relative changes of mu_1 and H/d
+    assert d["mu_1"] == pytest.approx(d["H_over_d"], rel=1e-6)
+    assert th["H_over_d"] / th["mu_1"] == pytest.approx(10.0 / 30.0, rel=1e-6)
+    assert res["parameters"]["mu_1"]["stderr"] is None
+
+
+def test_mu_1_without_a_time_series_is_refused(tmp_path):
+    write_data(tmp_path)
+    with pytest.raises(InputError, match="mu_1 and H_over_d enter time series only"):
+        jamctl.calibrate(scene(tmp_path, {"mu_1": [1.0, 45.2, 100.0]}))

@@ -27,6 +27,39 @@ def shape_functions(rg, c=None):
     )
 
 
+def steady_state(rg, s=-1.0, c=None):
+    """Steady orientation (planar) in direction s: long ``solve_ivp`` + ``fsolve`` polish."""
+    from scipy.integrate import solve_ivp
+    from scipy.optimize import fsolve
+
+    lam, psi, _ = (float(v) for v in shape_functions(rg, c))
+    f = lambda a: strain_rate(a, s, lam, psi)  # noqa: E731
+    a = solve_ivp(lambda g, y: f(y), (0, 200), [1 / 3, 1 / 3, 0.0], rtol=1e-10, atol=1e-12,
+                  method="LSODA").y[:, -1]  # fmt: skip
+    with warnings.catch_warnings():  # "not making good progress": already at round-off
+        warnings.simplefilter("ignore", RuntimeWarning)
+        return fsolve(f, a, xtol=1e-14)
+
+
+def held_run(rg, level, t, c=None, mu_s=0.38, mu_1=45.2, beta=1.0, H_over_d=10.0,
+             coupling=True, rtol=1e-11):  # fmt: skip
+    """A homogeneous reversal at t_hat = 0 from steady shear at -level to +level, held:
+    ``(shear_rate, gamma)`` at times ``t`` (the ODE form, ``solve_ivp`` LSODA; SciPy only)."""
+    from scipy.integrate import solve_ivp
+
+    a0 = steady_state(rg, -1.0, c)
+    eta = float(shape_functions(rg, c)[2])
+    tau = level * critical_shear(a0, -1.0, eta, mu_s, coupling)
+    L = LayerODE(1, rg, tau, 1.0, mu_s, mu_1, beta, H_over_d, 0.0, coupling, c)
+
+    def rhs(_, y):
+        return np.r_[L(0.0, y[:3]), L.rates(y[:3].reshape(1, 3))[0]]
+
+    sol = solve_ivp(rhs, (0, float(np.max(t))), np.r_[a0, 0.0], method="LSODA", rtol=rtol,
+                    atol=rtol * 1e-2, t_eval=t)  # fmt: skip
+    return L.rates(sol.y[:3].T), sol.y[3]
+
+
 def reversal_curves(rg, gammas, c=None, mu_s=0.38, coupling=True, rtol=1e-12):
     """``tau_cr/tau_cr^s`` and ``A_p/A_p^s`` at strains ``gammas`` after a reversal from the
     steady state in -x, with Eq. (5) constants ``c``: steady state by a long ``solve_ivp``
@@ -79,9 +112,9 @@ def critical_shear(a, s, eta, mu_s, coupling):
 class LayerODE:
     """Planar layer of N cells under constant traction ``tau_abs`` (sigma_n units), sign ``s``."""
 
-    def __init__(self, cells, rg, tau_abs, s, mu_s, mu_1, beta, H_over_d, alpha, coupling):
+    def __init__(self, cells, rg, tau_abs, s, mu_s, mu_1, beta, H_over_d, alpha, coupling, c=None):
         self.N = cells
-        self.lam, self.psi, self.eta = shape_functions(np.broadcast_to(rg, (cells,)))
+        self.lam, self.psi, self.eta = shape_functions(np.broadcast_to(rg, (cells,)), c)
         self.tau, self.s = tau_abs, s
         self.mu_s, self.mu_1, self.beta, self.Hd = mu_s, mu_1, beta, H_over_d
         self.kappa = alpha / H_over_d**2

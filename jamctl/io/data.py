@@ -8,7 +8,10 @@ default 1: the given start), ``absolute_sigma`` (default false), ``seed``. ``[[d
   tau_cr_ratio`` and optional ``rg``, ``sigma`` (else the set's ``rg`` and ``sigma`` keys);
 * ``kind = "orientation_curve"``: columns ``gamma, A_p_ratio`` (same optional columns);
 * ``kind = "targets"``: inline ``name = [value, tolerance]`` for ``tau_cr_max_ratio``,
-  ``tau_cr_min_ratio`` and ``gamma_cr.LEVEL``, at the set's ``rg``.
+  ``tau_cr_min_ratio`` and ``gamma_cr.LEVEL``, at the set's ``rg``;
+* ``kind = "time_series"``: columns ``t_hat`` and ``shear_rate`` or ``gamma`` (optional
+  ``sigma``) of a homogeneous run: a reversal at t_hat = 0 from steady shear at ``-level`` to
+  ``level`` (the set's keys ``level`` and ``rg``; the scene's beta).
 
 Every problem is a one-line error naming the file or key and what is allowed.
 """
@@ -23,10 +26,10 @@ import numpy as np
 
 from jamctl.errors import InputError
 from jamctl.io import validate as v
-from jamctl.solvers.calibration import FITTABLE, Problem, Series, Target
+from jamctl.solvers.calibration import FITTABLE, Problem, Series, Target, TimeSeries
 
 CURVES = {"critical_curve": "tau_cr_ratio", "orientation_curve": "A_p_ratio"}
-DATA_KINDS = (*CURVES, "targets")
+DATA_KINDS = (*CURVES, "targets", "time_series")
 OPTIONS = {"free", "starts", "absolute_sigma", "seed"}
 MAX_POINTS = 200000
 
@@ -66,15 +69,23 @@ def problem_from_scene(scene) -> tuple[Problem, dict]:
     absolute = v.boolean("calibrate.absolute_sigma", cal.get("absolute_sigma", False), where)
     P = scene.parameters
     q0 = np.r_[P["rg"], P["mu_s"], 1.0 if P["normal_stress_coupling"] else 0.0, P.shape_vector()]
-    series, targets = [], []
+    series, targets, runs = [], [], []
     if not scene.data:
         raise InputError(f"{where}: data: at least one [[data]] set is required")
     for k, d in enumerate(scene.data):
+        if d.get("kind") == "time_series":
+            runs.append(_time_series(scene, k, d))
+            continue
         s, t = _data_set(scene, k, d)
         series += s
         targets += t
     prob = Problem(tuple(names), np.array(lo), np.array(hi), np.array(st), q0, series, targets,
-                   absolute)  # fmt: skip
+                   absolute, runs, np.array([P["mu_1"], P["H_over_d"]]), P["beta"])  # fmt: skip
+    if not runs and {"mu_1", "H_over_d"} & set(names):
+        raise InputError(
+            f"{where}: calibrate.free: mu_1 and H_over_d enter time series only; allowed: "
+            'with a [[data]] set of kind = "time_series"'
+        )
     if prob.n_points < len(names):
         raise InputError(
             f"{where}: data: {prob.n_points} points for {len(names)} free parameters; allowed: "
@@ -131,6 +142,36 @@ def _data_set(scene, k: int, d: dict) -> tuple[list[Series], list[Target]]:
             )
         out.append(Series(f"{label}:rg={r:g}", float(r), ycol, g, cols[ycol][m], sigma[m]))
     return out, []
+
+
+def _time_series(scene, k: int, d: dict) -> TimeSeries:
+    where, key = str(scene.path), f"data[{k}]"
+    extra = sorted(set(d) - {"kind", "file", "rg", "sigma", "label", "level"})
+    if extra:
+        raise InputError(f"{where}: {key}.{extra[0]}: unknown; allowed: file, rg, level, sigma, "
+                         "label")  # fmt: skip
+    for req in ("file", "level", "rg"):
+        if req not in d:
+            raise InputError(f"{where}: {key}.{req}: required for a time series")
+    rg = v.number(f"{key}.rg", d["rg"], v.OPEN_UNIT, where)
+    level = v.number(f"{key}.level", d["level"], v.Range(1, None, True), where)
+    path = (Path(scene.path).parent / str(d["file"])).resolve()
+    cols = _read_csv(path, ("t_hat",), ("shear_rate", "gamma", "sigma"))
+    what = [c for c in ("shear_rate", "gamma") if c in cols]
+    if len(what) != 1:
+        raise InputError(f"{path}: shear_rate: allowed: one of the columns shear_rate, gamma")
+    t = cols["t_hat"]
+    if np.any(t <= 0) or np.any(np.diff(t) <= 0):
+        raise InputError(f"{path}: t_hat: allowed: strictly increasing times > 0")
+    sigma = cols.get("sigma")
+    if sigma is None:
+        if "sigma" not in d:
+            raise InputError(f"{path}: sigma: no sigma column and no {key}.sigma; allowed: either")
+        sigma = np.full(len(t), v.number(f"{key}.sigma", d["sigma"], v.POSITIVE, where))
+    if np.any(sigma <= 0):
+        raise InputError(f"{path}: sigma: allowed: positive numbers")
+    label = str(d.get("label", f"{key}:{path.name}"))
+    return TimeSeries(label, rg, level, what[0], t, cols[what[0]], sigma)
 
 
 def _targets(where: str, key: str, d: dict, rg) -> list[Target]:

@@ -87,15 +87,18 @@ def run_calibration(
 
 
 def _write_residuals(path: Path, prob, vals, r) -> None:
-    rows, k = [], 0
+    rows = []
+    ns, nt = len(prob.series), len(prob.targets)
     for s, m in zip(prob.series, vals):
         for g, y, mm, sg in zip(s.gamma, s.y, m, s.sigma):
             rows.append([s.label, s.what, s.rg, g, y, mm, mm - y, (mm - y) / sg])
-            k += 1
-    for t, m in zip(prob.targets, vals[len(prob.series) :]):
+    for t, m in zip(prob.targets, vals[ns : ns + nt]):
         rows.append([t.label, t.what, t.rg, t.level, t.y, m[0], m[0] - t.y, (m[0] - t.y) / t.sigma])
-    write_csv(path, ["set", "quantity", "rg", "gamma_or_level", "data", "model", "residual",
-                     "weighted_residual"], rows)  # fmt: skip
+    for ts, m in zip(prob.runs, vals[ns + nt :]):
+        for x, y, mm, sg in zip(ts.t, ts.y, m, ts.sigma):
+            rows.append([ts.label, ts.what, ts.rg, x, y, mm, mm - y, (mm - y) / sg])
+    write_csv(path, ["set", "quantity", "rg", "gamma_level_or_t_hat", "data", "model",
+                     "residual", "weighted_residual"], rows)  # fmt: skip
 
 
 def _write_fitted(path: Path, scene, prob, theta) -> None:
@@ -133,15 +136,21 @@ def _toml(val) -> str:
 def _plot(prob, vals, r):
     fig, ax = plots.subplots(1, 2, figsize=(11, 4))
     k = 0
-    for s, m in zip(prob.series, vals):
-        line = ax[0].plot(s.gamma, s.y, "o", ms=3, label=s.label)[0]
-        ax[0].plot(s.gamma, m, "-", color=line.get_color())
-        n = len(s.y)
-        ax[1].plot(s.gamma, r[k : k + n], ".", color=line.get_color())
-        k += n
-    ax[0].set(xlabel="gamma after the reversal", ylabel="ratio", title="data (o) and fit (-)")
+    nt = len(prob.targets)
+    curves = [(s.label, s.gamma, s.y) for s in prob.series]
+    curves += [(ts.label, ts.t, ts.y) for ts in prob.runs]
+    models = vals[: len(prob.series)] + vals[len(prob.series) + nt :]
+    for (label, x, y), m in zip(curves, models):
+        if k == sum(len(s.y) for s in prob.series):
+            k += nt  # the targets' residuals sit between the curves and the time series
+        line = ax[0].plot(x, y, "o", ms=3, label=label)[0]
+        ax[0].plot(x, m, "-", color=line.get_color())
+        ax[1].plot(x, r[k : k + len(y)], ".", color=line.get_color())
+        k += len(y)
+    ax[0].set(xlabel="gamma (curves) or t_hat (time series)", ylabel="data",
+              title="data (o) and fit (-)")  # fmt: skip
     ax[1].axhline(0, color="k", lw=0.5)
-    ax[1].set(xlabel="gamma", ylabel="(model - data)/sigma", title="weighted residuals")
-    if prob.series:
+    ax[1].set(xlabel="gamma or t_hat", ylabel="(model - data)/sigma", title="weighted residuals")
+    if curves:
         ax[0].legend(fontsize=7)
     return fig

@@ -28,12 +28,15 @@ import numpy as np
 
 from jamctl.errors import SolverError
 from jamctl.integrators import integrator
+from jamctl.model import equations as model
 from jamctl.model import strain
 from jamctl.solvers.critical import Reversal
 
 #: Parameters a fit may free, and their index in the strain model's q = [rg, mu_s, coupling,
 #: *shape] (lam, psi, eta: the value v; its weight w is set to 1 when freed).
 FITTABLE = {
+    "mu_1": -2,  # time series only (index into the run vector [mu_1, H_over_d])
+    "H_over_d": -1,
     "mu_s": 1,
     "lambda_k": 3,
     "psi_c": 4,
@@ -63,6 +66,21 @@ class Series:
 
 
 @dataclass(frozen=True)
+class TimeSeries:
+    """Observations of a homogeneous run: a reversal at t_hat = 0 from steady shear at -level to
+    +level (held), ``what`` = ``shear_rate`` (d gamma/d t_hat) or ``gamma`` at ``t`` (sorted,
+    > 0); ``beta`` is structural (fixed)."""
+
+    label: str
+    rg: float
+    level: float
+    what: str
+    t: np.ndarray
+    y: np.ndarray
+    sigma: np.ndarray
+
+
+@dataclass(frozen=True)
 class Target:
     """A named scalar: ``tau_cr_max_ratio``, ``tau_cr_min_ratio`` or ``gamma_cr`` (at
     ``level``) of shape ``rg``, observed ``y`` with tolerance ``sigma``."""
@@ -87,19 +105,33 @@ class Problem:
     series: list[Series] = field(default_factory=list)
     targets: list[Target] = field(default_factory=list)
     absolute_sigma: bool = False
+    runs: list[TimeSeries] = field(default_factory=list)
+    run0: np.ndarray = field(default_factory=lambda: np.array([45.2, 10.0]))  # mu_1, H_over_d
+    beta: float = 1.0
 
     def q(self, theta) -> np.ndarray:
         """The strain-model q (without rg) at free values ``theta``."""
         q = self.q0.copy()
         for name, val in zip(self.free, theta):
+            if FITTABLE[name] < 0:
+                continue
             q[FITTABLE[name]] = val
             if name in ("lam", "psi", "eta"):
                 q[FITTABLE[name] - 1] = 1.0
         return q
 
+    def run_parameters(self, theta) -> np.ndarray:
+        """``[mu_1, H_over_d]`` at free values ``theta``."""
+        v = self.run0.copy()
+        for name, val in zip(self.free, theta):
+            if FITTABLE[name] < 0:
+                v[FITTABLE[name]] = val
+        return v
+
     @property
     def n_points(self) -> int:
-        return sum(len(s.y) for s in self.series) + len(self.targets)
+        return (sum(len(s.y) for s in self.series) + len(self.targets)
+                + sum(len(s.y) for s in self.runs))  # fmt: skip
 
 
 # --------------------------------------------------------------------------------------------
@@ -156,25 +188,99 @@ def residuals(prob: Problem, theta) -> tuple[np.ndarray, np.ndarray, list[np.nda
     model values per series and target (unweighted)."""
     q_base = prob.q(theta)
     idx = [FITTABLE[n] for n in prob.free]
+    # strain-space data do not depend on mu_1, H_over_d: zero columns for them
+    sel = [k for k, i in enumerate(idx) if i >= 0]
+    qidx = tuple(idx[k] for k in sel)
     r, J, vals = [], [], []
+
+    def full(Jq):
+        out = np.zeros((Jq.shape[0], len(idx)))
+        out[:, sel] = Jq
+        return out
+
     for s in prob.series:
         q = q_base.copy()
         q[0] = s.rg
         row = 0 if s.what == "tau_cr_ratio" else 1
-        m, Jm = (np.array(M) for M in _with_jacobian(tuple(s.gamma), row, tuple(idx))(
-            q, _guess(s.rg, q)))  # fmt: skip
+        if qidx:
+            m, Jm = (np.array(M) for M in _with_jacobian(tuple(s.gamma), row, qidx)(
+                q, _guess(s.rg, q)))  # fmt: skip
+        else:
+            m = np.array(_path_function(tuple(s.gamma))(q, _guess(s.rg, q)))[row]
+            Jm = np.zeros((len(s.gamma), 0))
         m = m.ravel()
         vals.append(m)
         r.append((m - s.y) / s.sigma)
-        J.append(Jm / s.sigma[:, None])
+        J.append(full(Jm) / s.sigma[:, None])
     for t in prob.targets:
         q = q_base.copy()
         q[0] = t.rg
         v, jac = _target(t, q)
         vals.append(np.array([v]))
         r.append(np.array([(v - t.y) / t.sigma]))
-        J.append(jac[idx][None, :] / t.sigma)
+        J.append(full(jac[list(qidx)][None, :]) / t.sigma)
+    for ts in prob.runs:
+        q = q_base.copy()
+        q[0] = ts.rg
+        v = np.r_[q, prob.run_parameters(theta)]  # [q, mu_1, H_over_d]
+        vidx = tuple(i if i >= 0 else len(v) + i for i in idx)
+        m, Jm = (np.array(M) for M in _run_with_jacobian(
+            tuple(ts.t), ts.level, ts.what, prob.beta, vidx)(v, _guess(ts.rg, q)))  # fmt: skip
+        m = m.ravel()
+        vals.append(m)
+        r.append((m - ts.y) / ts.sigma)
+        J.append(Jm / ts.sigma[:, None])
     return np.concatenate(r), np.vstack(J), vals
+
+
+@cache
+def _run_function(times: tuple, level: float, what: str, beta: float) -> ca.Function:
+    """``(v = [q, mu_1, H_over_d], guess) -> observations`` of a held reversal at ``level`` in
+    homogeneous flow: the one-cell layer DAE (:mod:`jamctl.discretise.layer`) by IDAS on the
+    output grid ``times``, from the steady state (CasADi rootfinder) with a consistent
+    algebraic start (closed form), differentiable in v (IDAS forward sensitivities)."""
+    from jamctl.discretise import layer as dae
+
+    fn = strain.strain_functions("planar")
+    rf = strain._steady_rootfinder(min(TOL, 1e-12))
+    L = dae.layer_dae(1, "planar", float(beta))
+    v = ca.MX.sym("v", strain.Q_SIZE + 2)
+    guess = ca.MX.sym("guess", 3)
+    q, mu_1, Hd = v[: strain.Q_SIZE], v[strain.Q_SIZE], v[strain.Q_SIZE + 1]
+    rg, mu_s, cpl, shape = q[0], q[1], q[2], q[3:]
+    a_ss = rf(guess, ca.vertcat(rg, -1.0, shape))
+    tau = level * fn.tau_cr(a_ss, -1.0, q)
+    lam, psi, eta = model.shape_functions(rg, shape)
+    T = float(times[-1])
+    P = ca.vertcat(T, tau, tau, 1.0, 1.0, lam, psi, eta, mu_s, mu_1, Hd, 0.0, cpl)
+    p0 = model.flowing_pressure(tau, a_ss, 1.0, rg, cpl, "planar", shape)
+    u0 = model.flowing_excess_friction(tau, p0, a_ss, rg, mu_s, mu_1, shape)
+    F = integrator("fit_run", "idas", L.dae, list(np.asarray(times) / T), rtol=TOL,
+                   atol=TOL * 1e-2, max_num_steps=200000, calc_ic=False,
+                   quad_err_con=True)  # fmt: skip
+    out = F(x0=a_ss, z0=ca.vertcat(p0, u0), p=P)
+    if what == "gamma":
+        obs = out["qf"].T
+    else:
+        n = len(times)
+        Z = out["zf"]
+        obs = ca.vertcat(*[Hd * dae.inertia_from_excess(Z[1, k], beta) * ca.sqrt(Z[0, k])
+                           for k in range(n)])  # fmt: skip
+    return ca.Function("fit_run", [v, guess], [obs])
+
+
+@cache
+def _run_with_jacobian(times: tuple, level: float, what: str, beta: float, idx: tuple):
+    """``(v, guess) -> (observations, d/d v[idx])`` of :func:`_run_function`."""
+    F = _run_function(times, level, what, beta)
+    n = strain.Q_SIZE + 2
+    vfull = ca.MX.sym("v", n)
+    th = ca.MX.sym("theta", len(idx))
+    v = ca.vertcat(*[th[idx.index(i)] if i in idx else vfull[i] for i in range(n)])
+    g = ca.MX.sym("g", 3)
+    out = F(v, g)
+    f = ca.Function("vj", [vfull, th, g], [out, ca.jacobian(out, th)])
+    return ca.Function("vJ", [vfull, g], f(vfull, vfull[list(idx)], g))
 
 
 @cache

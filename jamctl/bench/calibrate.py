@@ -110,5 +110,65 @@ def run(out: Path, repeats: int = 3, quiet: bool = False) -> dict:
         }
         say(f"calibrate: jamctl {statistics.median(jt):.2f} s (cost {f.cost:.6g}), SciPy "
             f"rtol {rtol:g} {tm:.2f} s (cost {runs[-1][2]:.6g})")  # fmt: skip
+    res["time_series"] = time_series_case(repeats, say)
     write_json(out / "bench_calibrate.json", res)
     return res
+
+
+#: The time-series fit: a held reversal (r_g 0.6, level 1.1, coupling on), 200 shear-rate
+#: points to t_hat = 300, free psi_c, lambda_k, mu_1.
+TS_TRUTH = {"psi_c": 1.05, "lambda_k": 4.2, "mu_1": 30.0}
+TS_START = {"psi_c": 0.85, "lambda_k": 5.5, "mu_1": 45.2}
+TS_BOUNDS = {"psi_c": (0.1, 2.0), "lambda_k": (1.0, 20.0), "mu_1": (5.0, 200.0)}
+TS_SIGMA = 1e-5
+
+
+def time_series_case(repeats: int, say) -> dict:
+    from scipy.optimize import least_squares
+
+    from jamctl.model import equations as model
+
+    rng = np.random.default_rng(0)
+    t = np.linspace(1.5, 300.0, 200)
+    c = {k: v for k, v in TS_TRUTH.items() if k != "mu_1"}
+    om, _ = baselines.held_run(0.6, 1.1, t, c, mu_1=TS_TRUTH["mu_1"], rtol=1e-12)
+    y = om + TS_SIGMA * rng.normal(size=len(t))
+    names = tuple(TS_TRUTH)
+    lo = np.array([TS_BOUNDS[n][0] for n in names])
+    hi = np.array([TS_BOUNDS[n][1] for n in names])
+    x0 = np.array([TS_START[n] for n in names])
+    run = cal.TimeSeries("run", 0.6, 1.1, "shear_rate", t, y, np.full(len(t), TS_SIGMA))
+    q0 = np.r_[0.6, 0.38, 1.0, model.DEFAULT_SHAPE]
+    prob = cal.Problem(names, lo, hi, x0, q0, runs=[run])
+    cal.levenberg_marquardt(prob, x0)  # warm-up (CasADi functions built once per process)
+    jt, st = [], []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        f = cal.levenberg_marquardt(prob, x0)
+        jt.append(time.perf_counter() - t0)
+
+        def fun(x):
+            cc = {"psi_c": x[0], "lambda_k": x[1]}
+            return (baselines.held_run(0.6, 1.1, t, cc, mu_1=x[2], rtol=1e-10)[0] - y) / TS_SIGMA
+
+        t0 = time.perf_counter()
+        r = least_squares(fun, x0, bounds=(lo, hi), xtol=1e-12, ftol=1e-12, gtol=1e-12)
+        st.append((time.perf_counter() - t0, r))
+    sc = st[-1][1]
+    out = {
+        "problem": f"held reversal, {len(t)} shear-rate points to t_hat 300, free {list(names)}, "
+        f"noise {TS_SIGMA}, data from the SciPy baseline (LSODA 1e-12)",
+        "jamctl": {"median_s": statistics.median(jt), "cost": f.cost, "iterations": f.iterations,
+                   "theta": dict(zip(names, f.theta.tolist())), "status": f.status},
+        "scipy_least_squares_lsoda_rtol_1e-10": {
+            "median_s": statistics.median(x[0] for x in st),
+            "cost": 0.5 * float(sc.fun @ sc.fun), "nfev": int(sc.nfev),
+            "theta": dict(zip(names, sc.x.tolist())),
+        },
+    }  # fmt: skip
+    s = out["scipy_least_squares_lsoda_rtol_1e-10"]
+    s["ratio_scipy_over_jamctl"] = s["median_s"] / out["jamctl"]["median_s"]
+    s["cost_rel_diff_vs_jamctl"] = (s["cost"] - f.cost) / f.cost
+    say(f"time series: jamctl {out['jamctl']['median_s']:.2f} s (cost {f.cost:.6g}), SciPy "
+        f"{s['median_s']:.2f} s (cost {s['cost']:.6g})")  # fmt: skip
+    return out

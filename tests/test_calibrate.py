@@ -189,7 +189,9 @@ def test_bad_data_is_a_one_line_error(tmp_path, csv, match):
 
 def test_bad_settings_are_one_line_errors(tmp_path):
     write_data(tmp_path)
-    with pytest.raises(InputError, match="calibrate.free.beta: unknown; allowed: mu_1, H_over_d, mu_s"):
+    with pytest.raises(
+        InputError, match="calibrate.free.beta: unknown; allowed: mu_1, H_over_d, mu_s"
+    ):
         jamctl.calibrate(scene(tmp_path, {"beta": [0.5, 1.0, 2.0]}))
     with pytest.raises(InputError, match=r"lower <= start <= upper"):
         jamctl.calibrate(scene(tmp_path, {"psi_c": [1.0, 0.5, 2.0]}))
@@ -240,3 +242,23 @@ def test_mu_1_without_a_time_series_is_refused(tmp_path):
     write_data(tmp_path)
     with pytest.raises(InputError, match="mu_1 and H_over_d enter time series only"):
         jamctl.calibrate(scene(tmp_path, {"mu_1": [1.0, 45.2, 100.0]}))
+
+
+def test_steady_orientation_data_and_argmax_check(tmp_path):
+    """Steady-state rows (rg, A_xx, A_yy, A_xy) from the SciPy baseline fix psi_c and lambda_k;
+    argmax_rg is evaluated at the optimum and reported (a discrete statement, not fitted)."""
+    c = {"psi_c": 1.05, "lambda_k": 4.2}
+    rows = ["rg,A_xx,A_yy,A_xy"]
+    for rg in (0.3, 0.5, 0.7):
+        a = [float(x) for x in baselines.steady_state(rg, 1.0, c)]
+        rows.append(f"{rg!r},{a[0]!r},{a[1]!r},{a[2]!r}")
+    (tmp_path / "steady.csv").write_text("\n".join(rows) + "\n")
+    data = '[[data]]\nkind = "orientation_curve"\nfile = "steady.csv"\nsigma = 1e-4\n'
+    data += '[[data]]\nkind = "targets"\nrg = 0.6\nargmax_rg = [0.6, [0.5, 0.6, 0.7, 0.8]]\n'
+    free = {"psi_c": [0.2, 0.85, 3.0], "lambda_k": [1.0, 5.5, 20.0]}
+    res = jamctl.calibrate(scene(tmp_path, free, data=data))
+    for k, v in c.items():
+        assert res["parameters"][k]["value"] == pytest.approx(v, rel=1e-6)
+    chk = res["checks"]["data[1]:argmax_rg"]
+    tm = chk["tau_cr_max_ratio"]
+    assert chk["model"] == max(tm, key=tm.get) and chk["reproduced"] == (chk["model"] == 0.6)

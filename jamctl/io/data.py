@@ -6,9 +6,11 @@ default 1: the given start), ``absolute_sigma`` (default false), ``seed``. ``[[d
 
 * ``kind = "critical_curve"``: CSV ``file`` (relative to the scene) with columns ``gamma,
   tau_cr_ratio`` and optional ``rg``, ``sigma`` (else the set's ``rg`` and ``sigma`` keys);
-* ``kind = "orientation_curve"``: columns ``gamma, A_p_ratio`` (same optional columns);
+* ``kind = "orientation_curve"``: columns ``gamma, A_p_ratio`` (same optional columns), or the
+  steady state: columns ``rg, A_xx, A_yy, A_xy`` (steady shear in +x; optional ``sigma``);
 * ``kind = "targets"``: inline ``name = [value, tolerance]`` for ``tau_cr_max_ratio``,
-  ``tau_cr_min_ratio`` and ``gamma_cr.LEVEL``, at the set's ``rg``;
+  ``tau_cr_min_ratio`` and ``gamma_cr.LEVEL``, at the set's ``rg``; and ``argmax_rg =
+  [value, [shapes]]``, a check (evaluated at the optimum, reported, not fitted: discrete);
 * ``kind = "time_series"``: columns ``t_hat`` and ``shear_rate`` or ``gamma`` (optional
   ``sigma``) of a homogeneous run: a reversal at t_hat = 0 from steady shear at ``-level`` to
   ``level`` (the set's keys ``level`` and ``rg``; the scene's beta).
@@ -26,7 +28,15 @@ import numpy as np
 
 from jamctl.errors import InputError
 from jamctl.io import validate as v
-from jamctl.solvers.calibration import FITTABLE, Problem, Series, Target, TimeSeries
+from jamctl.solvers.calibration import (
+    FITTABLE,
+    STEADY,
+    Check,
+    Problem,
+    Series,
+    Target,
+    TimeSeries,
+)
 
 CURVES = {"critical_curve": "tau_cr_ratio", "orientation_curve": "A_p_ratio"}
 DATA_KINDS = (*CURVES, "targets", "time_series")
@@ -69,18 +79,24 @@ def problem_from_scene(scene) -> tuple[Problem, dict]:
     absolute = v.boolean("calibrate.absolute_sigma", cal.get("absolute_sigma", False), where)
     P = scene.parameters
     q0 = np.r_[P["rg"], P["mu_s"], 1.0 if P["normal_stress_coupling"] else 0.0, P.shape_vector()]
-    series, targets, runs = [], [], []
+    series, targets, runs, checks = [], [], [], []
     if not scene.data:
         raise InputError(f"{where}: data: at least one [[data]] set is required")
     for k, d in enumerate(scene.data):
         if d.get("kind") == "time_series":
             runs.append(_time_series(scene, k, d))
             continue
+        if d.get("kind") == "targets" and "argmax_rg" in d:
+            d = dict(d)
+            checks.append(_argmax(where, f"data[{k}]", d.pop("argmax_rg")))
+            if set(d) <= {"kind", "rg", "label"}:
+                continue
         s, t = _data_set(scene, k, d)
         series += s
         targets += t
     prob = Problem(tuple(names), np.array(lo), np.array(hi), np.array(st), q0, series, targets,
-                   absolute, runs, np.array([P["mu_1"], P["H_over_d"]]), P["beta"])  # fmt: skip
+                   absolute, runs, np.array([P["mu_1"], P["H_over_d"]]), P["beta"],
+                   checks)  # fmt: skip
     if not runs and {"mu_1", "H_over_d"} & set(names):
         raise InputError(
             f"{where}: calibrate.free: mu_1 and H_over_d enter time series only; allowed: "
@@ -108,6 +124,8 @@ def _data_set(scene, k: int, d: dict) -> tuple[list[Series], list[Target]]:
     if "file" not in d:
         raise InputError(f"{where}: {key}.file: required (a CSV file, relative to the scene)")
     path = (Path(scene.path).parent / str(d["file"])).resolve()
+    if kind == "orientation_curve" and _header(path) >= {"rg", *STEADY}:
+        return [], _steady_targets(path, key, d)
     ycol = CURVES[kind]
     cols = _read_csv(path, ("gamma", ycol), ("rg", "sigma"))
     sig_set = d.get("sigma")
@@ -142,6 +160,40 @@ def _data_set(scene, k: int, d: dict) -> tuple[list[Series], list[Target]]:
             )
         out.append(Series(f"{label}:rg={r:g}", float(r), ycol, g, cols[ycol][m], sigma[m]))
     return out, []
+
+
+def _header(path: Path) -> set:
+    if not path.is_file():
+        raise InputError(f"{path}: file: no such data file")
+    with path.open(newline="") as f:
+        row = next(csv.reader(f), [])
+    return {h.strip() for h in row}
+
+
+def _steady_targets(path: Path, key: str, d: dict) -> list[Target]:
+    """Steady-state orientation rows ``rg, A_xx, A_yy, A_xy`` as targets (one per component)."""
+    cols = _read_csv(path, ("rg", *STEADY), ("sigma",))
+    n = len(cols["rg"])
+    sigma = cols.get("sigma")
+    if sigma is None:
+        if "sigma" not in d:
+            raise InputError(f"{path}: sigma: no sigma column and no {key}.sigma; allowed: either")
+        sigma = np.full(n, v.number(f"{key}.sigma", d["sigma"], v.POSITIVE, str(path)))
+    if np.any(np.abs(cols["rg"]) >= 1) or np.any(sigma <= 0):
+        raise InputError(f"{path}: rg: allowed: numbers in (-1, 1), with sigma > 0")
+    return [Target(f"{key}:{c}@rg={r:g}", float(r), c, float(cols[c][i]), float(sigma[i]))
+            for i, r in enumerate(cols["rg"]) for c in STEADY]  # fmt: skip
+
+
+def _argmax(where: str, key: str, val) -> Check:
+    bad = InputError(f"{where}: {key}.argmax_rg: allowed: [value, [shapes in (-1, 1)]]")
+    if not (isinstance(val, list) and len(val) == 2 and isinstance(val[1], list) and val[1]):
+        raise bad
+    y = v.number(f"{key}.argmax_rg[0]", val[0], v.OPEN_UNIT, where)
+    over = tuple(v.number(f"{key}.argmax_rg[1]", r, v.OPEN_UNIT, where) for r in val[1])
+    if y not in over:
+        raise bad
+    return Check(f"{key}:argmax_rg", "argmax_rg", y, over)
 
 
 def _time_series(scene, k: int, d: dict) -> TimeSeries:

@@ -73,7 +73,8 @@ def run_calibration(
         "wall_s": round(time.perf_counter() - t0, 3),
     }
     res["data"] = {"series": len(prob.series), "targets": len(prob.targets),
-                   "points": prob.n_points}  # fmt: skip
+                   "time_series": len(prob.runs), "points": prob.n_points}  # fmt: skip
+    res["checks"] = cal.evaluate_checks(prob, theta)
     res["scene"] = scene.name
     _write_residuals(out / "residuals.csv", prob, vals, r)
     write_json(out / "calibration.json", res)

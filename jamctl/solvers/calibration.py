@@ -83,7 +83,8 @@ class TimeSeries:
 @dataclass(frozen=True)
 class Target:
     """A named scalar: ``tau_cr_max_ratio``, ``tau_cr_min_ratio`` or ``gamma_cr`` (at
-    ``level``) of shape ``rg``, observed ``y`` with tolerance ``sigma``."""
+    ``level``) of shape ``rg``, or a steady-state component ``A_xx``, ``A_yy``, ``A_xy``
+    (steady shear in +x), observed ``y`` with tolerance ``sigma``."""
 
     label: str
     rg: float
@@ -91,6 +92,32 @@ class Target:
     y: float
     sigma: float
     level: float | None = None
+
+
+@dataclass(frozen=True)
+class Check:
+    """A discrete statement evaluated at the optimum, not fitted (not differentiable):
+    ``argmax_rg``, the shape of ``over`` with the largest tau_cr^max."""
+
+    label: str
+    what: str
+    y: float
+    over: tuple
+
+
+def evaluate_checks(prob: Problem, theta) -> dict:
+    """The checks at parameters ``theta``: model value and whether it equals the target."""
+    out = {}
+    q = prob.q(theta)
+    for c in prob.checks:
+        vals = {}
+        for rg in c.over:
+            R = Reversal(float(rg), float(q[1]), bool(q[2]), tol=TOL, shape=tuple(q[3:]))
+            vals[float(rg)] = R.extrema(minimum=False)["tau_cr_max_ratio"]
+        m = max(vals, key=vals.get)
+        out[c.label] = {"target": c.y, "model": m, "over": list(c.over),
+                        "tau_cr_max_ratio": vals, "reproduced": bool(m == c.y)}  # fmt: skip
+    return out
 
 
 @dataclass
@@ -108,6 +135,7 @@ class Problem:
     runs: list[TimeSeries] = field(default_factory=list)
     run0: np.ndarray = field(default_factory=lambda: np.array([45.2, 10.0]))  # mu_1, H_over_d
     beta: float = 1.0
+    checks: list[Check] = field(default_factory=list)
 
     def q(self, theta) -> np.ndarray:
         """The strain-model q (without rg) at free values ``theta``."""
@@ -308,8 +336,26 @@ def _point_jacobian() -> ca.Function:
     return ca.Function("Jp", [q, g, gam], [ca.jacobian(out, q), ca.jacobian(out, gam)])
 
 
+STEADY = ("A_xx", "A_yy", "A_xy")
+
+
+@cache
+def _steady_with_jacobian() -> ca.Function:
+    """``(q, guess) -> (a_ss, d a_ss / d q)`` of the steady state in +x (rootfinder: IFT)."""
+    rf = strain._steady_rootfinder(min(TOL, 1e-12))
+    q = ca.MX.sym("q", strain.Q_SIZE)
+    g = ca.MX.sym("g", 3)
+    a = rf(g, ca.vertcat(q[0], 1.0, q[3:]))
+    return ca.Function("steady_J", [q, g], [a, ca.jacobian(a, q)])
+
+
 def _target(t: Target, q: np.ndarray) -> tuple[float, np.ndarray]:
     """Value and d value / d q of a target (envelope theorem / implicit-function theorem)."""
+    if t.what in STEADY:
+        guess = strain.steady_state(t.rg, 1.0, tol=1e-12, shape=q[3:])
+        a, Ja = (np.array(M) for M in _steady_with_jacobian()(q, guess))
+        k = STEADY.index(t.what)
+        return float(a.ravel()[k]), Ja[k]
     R = Reversal(t.rg, float(q[1]), bool(q[2]), tol=TOL, shape=tuple(q[3:]))
     if t.what == "gamma_cr":
         g = R.gamma_cr(t.level)

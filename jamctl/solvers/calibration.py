@@ -50,6 +50,9 @@ FITTABLE = {
 #: Relative singular value below which a parameter combination is reported unidentifiable.
 IDENTIFIABILITY_TOL = 1e-6
 TOL = 1e-10  # CVODES / Newton tolerance of the fit's strain-space solves
+#: IDAS tolerance of time-series fits (measured: at 1e-10 the same optimum to 1e-7 in cost,
+#: 2.5x slower)
+RUN_TOL = 1e-8
 
 
 @dataclass(frozen=True)
@@ -283,8 +286,8 @@ def _run_function(times: tuple, level: float, what: str, beta: float) -> ca.Func
     P = ca.vertcat(T, tau, tau, 1.0, 1.0, lam, psi, eta, mu_s, mu_1, Hd, 0.0, cpl)
     p0 = model.flowing_pressure(tau, a_ss, 1.0, rg, cpl, "planar", shape)
     u0 = model.flowing_excess_friction(tau, p0, a_ss, rg, mu_s, mu_1, shape)
-    F = integrator("fit_run", "idas", L.dae, list(np.asarray(times) / T), rtol=TOL,
-                   atol=TOL * 1e-2, max_num_steps=200000, calc_ic=False,
+    F = integrator("fit_run", "idas", L.dae, list(np.asarray(times) / T), rtol=RUN_TOL,
+                   atol=RUN_TOL * 1e-2, max_num_steps=200000, calc_ic=False,
                    quad_err_con=True)  # fmt: skip
     out = F(x0=a_ss, z0=ca.vertcat(p0, u0), p=P)
     if what == "gamma":

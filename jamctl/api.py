@@ -149,6 +149,8 @@ class CriticalShear:
     record: dict = field(repr=False)  #: the ``jamctl critical --json`` object
     tol: float = 1e-12  #: relative tolerance of the strain-space solves
     shape: tuple = equations.DEFAULT_SHAPE  #: the Eq. (5) shape vector (``SHAPE_VECTOR``)
+    #: exact derivatives ``{quantity: {parameter: value}}`` (``sensitivities=True``), else None
+    sensitivities: dict | None = None
 
     @property
     def _reversal(self):
@@ -236,10 +238,13 @@ def critical_shear(
     normal_stress_coupling: bool = True,
     tol: float = 1e-12,
     method: str = "newton",
+    sensitivities: bool = False,
     **model_keys,
 ) -> CriticalShear | tuple[CriticalShear, ...]:
     """tau_cr^max, tau_cr^min and gamma_cr(levels) of shape(s) ``rg`` (a tuple for a list).
-    ``model_keys``: the Eq. (5) keys (``SHAPE_KEYS``, e.g. ``psi_c=0.9``)."""
+    ``model_keys``: the Eq. (5) keys (``SHAPE_KEYS``, e.g. ``psi_c=0.9``). ``sensitivities``:
+    add their exact derivatives in rg, mu_s and every Eq. (5) entry (implicit-function
+    theorem, :mod:`jamctl.solvers.sensitivity`)."""
     from jamctl.io import validate as v
     from jamctl.jobs.critical import critical_record, make_record
 
@@ -272,6 +277,12 @@ def critical_shear(
             )
             for r in rgs
         ]
+    if v.boolean("sensitivities", sensitivities):
+        from jamctl.solvers.sensitivity import critical_sensitivities, q_vector
+
+        for r, rec in zip(rgs, recs):
+            q = q_vector(r, mu_s, normal_stress_coupling, shape)
+            rec["sensitivities"] = critical_sensitivities(rec, q, levels)
     out = [
         CriticalShear(
             rg=r, tau_cr_max_ratio=rec["tau_cr_max_ratio"], gamma_at_max=rec["gamma_at_max"],
@@ -280,7 +291,7 @@ def critical_shear(
             gamma_cr={float(lv): rec["gamma_cr"][f"{lv:g}"] for lv in levels},
             steady_A=np.array(rec["steady_A"]), steady_stable=rec["steady_stable"],
             normal_stress_coupling=normal_stress_coupling, mu_s=mu_s, record=rec, tol=tol,
-            shape=shape)
+            shape=shape, sensitivities=rec.get("sensitivities"))
         for r, rec in zip(rgs, recs)
     ]  # fmt: skip
     return tuple(out) if many else out[0]

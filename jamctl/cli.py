@@ -135,6 +135,11 @@ def _parser() -> argparse.ArgumentParser:
         help="tau_cr^max by Newton on dtau_cr/dgamma = 0 (default) or as an NLP by IPOPT",
     )
     c.add_argument("--json", action="store_true", help="print a JSON list instead of a table")
+    c.add_argument(
+        "--sensitivities",
+        action="store_true",
+        help="add exact derivatives of every answer in rg, mu_s and the Eq. (5) entries (JSON)",
+    )
 
     p = sub.add_parser("phase-diagram", help="jam/flow phase diagrams (CSV + PNG)", epilog=EPILOG)
     p.add_argument(
@@ -383,7 +388,7 @@ def _critical(args) -> int:
     mu_s, coupling, shape = _strain_settings(args.set)
     res = critical_shear(
         rgs, levels, mu_s=mu_s, normal_stress_coupling=coupling, tol=tol, method=args.method,
-        **shape,
+        sensitivities=args.sensitivities, **shape,
     )  # fmt: skip
     recs = [c.to_dict() for c in res]
     if args.json:

@@ -1,0 +1,96 @@
+"""Exact sensitivities of the critical-shear answers (issue 15): derivatives of tau_cr^max,
+gamma at the maximum, tau_cr^min, gamma at the minimum and gamma_cr(level) with respect to r_g,
+mu_s and every Eq. (5) entry, by the implicit-function theorem on the root systems.
+
+With ``f(gamma, theta) = tau_cr(A(gamma; theta); theta) / tau_cr^s(theta)`` and ``f' = df/dgamma``
+(one CasADi graph: steady state by the rootfinder, the path by CVODES, both differentiable,
+:func:`jamctl.solvers.calibration._point_function`):
+
+* extremum ``f'(gamma*, theta) = 0``: ``d f(gamma*)/d theta = df/d theta`` (envelope theorem) and
+  ``d gamma*/d theta = -(df'/d theta)/(df'/d gamma)``;
+* level crossing ``f(gamma_cr, theta) = level``:
+  ``d gamma_cr/d theta = -(df/d theta)/(df/d gamma)``.
+
+Where a derivative does not exist it is null with a reason: a maximum at the reversal itself
+(gamma* = 0: the maximum is the jump, it moves with the parameters but gamma* stays 0), a level
+that is never reached or reached at once (gamma_cr null or 0).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from jamctl.model import equations as model
+from jamctl.model import strain
+from jamctl.solvers import calibration as cal
+
+#: Parameters (scene keys) and their index in the strain model's q.
+PARAMETERS = {
+    "rg": 0,
+    "mu_s": 1,
+    "lambda_k": 3,
+    "psi_c": 4,
+    "psi_k": 5,
+    "eta_c": 6,
+    "eta_k": 7,
+    "lam": 9,
+    "psi": 11,
+    "eta": 13,
+    "rate_scale": 14,
+}
+
+
+def _names(q) -> list[str]:
+    """The parameters that enter at this q (a factor given directly replaces its constants)."""
+    out = ["rg", "mu_s", "lambda_k", "psi_c", "psi_k", "eta_c", "eta_k"]
+    for name, w, consts in (("lam", 8, ("lambda_k",)), ("psi", 10, ("psi_c", "psi_k")),
+                            ("eta", 12, ("eta_c", "eta_k"))):  # fmt: skip
+        if q[w] == 1.0:
+            out = [n for n in out if n not in consts] + [name]
+    return out + ["rate_scale"]
+
+
+def critical_sensitivities(record: dict, q, levels) -> dict:
+    """``{quantity: {parameter: derivative or None}}`` and ``notes`` for one shape's record
+    (the fields of ``jamctl critical --json``) at strain-model parameters ``q``."""
+    q = np.asarray(q, float)
+    rg = float(q[0])
+    names = _names(q)
+    idx = [PARAMETERS[n] for n in names]
+    guess = strain.steady_state(rg, -1.0, tol=1e-12, shape=q[3:])
+    F, JF = cal._point_function(), cal._point_jacobian()
+
+    def partials(g):
+        f = np.array(F(q, guess, g)).ravel()
+        Jq, Jg = (np.array(M) for M in JF(q, guess, g))
+        return f, Jq[:, idx], Jg.ravel()
+
+    out, notes = {}, {}
+    for key, gkey in (("tau_cr_max_ratio", "gamma_at_max"), ("tau_cr_min_ratio", "gamma_at_min")):
+        g = record.get(gkey)
+        if g is None:
+            continue
+        f, Jq, Jg = partials(g)
+        out[key] = dict(zip(names, map(float, Jq[0])))  # envelope (or the jump at gamma = 0)
+        if g > 0:
+            out[gkey] = dict(zip(names, map(float, -Jq[1] / Jg[1])))
+        else:
+            out[gkey] = dict.fromkeys(names)
+            notes[gkey] = "the maximum is the jump at the reversal (gamma = 0): no derivative"
+    for lv in levels:
+        key = f"gamma_cr.{lv:g}"
+        g = record["gamma_cr"].get(f"{lv:g}")
+        if g is None or g == 0.0:
+            out[key] = dict.fromkeys(names)
+            notes[key] = (
+                "the level is never reached" if g is None else "reached at once (gamma_cr = 0)"
+            ) + ": no derivative"
+            continue
+        f, Jq, Jg = partials(g)
+        out[key] = dict(zip(names, map(float, -Jq[0] / Jg[0])))
+    out["notes"] = notes
+    return out
+
+
+def q_vector(rg: float, mu_s: float, coupling: bool, shape=model.DEFAULT_SHAPE) -> np.ndarray:
+    return np.asarray(strain._q(rg, mu_s, coupling, shape), float)

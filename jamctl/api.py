@@ -481,10 +481,15 @@ def phase_diagram(
     scheduler: str | None = None,
     workers: int | None = None,
     quiet: bool = True,
+    uncertainty: str | Path | None = None,
+    samples: int = 200,
+    seed: int = 0,
     **model_keys,
 ) -> PhaseDiagram:
     """Jam/flow phase diagram over (r_g, level) and the pre-shear threshold (CSV, PNG, JSON).
-    ``model_keys``: the Eq. (5) keys (``SHAPE_KEYS``)."""
+    ``model_keys``: the Eq. (5) keys (``SHAPE_KEYS``). ``uncertainty``: a ``calibration.json``
+    or an ``[uncertainty]`` TOML file: the boundary's band, linearised and by ``samples``
+    draws (``phase_uncertainty.csv``/``.png``; :mod:`jamctl.solvers.uncertainty`)."""
     from jamctl.io import validate as v
     from jamctl.jobs.critical import phase_diagram as job
     from jamctl.solvers.phase import Settings
@@ -507,6 +512,13 @@ def phase_diagram(
         shape=shape_vector("phase_diagram", **model_keys),
     )
     v.choice("executor", executor, ("serial", "processes", "dask"))
+    unc = None
+    if uncertainty is not None:
+        from jamctl.solvers.uncertainty import load
+
+        unc = load(uncertainty)
+        samples = v.number("samples", samples, v.Range(10, 100000, integer=True))
+        seed = v.number("seed", seed, v.Range(0, 2**31, integer=True))
     return _job(
         "phase_diagram",
         lambda out: job(
@@ -524,6 +536,9 @@ def phase_diagram(
             scheduler,
             a["workers"],
             quiet,
+            unc,
+            int(samples),
+            int(seed),
         ),
         PhaseDiagram,
     )

@@ -169,6 +169,15 @@ def _parser() -> argparse.ArgumentParser:
         "--gamma0-points", type=int, default=17, help="pre-shear strains, >= 1 (default 17)"
     )
     p.add_argument(
+        "--uncertainty",
+        default=None,
+        metavar="FILE",
+        help="parameter means and covariance (a calibration.json, or a TOML [uncertainty] "
+        "table of name = [mean, sd]): the boundary's band, linearised and sampled",
+    )
+    p.add_argument("--samples", type=int, default=200, help="draws for the sampled band")
+    p.add_argument("--seed", type=int, default=0, help="seed of the draws")
+    p.add_argument(
         "--set",
         action="append",
         default=[],
@@ -444,6 +453,9 @@ def _phase(args) -> int:
         scheduler=args.scheduler,
         workers=args.workers,
         quiet=args.quiet,
+        uncertainty=args.uncertainty,
+        samples=args.samples,
+        seed=args.seed,
         **shape,
     )
     res.save(args.out, args.overwrite)

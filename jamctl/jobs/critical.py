@@ -175,8 +175,12 @@ def phase_diagram(
     scheduler=None,
     workers=None,
     quiet: bool = False,
+    uncertainty=None,
+    samples: int = 200,
+    seed: int = 0,
 ) -> dict:
-    """Phase diagrams (a) and (b) of :mod:`jamctl.phase`: CSV, PNG and a JSON summary."""
+    """Phase diagrams (a) and (b) of :mod:`jamctl.phase`: CSV, PNG and a JSON summary; with
+    ``uncertainty`` (:class:`jamctl.solvers.uncertainty.Uncertainty`) the boundary's band."""
     rgs = np.linspace(rg_min, rg_max, points)
     if rg_min < 0 < rg_max:  # continuation does not cross r_g = 0 (no hardening there)
         rgs = np.r_[rgs[rgs < 0][::-1], rgs[rgs >= 0]]
@@ -229,8 +233,49 @@ def phase_diagram(
         "mu_s": settings.mu_s,
         "executor": executor,
     }
+    if uncertainty is not None:
+        summary["uncertainty"] = _uncertainty(out, bnd, settings, uncertainty, samples, seed,
+                                              executor, scheduler, workers, quiet)  # fmt: skip
     write_json(out / "phase_diagram.json", summary)
     return summary
+
+
+def _uncertainty(out, bnd, st, unc, samples, seed, executor, scheduler, workers, quiet) -> dict:
+    """The boundary's band, linearised and sampled: CSV, PNG and the summary entry."""
+    from jamctl.solvers import uncertainty as U
+
+    rgs = [b["rg"] for b in bnd]
+    base = U.base_vector(0.0, st.mu_s, st.coupling, st.shape)
+    b = U.boundary_band(rgs, base, unc, samples, seed, executor, scheduler, workers, quiet)
+    z = 1.959963984540054
+    rows = [
+        [r, n, s, n - z * s, n + z * s, m, ss, lo, hi]
+        for r, n, s, m, ss, lo, hi in zip(b["rg"], b["nominal"], b["linear_sd"], b["sample_mean"],
+                                         b["sample_sd"], b["sample_q025"], b["sample_q975"])
+    ]  # fmt: skip
+    write_csv(out / "phase_uncertainty.csv", ["rg", "tau_cr_max_ratio", "linear_sd",
+              "linear_lo95", "linear_hi95", "sample_mean", "sample_sd", "sample_q025",
+              "sample_q975"], rows)  # fmt: skip
+    fig, ax = plots.subplots(figsize=(7, 4.5))
+    rg = np.array(b["rg"])
+    ax.fill_between(rg, b["sample_q025"], b["sample_q975"], alpha=0.3, label="sampled 95 %")
+    ax.plot(rg, b["nominal"] - z * b["linear_sd"], "k--", lw=0.8, label="linearised 95 %")
+    ax.plot(rg, b["nominal"] + z * b["linear_sd"], "k--", lw=0.8)
+    ax.plot(rg, b["nominal"], "k-", label="tau_cr^max at the mean")
+    title = f"jamming boundary with parameter uncertainty ({', '.join(unc.names)})"
+    ax.set(xlabel="r_g", ylabel=r"$\tau_{cr}^{max}/\tau_{cr}^s$", title=title)
+    ax.legend(fontsize=8)
+    plots.save(fig, out / "phase_uncertainty.png")
+    ratio = b["sample_sd"] / np.where(b["linear_sd"] > 0, b["linear_sd"], np.nan)
+    return {
+        "source": unc.source,
+        "parameters": dict(zip(unc.names, unc.mean.tolist())),
+        "covariance": unc.cov.tolist(),
+        "samples": b["samples"],
+        "failed_samples": b["failed_samples"],
+        "max_rel_diff_sd_sampled_vs_linear": float(np.nanmax(np.abs(ratio - 1))),
+        "seed": seed,
+    }
 
 
 def _plot_phase(out, bnd, levels, pre, g0s, rg2, st):

@@ -1,0 +1,55 @@
+"""Uncertainty on the jamming boundary (issue 15): linearised (exact gradients) and sampled
+bands agree for small covariances; inputs from a TOML table or a calibration.json."""
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from jamctl.errors import InputError
+from jamctl.solvers import uncertainty as U
+
+
+def test_sampled_and_linearised_bands_agree_for_small_covariances():
+    unc = U.Uncertainty(("psi_c", "eta_c"), np.array([0.85, 0.746]),
+                        np.diag([0.02**2, 0.01**2]), "test")  # fmt: skip
+    b = U.boundary_band([0.3, 0.6], U.base_vector(0.0, 0.38, True), unc, samples=300, seed=2)
+    assert not b["failed_samples"] and b["samples"] == 300
+    # sd of a 300-sample sd: ~4 %; the linearisation's own error is far below that here
+    np.testing.assert_allclose(b["sample_sd"], b["linear_sd"], rtol=0.12)
+    np.testing.assert_allclose(b["sample_mean"], b["nominal"], atol=0.3 * b["linear_sd"].max())
+
+
+def test_phase_diagram_with_an_uncertainty_file(tmp_path):
+    f = tmp_path / "u.toml"
+    f.write_text("[uncertainty]\npsi_c = [0.85, 0.02]\neta_c = [0.746, 0.01]\n")
+    out = tmp_path / "pd"
+    r = subprocess.run(
+        [sys.executable, "-m", "jamctl.cli", "phase-diagram", "--points", "6", "--level-points",
+         "3", "--gamma0-points", "1", "--uncertainty", str(f), "--samples", "40", "--out",
+         str(out), "--quiet"], capture_output=True, text=True,
+    )  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    assert (out / "phase_uncertainty.png").is_file()
+    rows = (out / "phase_uncertainty.csv").read_text().splitlines()
+    assert rows[0].startswith("rg,tau_cr_max_ratio,linear_sd") and len(rows) == 7
+    summ = json.loads((out / "phase_diagram.json").read_text())["uncertainty"]
+    assert summ["samples"] == 40 and summ["parameters"] == {"psi_c": 0.85, "eta_c": 0.746}
+
+
+def test_calibration_json_as_input(tmp_path):
+    good = {"parameters": {"psi_c": {"value": 0.9, "stderr": 0.01},
+                           "eta_c": {"value": 0.7, "stderr": 0.02}},
+            "correlation": [[1.0, 0.5], [0.5, 1.0]]}  # fmt: skip
+    (tmp_path / "c.json").write_text(json.dumps(good))
+    u = U.load(tmp_path / "c.json")
+    np.testing.assert_allclose(u.cov, [[1e-4, 1e-4], [1e-4, 4e-4]])
+    bad = {"parameters": {"mu_s": {"value": 0.4, "stderr": None}}, "correlation": None}
+    (tmp_path / "b.json").write_text(json.dumps(bad))
+    with pytest.raises(InputError, match="no covariance"):
+        U.load(tmp_path / "b.json")
+    (tmp_path / "x.toml").write_text("[uncertainty]\nbeta = [1.0, 0.1]\n")
+    with pytest.raises(InputError, match="beta: allowed parameters: mu_s"):
+        U.load(tmp_path / "x.toml")

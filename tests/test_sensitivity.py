@@ -3,6 +3,7 @@ the solver's own answers, every quantity and every parameter."""
 
 import numpy as np
 import pytest
+from conftest import PROBLEMS
 
 import jamctl
 from jamctl.model import equations as model
@@ -61,3 +62,45 @@ def test_a_factor_given_directly_replaces_its_constants():
     c = jamctl.critical_shear(0.6, (1.1,), sensitivities=True, lam=0.8)
     assert "lam" in c.sensitivities["tau_cr_max_ratio"]
     assert "lambda_k" not in c.sensitivities["tau_cr_max_ratio"]
+
+
+def _held(params):
+    """gamma and t at the margin of the Fig. 4 1.1 hold (coupled) by the strain-space solver."""
+    from jamctl.model import strain
+    from jamctl.solvers import jamming
+
+    p = dict(params)
+    rg, mu_s, mu_1, hd = p.pop("rg"), p.pop("mu_s"), p.pop("mu_1"), p.pop("H_over_d")
+    rs = p.pop("rate_scale")
+    k = list(model.shape_vector(p))
+    k[-1] = rs
+    a0 = strain.steady_state(rg, -1.0, shape=k)
+    ts = strain.critical_shear(a0, -1.0, rg, mu_s, True, shape=k)
+    h = jamming.held_reversal(a0, 1.0, 1.1, 900.0, ts, 1e-6, rg, mu_s, mu_1, 1.0, hd, True,
+                              shape=k)  # fmt: skip
+    return h.gamma_at_margin, h.t_at_margin
+
+
+def test_held_jam_sensitivities():
+    """d gamma_jam/d theta and d t_jam/d theta of the Fig. 4 hold (solver.sensitivities): exact
+    scaling laws for mu_1 and H/d (t ~ mu_1/(H/d) at beta = 1), and a 4-point central difference
+    of the strain-space solver for the others (gamma to 1e-7; t to 5e-5: the difference itself
+    is limited there by gamma_at_margin's Newton noise times dt/dgamma = 1/rate ~ 1e5)."""
+    sc = jamctl.load_scene(PROBLEMS / "fig4_double_reversal.toml", sensitivities=True)
+    held = jamctl.simulate(sc)["1.1"].summary["held"]
+    sg, st = held["sensitivities"]["gamma_at_margin"], held["sensitivities"]["t_at_margin"]
+    t = held["t_at_margin"]
+    assert st["mu_1"] == pytest.approx(t / 45.2, rel=1e-9) and sg["mu_1"] == 0.0
+    assert st["H_over_d"] == pytest.approx(-t / 10.0, rel=1e-9) and sg["H_over_d"] == 0.0
+    base = {"rg": 0.6, "mu_s": 0.38, "mu_1": 45.2, "H_over_d": 10.0, "lambda_k": 5.5,
+            "psi_c": 0.85, "eta_c": 0.746, "rate_scale": 1.0}  # fmt: skip
+    for name in ("rg", "mu_s", "lambda_k", "psi_c", "eta_c", "rate_scale"):
+        h = 1e-3 * base[name]
+        v = {}
+        for k in (-2, -1, 1, 2):
+            p = dict(base)
+            p[name] += k * h
+            v[k] = _held(p)
+        fd = [(8 * (v[1][i] - v[-1][i]) - (v[2][i] - v[-2][i])) / (12 * h) for i in (0, 1)]
+        assert sg[name] == pytest.approx(fd[0], rel=1e-7), name
+        assert st[name] == pytest.approx(fd[1], rel=5e-5), name

@@ -188,4 +188,6 @@ def build_setup(scene: Scene, choice: Choice, pre_level: float) -> Setup:
         abstol=S["abstol"],
         output_dt=S["output_dt"],
         shape=tuple(P.shape_vector()),
+        sensitivities=S["sensitivities"],
+        steady_start=scene.initial["state"] == "steady",
     )

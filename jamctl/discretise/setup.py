@@ -33,3 +33,5 @@ class Setup:
     abstol: float = 1e-10
     output_dt: float = 1.0
     shape: tuple = DEFAULT_SHAPE  # Eq. (5) shape vector (jamctl.model.equations.SHAPE_VECTOR)
+    sensitivities: bool = False  # summaries: exact derivatives of the held jam (jamming.py)
+    steady_start: bool = True  # the layer starts in the steady state of the pre-shear

@@ -153,6 +153,9 @@ class SolverSettings(Settings):
         1e-3, v.Range(0, 1, True, True), "rate criterion: jammed at this x the steady rate"
     )
     strain_tol: float = _spec(1e-12, v.Range(1e-14, 1e-2), "tolerance of strain-space solves")
+    sensitivities: bool = _spec(
+        False, bool, "exact d(t_jam, gamma_jam)/d(parameters) of held reversals in summaries"
+    )
 
     def check(self, where):
         floor = MARGIN_PER_RELTOL * self.reltol * (1 - 1e-12)

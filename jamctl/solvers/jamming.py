@@ -160,7 +160,7 @@ def held_reversal(
 
 
 @cache
-def _time_in_strain(beta: float, tol: float) -> ca.Function:
+def _time_in_strain(beta: float, tol: float, forward: bool = False) -> ca.Function:
     """CVODES on ``[a, L]`` over scaled strain sigma in [0, 1] (gamma = G sigma), with
     ``L = ln(1 + t)``: ``da/dsigma = G F(a, s)``, ``dL/dsigma = G exp(-L) / gamma_dot(a, tau_b)``;
     parameters ``[G, |tau_b|, s, rg, mu_s, mu_1, H_over_d, coupling, *shape]``.
@@ -180,7 +180,76 @@ def _time_in_strain(beta: float, tol: float) -> ca.Function:
     u = model.flowing_excess_friction(tau, p, a, rg, mu_s, mu_1, shape)
     rate = Hd * inertia_from_excess(u, beta) * ca.sqrt(p)
     dae = {"x": ca.vertcat(a, t), "p": par, "ode": G * ca.vertcat(F, ca.exp(-t) / rate)}
+    extra = {"ad_weight": 0.0, "ad_weight_sp": 0.0, "fsens_err_con": True} if forward else {}
     return integrator(
         "time_in_strain", "cvodes", dae, 1.0, rtol=tol, atol=tol * 1e-2, max_num_steps=200000,
-        linear_multistep_method="adams", nonlinear_solver_iteration="functional",
+        linear_multistep_method="adams", nonlinear_solver_iteration="functional", **extra,
     )  # fmt: skip
+
+
+#: Parameters of the held-jam sensitivities: index in v = [q (strain model), mu_1, H_over_d].
+HELD_PARAMETERS = {"rg": 0, "mu_s": 1, "lambda_k": 3, "psi_c": 4, "psi_k": 5, "eta_c": 6,
+                   "eta_k": 7, "rate_scale": 14, "mu_1": 15, "H_over_d": 16}  # fmt: skip
+
+
+@cache
+def _held_time(beta: float, tol: float) -> ca.Function:
+    """``(v, guess, G, level) -> (t, dt/dv, dt/dG)``: the time to strain G of a reversal from
+    the steady state (rootfinder) held at ``level`` x tau_cr^s, differentiable (CVODES)."""
+    fn = strain.strain_functions("planar")
+    rf = strain._steady_rootfinder(1e-12)
+    n = strain.Q_SIZE + 2
+    v = ca.MX.sym("v", n)
+    guess = ca.MX.sym("guess", 3)
+    G = ca.MX.sym("G")
+    level = ca.MX.sym("level")
+    q = v[: strain.Q_SIZE]
+    a_ss = rf(guess, ca.vertcat(q[0], -1.0, q[3:]))
+    tau = level * fn.tau_cr(a_ss, -1.0, q)
+    par = ca.vertcat(G, tau, 1.0, q[0], q[1], v[n - 2], v[n - 1], q[2], q[3:])
+    L = _time_in_strain(beta, tol, True)(x0=ca.vertcat(a_ss, 0.0), p=par)["xf"][3]
+    t = ca.exp(L) - 1.0
+    # forward directional derivatives (CVODES forward sensitivities), one per parameter and G:
+    # the adjoint (CasADi's choice for a scalar output) fails with CV_TOO_MUCH_WORK on this
+    # steep integrand (measured)
+    F = ca.Function("held_t", [v, guess, G, level], [t])
+    m = n + 1
+    fwd = F.forward(m)
+    seeds_v = ca.DM(np.hstack([np.eye(n), np.zeros((n, 1))]))
+    seeds_G = ca.DM(np.r_[np.zeros(n), 1.0]).T
+    d = fwd(v, guess, G, level, t, seeds_v, ca.DM.zeros(3, m), seeds_G, ca.DM.zeros(1, m))
+    return ca.Function("held_t_J", [v, guess, G, level], [t, d[:, :n], d[:, n]])
+
+
+def held_sensitivities(setup, held: HeldReversal) -> dict | None:
+    """Exact ``d gamma_at_margin/d theta`` and ``d t_at_margin/d theta`` of a held reversal from
+    the steady state (theta: ``HELD_PARAMETERS``): the strain by the implicit-function theorem on
+    ``tau_cr(gamma)/tau_cr^s = level/(1 + eps)``, the time by differentiating the strain
+    quadrature (CVODES forward sensitivities) along with its moving end. None where undefined
+    (no jam, a jam at once, a start that is not the steady state, the full orientation model)."""
+    from jamctl.solvers import calibration as cal
+
+    if (held is None or not held.jams or not held.gamma_at_margin or not setup.steady_start
+            or setup.reduction != "planar"):  # fmt: skip
+        return None
+    rg = float(setup.rg[0])
+    q = np.asarray(strain._q(rg, setup.mu_s, setup.coupling, setup.shape), float)
+    guess = strain.steady_state(rg, -1.0, tol=1e-12, shape=q[3:])
+    g = held.gamma_at_margin
+    Jq, Jg = (np.array(M) for M in cal._point_jacobian()(q, guess, g))
+    n = strain.Q_SIZE + 2
+    dg = np.zeros(n)
+    dg[: strain.Q_SIZE] = -Jq[0] / Jg.ravel()[0]
+    v = np.r_[q, setup.mu_1, setup.H_over_d]
+    _, dt_dv, dt_dG = (np.array(M) for M in _held_time(float(setup.beta), strain.DEFAULT_TOL)(
+        v, guess, g, held.level))  # fmt: skip
+    dt = dt_dv.ravel() + float(np.ravel(dt_dG)[0]) * dg
+    names = list(HELD_PARAMETERS)
+    idx = [HELD_PARAMETERS[k] for k in names]
+
+    return {
+        "gamma_at_margin": dict(zip(names, map(float, dg[idx]))),
+        "t_at_margin": dict(zip(names, map(float, dt[idx]))),
+        "method": "implicit-function theorem on the strain; the strain quadrature's CVODES "
+        "sensitivities for the time",
+    }

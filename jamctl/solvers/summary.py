@@ -110,7 +110,7 @@ def case_summary(
         "gamma_jam": gamma_jam,
         "gamma_cr": gamma_cr,
         "gamma_cr_note": gamma_cr_note,
-        "held": tr.held.as_dict() if tr.held else None,
+        "held": _held(setup, tr.held),
         "min_margin": _min_margin(setup, tr, d),
         "t_unjam": t_unjam,
         "t_recover": t_recover,
@@ -166,6 +166,16 @@ def _jam_note(setup: Setup, held: HeldReversal | None, t_jam, jammed: bool) -> s
         f"({crit}) is met only at t_hat {held.t_at_margin:.4g} with the traction held, after "
         f"the hold ends (t_hat {held.until:g})"
     )
+
+
+def _held(setup: Setup, held: HeldReversal | None) -> dict | None:
+    """The strain-space answer of the first hold, with its sensitivities if asked for."""
+    if held is None:
+        return None
+    out = held.as_dict()
+    if setup.sensitivities:
+        out["sensitivities"] = jamming.held_sensitivities(setup, held)
+    return out
 
 
 def _min_margin(setup: Setup, tr: Trajectory, d: dict) -> float | None:

@@ -22,6 +22,8 @@ def run_protocol(scene: Scene, out, method: str | None = None, quiet: bool = Fal
 
     from jamctl.io.output import write_csv, write_json
 
+    if "robust" in scene.protocol:
+        return run_robust(scene, out, quiet)
     prob = problem_from_scene(scene, method)
     res = solve(prob)
     fallback = None
@@ -117,4 +119,94 @@ def _plot(path, prob, res, ver, base, scene):
         prob.margin,
         title,
     )
+    plots.save(fig, path)
+
+
+def run_robust(scene: Scene, out, quiet: bool = False) -> dict:
+    """A ``[protocol.robust]`` design (:mod:`.robust`): the robust schedule and the nominal one,
+    both verified on every scenario and midpoint; protocol.json, protocol.csv, protocol.png."""
+    from jamctl.errors import InputError
+    from jamctl.io.output import write_csv, write_json
+    from jamctl.solvers.protocol import robust
+
+    where = str(scene.path)
+    spec = scene.protocol["robust"]
+    if not isinstance(spec, dict):
+        raise InputError(f"{where}: protocol.robust: must be a table")
+    agg = robust.aggregate_of(spec, where)
+    scen, mids = robust.scenarios(scene, spec)
+    nominal = problem_from_scene(scene, "multiple-shooting")
+    probs = [robust.scenario_problem(scene, over) for _, over in scen]
+    mprobs = [robust.scenario_problem(scene, over) for _, over in mids]
+    res = robust.solve_robust(probs, [lab for lab, _ in scen], nominal, agg)
+    if res["status"] != "Solve_Succeeded":
+        raise SolverError(f"IPOPT {res['status']} after {res['iterations']} iterations (robust, "
+                          f"{len(probs)} scenarios); no result written")  # fmt: skip
+    nom = solve(nominal)
+    if nom["status"] != "Solve_Succeeded":
+        raise SolverError(f"IPOPT {nom['status']} on the nominal design; no result written")
+    pl = list(zip(scen + mids, probs + mprobs))
+    mset = {lab for lab, _ in mids}
+    ver_r = robust.verify_on(pl, nominal, res["times"], res["levels"], mset)
+    ver_n = robust.verify_on(pl, nominal, nom["times"], nom["levels"], mset)
+    s = nominal.s
+    result = {
+        "scene": scene.name,
+        "description": scene.description,
+        "objective": nominal.objective,
+        "aggregate": agg,
+        "value": res["value"],
+        "value_per_scenario": res["per_scenario"],
+        "schedule": [[float(t), float(s * lv)] for t, lv in zip(res["times"], res["levels"])],
+        "T": res["T"],
+        "verified": all(x["verified"] for x in ver_r),
+        "scenarios": ver_r,
+        "nominal": {
+            "value": nom["value"],
+            "schedule": [[float(t), float(s * lv)] for t, lv in zip(nom["times"], nom["levels"])],
+            "verified": all(x["verified"] for x in ver_n),
+            "scenarios": ver_n,
+        },
+        "margin": nominal.margin,
+        "solver": {
+            "status": res["status"],
+            "iterations": res["iterations"],
+            "wall_s": round(res["wall_s"], 3),
+            "method": "multiple-shooting",
+            "intervals": nominal.K,
+            "scenarios": len(probs),
+            "nominal_iterations": nom["iterations"],
+            "nominal_wall_s": round(nom["wall_s"], 3),
+        },  # fmt: skip
+    }
+    write_json(out / "protocol.json", result)
+    write_csv(out / "protocol.csv", ["t_hat", "robust_tau_b_ratio", "nominal_tau_b_ratio"],
+              [[float(t), float(s * a), float(s * b)]
+               for t, a, b in zip(res["times"], res["levels"], nom["levels"])])  # fmt: skip
+    _plot_robust(out / "protocol.png", scene, res, nom, ver_r, ver_n)
+    if not quiet:
+        bad = [x["label"] for x in ver_n if not x["verified"]]
+        log.info(f"  robust {nominal.objective} = {res['value']:.6g} ({len(probs)} scenarios, "
+                 f"{res['iterations']} iterations, {res['wall_s']:.2f} s), verified "
+                 f"{result['verified']}; nominal {nom['value']:.6g} fails on: "
+                 f"{', '.join(bad) or 'none'}")  # fmt: skip
+    return result
+
+
+def _plot_robust(path, scene, res, nom, ver_r, ver_n):
+    from jamctl.io import plots
+
+    fig, ax = plots.subplots(1, 2, figsize=(11, 4))
+    ax[0].plot(res["times"], res["levels"], "o-", ms=3, label="robust")
+    ax[0].plot(nom["times"], nom["levels"], "s--", ms=3, label="nominal")
+    ax[0].set(xlabel="t_hat", ylabel="|tau_b| / tau_cr^s (nominal)", title=scene.name)
+    ax[0].legend(fontsize=8)
+    x = np.arange(len(ver_r))
+    ax[1].bar(x - 0.2, [v["min_margin"] for v in ver_r], 0.4, label="robust")
+    ax[1].bar(x + 0.2, [v["min_margin"] for v in ver_n], 0.4, label="nominal")
+    ax[1].axhline(0, color="k", lw=0.6)
+    ax[1].set_xticks(x, [v["label"].replace(" (midpoint)", "*") for v in ver_r], rotation=60,
+                     fontsize=7)  # fmt: skip
+    ax[1].set(ylabel="min margin in verification", title="scenarios (* midpoints)")
+    ax[1].legend(fontsize=8)
     plots.save(fig, path)

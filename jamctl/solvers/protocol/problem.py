@@ -65,7 +65,8 @@ class Problem:
 # problem set-up and the facts known before the solve (strain space)
 # --------------------------------------------------------------------------------------------
 def problem_from_scene(scene: Scene, method: str | None = None) -> Problem:
-    table = merge_table(scene.path, "protocol", scene.protocol, DEFAULTS)
+    own = {k: val for k, val in scene.protocol.items() if k != "robust"}  # robust.py has it
+    table = merge_table(scene.path, "protocol", own, DEFAULTS)
     if method:
         table["method"] = method
     spec = ProtocolSettings.from_table(table, str(scene.path))  # the one validation path

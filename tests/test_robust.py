@@ -1,0 +1,63 @@
+"""Robust protocol design (issue 15): one schedule for a spread of shapes, verified on every
+scenario and midpoint, beside the nominal design that fails on part of the spread."""
+
+import json
+import subprocess
+import sys
+
+import pytest
+from conftest import PROBLEMS
+
+import jamctl
+from jamctl.errors import InputError
+
+SCENE = PROBLEMS / "protocol_robust.toml"
+
+
+@pytest.fixture(scope="module")
+def design():
+    # the bundled scene at 12 control intervals (30 in the file): the same problem, faster
+    return jamctl.design_protocol(jamctl.load_scene(SCENE, {"protocol.intervals": 12}))
+
+
+def test_robust_design_verifies_on_every_scenario_and_midpoint(design):
+    d = design.data
+    labels = [s["label"] for s in d["scenarios"]]
+    assert len(labels) == 9 and sum(s["midpoint"] for s in d["scenarios"]) == 4
+    assert d["verified"] and all(s["verified"] for s in d["scenarios"])
+    assert all(s["min_margin"] >= d["margin"] - 1e-3 for s in d["scenarios"])
+    assert all(s["gamma_reached"] >= s["gamma_goal"] * (1 - 1e-3) for s in d["scenarios"])
+    assert d["value"] == pytest.approx(max(d["value_per_scenario"]), rel=1e-6)  # worst case
+
+
+def test_nominal_design_fails_on_part_of_the_spread(design):
+    nom = design.data["nominal"]
+    failed = [s["label"] for s in nom["scenarios"] if not s["verified"]]
+    assert not nom["verified"] and "rg=0.5" in failed and "rg=0.6" not in failed
+    assert any(s["jammed"] for s in nom["scenarios"])
+
+
+def test_no_single_schedule_is_explained_before_ipopt(tmp_path):
+    out = tmp_path / "o"
+    r = subprocess.run(
+        [sys.executable, "-m", "jamctl.cli", "protocol", str(SCENE), "--out", str(out),
+         "--set", "protocol.level_max=1.2"], capture_output=True, text=True,
+    )  # fmt: skip
+    assert r.returncode == 2 and r.stderr.count("\n") == 1, r.stderr
+    assert "infeasible: scenario rg=0.5 needs" in r.stderr and not out.exists()
+
+
+def test_bad_robust_tables_are_one_line_errors(write_scene):
+    text = SCENE.read_text().replace('aggregate = "worst"', 'aggregate = "median"')
+    with pytest.raises(InputError, match="protocol.robust.aggregate"):
+        jamctl.design_protocol(jamctl.load_scene(write_scene(text)))
+    text = SCENE.read_text().replace("midpoints = true", "mid = true")
+    with pytest.raises(InputError, match="protocol.robust.mid: unknown"):
+        jamctl.design_protocol(jamctl.load_scene(write_scene(text)))
+
+
+def test_saved_protocol_json(design, tmp_path):
+    design.save(tmp_path / "o")
+    d = json.loads((tmp_path / "o" / "protocol.json").read_text())
+    assert {"scenarios", "nominal", "verified", "schedule"} <= set(d)
+    assert (tmp_path / "o" / "protocol.png").is_file()

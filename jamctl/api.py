@@ -432,9 +432,10 @@ class ProtocolDesign(JobResult):
         return self.table("protocol.csv")
 
     def plot(self, name: str | None = None):
-        """Schedule, simulated shear rate and tau_cr/|tau_b| against the margin bound."""
-        if name not in (None, "protocol.png"):
-            return super().plot(name)
+        """Schedule, simulated shear rate and tau_cr/|tau_b| against the margin bound (a robust
+        design: its stored figure, the schedules and every scenario's margin)."""
+        if name not in (None, "protocol.png") or "nominal" in self.data:
+            return super().plot(name or "protocol.png")
         d, r = self.data, self.response
         base = {k: b["level"] for k, b in d["baseline_details"].items()}
         title = f"{d['scene']}: {d['objective']} = {d['value']:.5g}, verified = {d['verified']}"

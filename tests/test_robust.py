@@ -61,3 +61,16 @@ def test_saved_protocol_json(design, tmp_path):
     d = json.loads((tmp_path / "o" / "protocol.json").read_text())
     assert {"scenarios", "nominal", "verified", "schedule"} <= set(d)
     assert (tmp_path / "o" / "protocol.png").is_file()
+
+
+def test_parameter_sets_as_scenarios(write_scene):
+    """Scenarios from parameter sets (here another psi_c and the other pressure reading) share
+    one schedule with the nominal shape; each verifies with its own tau_cr."""
+    text = SCENE.read_text().replace(
+        "rg_range = [0.5, 0.7, 5]",
+        "rg = [0.6]\nsets = [{psi_c = 0.95}, {normal_stress_coupling = false}]",
+    )
+    d = jamctl.design_protocol(jamctl.load_scene(write_scene(text), {"protocol.intervals": 8}))
+    labels = [s["label"] for s in d["scenarios"]]
+    assert labels == ["rg=0.6", "set 0: psi_c=0.95", "set 1: normal_stress_coupling=False"]
+    assert d["verified"] and d["solver"]["scenarios"] == 3

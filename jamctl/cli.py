@@ -175,8 +175,8 @@ def _parser() -> argparse.ArgumentParser:
         help="parameter means and covariance (a calibration.json, or a TOML [uncertainty] "
         "table of name = [mean, sd]): the boundary's band, linearised and sampled",
     )
-    p.add_argument("--samples", type=int, default=200, help="draws for the sampled band")
-    p.add_argument("--seed", type=int, default=0, help="seed of the draws")
+    p.add_argument("--samples", type=int, default=None, help="draws for the sampled band (200)")
+    p.add_argument("--seed", type=int, default=None, help="seed of the draws (0)")
     p.add_argument(
         "--set",
         action="append",
@@ -287,8 +287,9 @@ def _parser() -> argparse.ArgumentParser:
     b.add_argument(
         "--repeats",
         type=int,
-        default=3,
-        help="timed repeats per measurement (the median is reported), >= 1 (default 3)",
+        default=None,
+        help="timed repeats per measurement (the median is reported), >= 1 (default 3); not "
+        "for the jamming and letter studies (nothing timed)",
     )
     _add_out(b, "work_precision.csv / bench_critical.json, summary.json and PNG")
     _add_quiet(b)
@@ -428,6 +429,11 @@ def _phase(args) -> int:
         raise InputError(
             "--workers: does not apply to --executor serial; allowed: with processes or dask"
         )
+    for flag in ("samples", "seed"):
+        if getattr(args, flag) is not None and args.uncertainty is None:
+            raise InputError(f"--{flag}: applies with --uncertainty only")
+    args.samples = 200 if args.samples is None else args.samples
+    args.seed = 0 if args.seed is None else args.seed
     mu_s, coupling, shape = _strain_settings(args.set)
     solves = args.points * max(args.level_points, 1) + args.points * max(args.gamma0_points, 1)
     bounds.count(
@@ -553,6 +559,12 @@ def _bench(args) -> int:
     from jamctl.io.output import check_target, staged_output, write_json
 
     check_target(args.out, args.overwrite)
+    if args.suite in ("jamming", "letter") and args.repeats is not None:
+        raise InputError(
+            f"--repeats: does not apply to the {args.suite} suite (nothing is timed); allowed: "
+            "with work-precision, critical, time-to-answer, calibrate"
+        )
+    args.repeats = 3 if args.repeats is None else args.repeats
     v.number("--repeats", args.repeats, v.Range(1, 100, integer=True))
     if args.suite == "work-precision" and args.shapes is not None:
         raise InputError(
@@ -563,6 +575,9 @@ def _bench(args) -> int:
         raise InputError(
             f"--quick: does not apply to the {args.suite} suite; allowed: with work-precision"
         )
+    if args.suite in ("jamming", "calibrate", "letter") and args.shapes is not None:
+        raise InputError(f"--shapes: does not apply to the {args.suite} suite; allowed: with "
+                         "critical or time-to-answer")  # fmt: skip
     if args.suite == "letter":
         from jamctl.bench import letter
 
@@ -570,9 +585,6 @@ def _bench(args) -> int:
             res = letter.run(stage, args.quiet)
         print(json.dumps({"best": res["best"]}, indent=1))
         return 0
-    if args.suite in ("jamming", "calibrate") and args.shapes is not None:
-        raise InputError(f"--shapes: does not apply to the {args.suite} suite; allowed: with "
-                         "critical or time-to-answer")  # fmt: skip
     if args.suite == "calibrate":
         from jamctl.bench import calibrate as bc
 

@@ -26,6 +26,8 @@ _API = {
     "CriticalShear": "jamctl.api",
     "JobResult": "jamctl.api",
     "PhaseDiagram": "jamctl.api",
+    "ExportResult": "jamctl.api",
+    "WorkPrecisionResult": "jamctl.api",
     "ProtocolDesign": "jamctl.api",
     "work_precision": "jamctl.api",
     "LETTER": "jamctl.api",

@@ -367,6 +367,53 @@ class JobResult:
 
 
 @dataclass(frozen=True, eq=False)
+class ExportResult(JobResult):
+    """The exported functions (``data`` is ``manifest.json``): names, parameter orders, the
+    check report, and each function loadable as a CasADi Function."""
+
+    @property
+    def functions(self) -> list[str]:
+        return [f["name"] for f in self.data["functions"]]
+
+    @property
+    def parameter_order(self) -> dict:
+        return dict(self.data["parameter_order"])
+
+    @property
+    def check(self) -> dict | None:
+        """The finite-difference check report (``check=True``), else None."""
+        return self.data.get("check")
+
+    def function(self, name: str):
+        """The exported CasADi Function ``name`` (from its ``.casadi`` file)."""
+        import casadi as ca
+
+        key = f"{name}.casadi"
+        if key not in self.files:
+            raise KeyError(f"{name}: not exported; allowed: {', '.join(self.functions)}")
+        with tempfile.TemporaryDirectory() as d:  # CasADi loads its binary format from files
+            path = Path(d) / key
+            path.write_bytes(self.files[key])
+            return ca.Function.load(str(path))
+
+
+@dataclass(frozen=True, eq=False)
+class WorkPrecisionResult(JobResult):
+    """The work-precision study (``data`` is its summary.json): the runs as a table, the
+    ratios at equal error and the observed orders."""
+
+    @property
+    def runs(self) -> dict[str, np.ndarray]:
+        """``work_precision.csv`` as columns (study, method, knob, quantity, value, error,
+        time_s)."""
+        return self.table("work_precision.csv")
+
+    @property
+    def ratios_at_equal_error(self) -> dict:
+        return dict(self.data["ratios_at_equal_error"])
+
+
+@dataclass(frozen=True, eq=False)
 class PhaseDiagram(JobResult):
     """Jam/flow over (r_g, level) and the pre-shear threshold, with their arrays."""
 
@@ -583,13 +630,15 @@ def calibrate(
     )
 
 
-def work_precision(*, quick: bool = True, repeats: int = 1, quiet: bool = True) -> JobResult:
+def work_precision(
+    *, quick: bool = True, repeats: int = 1, quiet: bool = True
+) -> WorkPrecisionResult:
     """The work-precision study of ``jamctl bench`` (``data`` is its summary.json)."""
     from jamctl.bench.workprecision import run_bench
     from jamctl.io import validate as v
 
     v.number("repeats", repeats, v.Range(1, 100, integer=True))
-    return _job("bench", lambda out: run_bench(out, quick, repeats, quiet))
+    return _job("bench", lambda out: run_bench(out, quick, repeats, quiet), WorkPrecisionResult)
 
 
 def export(
@@ -600,7 +649,7 @@ def export(
     check: bool = False,
     model: str | None = None,
     orientation: str | None = None,
-) -> JobResult:
+) -> ExportResult:
     """Export the model's functions and exact Jacobians (CasADi files, C, manifest); written
     to ``out`` when given (``data`` is the manifest)."""
     from jamctl.io.export import FORMATS, run_export
@@ -609,7 +658,11 @@ def export(
     bad = [f for f in formats if f not in FORMATS] or ([] if formats else ["(none)"])
     if bad:
         raise InputError(f"export: formats: {bad[0]!r}; allowed: {', '.join(FORMATS)}")
-    res = _job("export", lambda d: run_export(scene, d, list(formats), check, model, orientation))
+    res = _job(
+        "export",
+        lambda d: run_export(scene, d, list(formats), check, model, orientation),
+        ExportResult,
+    )
     if out is not None:
         res.save(out)
     return res

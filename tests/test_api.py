@@ -217,3 +217,19 @@ def test_readme_python_example_runs(tmp_path, monkeypatch):
     exec(compile(code, "README.md", "exec"), {})
     assert (tmp_path / "out" / "fig4_rg05" / "summary.json").is_file()
     assert (tmp_path / "out" / "export" / "manifest.json").is_file()
+
+
+def test_typed_export_result():
+    """export returns an ExportResult: names, parameter orders, and each function loadable, equal
+    to the in-process model."""
+    from jamctl.model import strain
+
+    res = jamctl.export(PROBLEMS / "fig4_double_reversal.toml")
+    assert isinstance(res, jamctl.ExportResult) and "tau_cr" in res.functions
+    shape = list(res.parameter_order["shape_values"].values())
+    a = np.array([0.7, 0.12, 0.11])
+    A = np.array([[0.7, 0.11, 0], [0.11, 0.12, 0], [0, 0, 0.18]])
+    val = float(res.function("tau_cr")(A, 1.0, 1000.0, [0.6, 0.38, 1.0, *shape]))
+    assert val == pytest.approx(strain.critical_shear(a, 1.0, 0.6, 0.38, True) * 1000, rel=1e-14)
+    with pytest.raises(KeyError, match="not exported"):
+        res.function("nope")

@@ -251,8 +251,8 @@ def _parser() -> argparse.ArgumentParser:
 
     b = sub.add_parser(
         "bench",
-        help="work-precision study (default) or the critical-shear "
-        "benchmark, against SciPy baselines (medians, ratios)",
+        help="measurements against SciPy baselines (medians, ratios): work-precision "
+        "(default), critical, time-to-answer, jamming, calibrate, letter",
         epilog=EPILOG,
     )
     b.add_argument(

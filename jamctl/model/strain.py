@@ -24,6 +24,11 @@ from jamctl.model import equations as model
 DEFAULT_TOL = 1e-12
 #: Length of the parameter vector q of the strain functions: rg, mu_s, coupling, the shape vector.
 Q_SIZE = 3 + model.SHAPE_SIZE
+#: Index of each named entry of q (scene keys and the shape vector's names; ``lam``, ``psi``,
+#: ``eta``: the value of a factor given directly, whose weight is the entry before it).
+Q_INDEX = {"rg": 0, "mu_s": 1, "normal_stress_coupling": 2,
+           **{n: 3 + k for k, n in enumerate(model.SHAPE_VECTOR)}}  # fmt: skip
+Q_INDEX.update(lam=Q_INDEX["lambda_v"], psi=Q_INDEX["psi_v"], eta=Q_INDEX["eta_v"])
 
 
 @dataclass(frozen=True)

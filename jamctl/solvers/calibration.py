@@ -37,15 +37,10 @@ from jamctl.solvers.critical import Reversal
 FITTABLE = {
     "mu_1": -2,  # time series only (index into the run vector [mu_1, H_over_d])
     "H_over_d": -1,
-    "mu_s": 1,
-    "lambda_k": 3,
-    "psi_c": 4,
-    "psi_k": 5,
-    "eta_c": 6,
-    "eta_k": 7,
-    "lam": 9,
-    "psi": 11,
-    "eta": 13,
+    **{
+        n: strain.Q_INDEX[n]
+        for n in ("mu_s", "lambda_k", "psi_c", "psi_k", "eta_c", "eta_k", "lam", "psi", "eta")
+    },  # fmt: skip
 }
 #: Relative singular value below which a parameter combination is reported unidentifiable.
 IDENTIFIABILITY_TOL = 1e-6
@@ -300,33 +295,30 @@ def _run_function(times: tuple, level: float, what: str, beta: float) -> ca.Func
     return ca.Function("fit_run", [v, guess], [obs])
 
 
-@cache
-def _run_with_jacobian(times: tuple, level: float, what: str, beta: float, idx: tuple):
-    """``(v, guess) -> (observations, d/d v[idx])`` of :func:`_run_function`."""
-    F = _run_function(times, level, what, beta)
-    n = strain.Q_SIZE + 2
+def _free_jacobian(F: ca.Function, idx: tuple, row: int | None = None) -> ca.Function:
+    """``(v, guess) -> (values, d values / d v[idx])`` of ``F(v, guess)`` (one output row of a
+    path function, if ``row`` is given): sensitivities only in the free entries ``idx`` (3
+    instead of all 15 entries of q: ~4x less CVODES work)."""
+    n = F.size1_in(0)
     vfull = ca.MX.sym("v", n)
     th = ca.MX.sym("theta", len(idx))
     v = ca.vertcat(*[th[idx.index(i)] if i in idx else vfull[i] for i in range(n)])
     g = ca.MX.sym("g", 3)
-    out = F(v, g)
+    out = F(v, g) if row is None else F(v, g)[row, :].T
     f = ca.Function("vj", [vfull, th, g], [out, ca.jacobian(out, th)])
     return ca.Function("vJ", [vfull, g], f(vfull, vfull[list(idx)], g))
 
 
 @cache
+def _run_with_jacobian(times: tuple, level: float, what: str, beta: float, idx: tuple):
+    """``(v, guess) -> (observations, d/d v[idx])`` of :func:`_run_function`."""
+    return _free_jacobian(_run_function(times, level, what, beta), idx)
+
+
+@cache
 def _with_jacobian(gammas: tuple, row: int, idx: tuple) -> ca.Function:
-    """``(q, guess) -> (values, d values / d q[idx])`` of one output row of a path function:
-    sensitivities only in the free entries (3 instead of all 15: ~4x less CVODES work)."""
-    F = _path_function(gammas)
-    qfull = ca.MX.sym("q", strain.Q_SIZE)
-    th = ca.MX.sym("theta", len(idx))
-    q = ca.vertcat(*[th[idx.index(i)] if i in idx else qfull[i] for i in range(strain.Q_SIZE)])
-    g = ca.MX.sym("g", 3)
-    out = F(q, g)[row, :].T
-    J = ca.jacobian(out, th)
-    f = ca.Function("vj", [qfull, th, g], [out, J])
-    return ca.Function("vJ", [qfull, g], f(qfull, qfull[list(idx)], g))
+    """``(q, guess) -> (values, d values / d q[idx])`` of one output row of a path function."""
+    return _free_jacobian(_path_function(gammas), idx, row)
 
 
 @cache

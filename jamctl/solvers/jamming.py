@@ -188,8 +188,14 @@ def _time_in_strain(beta: float, tol: float, forward: bool = False) -> ca.Functi
 
 
 #: Parameters of the held-jam sensitivities: index in v = [q (strain model), mu_1, H_over_d].
-HELD_PARAMETERS = {"rg": 0, "mu_s": 1, "lambda_k": 3, "psi_c": 4, "psi_k": 5, "eta_c": 6,
-                   "eta_k": 7, "rate_scale": 14, "mu_1": 15, "H_over_d": 16}  # fmt: skip
+HELD_PARAMETERS = {
+    **{
+        n: strain.Q_INDEX[n]
+        for n in ("rg", "mu_s", "lambda_k", "psi_c", "psi_k", "eta_c", "eta_k", "rate_scale")
+    },  # fmt: skip
+    "mu_1": strain.Q_SIZE,
+    "H_over_d": strain.Q_SIZE + 1,
+}
 
 
 @cache

@@ -25,27 +25,17 @@ from jamctl.model import strain
 from jamctl.solvers import calibration as cal
 
 #: Parameters (scene keys) and their index in the strain model's q.
-PARAMETERS = {
-    "rg": 0,
-    "mu_s": 1,
-    "lambda_k": 3,
-    "psi_c": 4,
-    "psi_k": 5,
-    "eta_c": 6,
-    "eta_k": 7,
-    "lam": 9,
-    "psi": 11,
-    "eta": 13,
-    "rate_scale": 14,
-}
+PARAMETERS = {n: strain.Q_INDEX[n] for n in ("rg", "mu_s", "lambda_k", "psi_c", "psi_k",
+                                             "eta_c", "eta_k", "lam", "psi", "eta",
+                                             "rate_scale")}  # fmt: skip
 
 
 def _names(q) -> list[str]:
     """The parameters that enter at this q (a factor given directly replaces its constants)."""
     out = ["rg", "mu_s", "lambda_k", "psi_c", "psi_k", "eta_c", "eta_k"]
-    for name, w, consts in (("lam", 8, ("lambda_k",)), ("psi", 10, ("psi_c", "psi_k")),
-                            ("eta", 12, ("eta_c", "eta_k"))):  # fmt: skip
-        if q[w] == 1.0:
+    for name, consts in (("lam", ("lambda_k",)), ("psi", ("psi_c", "psi_k")),
+                         ("eta", ("eta_c", "eta_k"))):  # fmt: skip
+        if q[strain.Q_INDEX[name] - 1] == 1.0:  # the factor's weight: given directly
             out = [n for n in out if n not in consts] + [name]
     return out + ["rate_scale"]
 

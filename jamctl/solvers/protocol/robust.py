@@ -17,18 +17,21 @@ for the nominal (single-scenario) design, side by side.
 
 from __future__ import annotations
 
-import time
 from dataclasses import replace
 
 import casadi as ca
 import numpy as np
 
-from jamctl import interrupt
 from jamctl.io import validate as v
 from jamctl.io.settings import Parameters
 from jamctl.solvers.protocol.problem import Infeasible, Problem, _cell, path_facts
 from jamctl.solvers.protocol.problem import problem_from_scene as _single
-from jamctl.solvers.protocol.transcription import _shooting_integrator
+from jamctl.solvers.protocol.transcription import (
+    _shooting_integrator,
+    actuator,
+    shoot,
+    solve_ipopt,
+)
 from jamctl.solvers.protocol.verification import verify
 
 KEYS = {"rg", "rg_range", "sets", "aggregate", "midpoints"}
@@ -134,24 +137,15 @@ def solve_robust(probs: list[Problem], labels, nominal: Problem, aggregate: str)
     T0 = nominal.T if nominal.T is not None else max(
         f["t_to_goal"](lv0 * nominal.tau_s / p.tau_s) for p, f in zip(probs, facts)
     )  # fmt: skip
-    Js, Xs = [], []
+    Js = []
     for p in probs:
         f, z0f, tcr = _cell(p)
         F = _shooting_integrator(p, f, z0f)
         X = opti.variable(3, K + 1)
-        Xs.append(X)
         opti.subject_to(X[:, 0] == p.a0)
-        opti.subject_to(opti.bounded(0, X[0:2, 1:], 1))
-        opti.subject_to(X[0, 1:] + X[1, 1:] <= 1)
-        opti.subject_to(opti.bounded(-0.5, X[2, 1:], 0.5))
-        gam, work, effort = 0, 0, 0
-        xs = [np.asarray(p.a0, float)]
-        for k in range(K):
-            r = F(x0=X[:, k], p=ca.vertcat(h, tau[k], tau[k + 1]))
-            opti.subject_to(X[:, k + 1] == r["xf"])
-            gam += r["qf"][0]
-            work += r["qf"][1]
-            effort += r["qf"][2]
+        gam, work, effort = shoot(opti, F, X, h, tau)
+        xs = [np.asarray(p.a0, float)]  # the guess: the constant lv0, simulated
+        for _ in range(K):
             g = F(x0=xs[-1], p=[T0 / K, lv0 * nominal.tau_s, lv0 * nominal.tau_s])
             xs.append(np.array(g["xf"]).ravel())
         opti.set_initial(X, np.array(xs).T)
@@ -159,15 +153,9 @@ def solve_robust(probs: list[Problem], labels, nominal: Problem, aggregate: str)
             opti.subject_to(tau[k] >= (1 + p.margin) * tcr(X[:, k]))
         opti.subject_to(gam >= p.gamma_goal)
         Js.append({"work": work, "effort": effort})
-    opti.subject_to(opti.bounded(nominal.level_min, L, nominal.level_max))
-    if nominal.level_start is not None:
-        opti.subject_to(L[0] == nominal.level_start)
-    opti.subject_to(opti.bounded(-nominal.rate_max * h, L[1:] - L[:-1], nominal.rate_max * h))
+    peak = actuator(opti, nominal, L, h, Tvar)
     if nominal.T is None:
-        opti.subject_to(opti.bounded(1e-3, Tvar, nominal.T_max))
         opti.set_initial(Tvar, T0)
-    peak = opti.variable()
-    opti.subject_to(L <= peak)
     obj = nominal.objective
     per = [{"work": j["work"], "effort": j["effort"], "time": Tvar, "peak": peak}[obj] for j in Js]
     if aggregate == "worst" and obj in ("work", "effort"):
@@ -181,23 +169,12 @@ def solve_robust(probs: list[Problem], labels, nominal: Problem, aggregate: str)
     opti.minimize(Jagg + nominal.smoothness * ca.sumsqr(L[1:] - L[:-1]))
     opti.set_initial(L, np.full(K + 1, lv0))
     opti.set_initial(peak, lv0)
-    opts = {"print_time": False, "ipopt.print_level": 0, "show_eval_warnings": False,
-            "ipopt.sb": "yes", "ipopt.max_iter": 3000, "ipopt.tol": 1e-8}  # fmt: skip
-    opti.solver("ipopt", opts)
-    t0 = time.perf_counter()
-    try:
-        sol = opti.solve()
-        status = "Solve_Succeeded"
-    except RuntimeError as err:
-        interrupt.check(err)
-        sol = opti.debug
-        status = opti.stats().get("return_status", "failed")
-    st = opti.stats()
+    sol, status, st, wall = solve_ipopt(opti)
     Tval = float(sol.value(Tvar)) if nominal.T is None else nominal.T
     return {
         "status": status,
         "iterations": int(st.get("iter_count", -1)),
-        "wall_s": time.perf_counter() - t0,
+        "wall_s": wall,
         "value": float(sol.value(Jagg)),
         "per_scenario": [float(sol.value(J)) for J in per],
         "T": Tval,

@@ -71,29 +71,11 @@ def solve(prob: Problem, warm: dict | None = None) -> dict:
                 effort += B[j] * h * qd[2]
             opti.subject_to(X[:, k + 1] == xs[-1])
     else:
-        F = _shooting_integrator(prob, f, z0f)
-        # node states stay orientation tensors (0 <= A_xx, A_yy, A_zz; |A_xy| <= 1/2): outside,
-        # the closed-form pressure can turn negative and the integrator returns NaN
-        opti.subject_to(opti.bounded(0, X[0:2, 1:], 1))
-        opti.subject_to(X[0, 1:] + X[1, 1:] <= 1)
-        opti.subject_to(opti.bounded(-0.5, X[2, 1:], 0.5))
-        for k in range(K):
-            r = F(x0=X[:, k], p=ca.vertcat(h, tau[k], tau[k + 1]))
-            opti.subject_to(X[:, k + 1] == r["xf"])
-            gam += r["qf"][0]
-            work += r["qf"][1]
-            effort += r["qf"][2]
+        gam, work, effort = shoot(opti, _shooting_integrator(prob, f, z0f), X, h, tau)
     for k in range(K + 1):
         opti.subject_to(tau[k] >= (1 + prob.margin) * tcr(X[:, k]))
-    opti.subject_to(opti.bounded(prob.level_min, L, prob.level_max))
-    if prob.level_start is not None:
-        opti.subject_to(L[0] == prob.level_start)
-    opti.subject_to(opti.bounded(-prob.rate_max * h, L[1:] - L[:-1], prob.rate_max * h))
     opti.subject_to(gam >= prob.gamma_goal)
-    if prob.T is None:
-        opti.subject_to(opti.bounded(1e-3, Tvar, prob.T_max))
-    peak = opti.variable()
-    opti.subject_to(L <= peak)
+    peak = actuator(opti, prob, L, h, Tvar)
     J = {"work": work, "time": Tvar, "peak": peak, "effort": effort}[prob.objective]
     smooth = prob.smoothness * ca.sumsqr(L[1:] - L[:-1])
     opti.minimize(J + smooth)
@@ -102,6 +84,60 @@ def solve(prob: Problem, warm: dict | None = None) -> dict:
     opti.set_initial(peak, float(np.max(g_lv)))
     if prob.T is None:
         opti.set_initial(Tvar, g_T)
+    sol, status, st, wall = solve_ipopt(opti)
+    Tval = float(sol.value(Tvar)) if prob.T is None else prob.T
+    levels = np.array(sol.value(L)).ravel()
+    return {
+        "status": status,
+        "success": bool(st.get("success", False)),
+        "iterations": int(st.get("iter_count", -1)),
+        "wall_s": wall,
+        "value": float(sol.value(J)),
+        "T": Tval,
+        "levels": levels,
+        "times": np.linspace(0.0, Tval, K + 1),
+        "X": np.array(sol.value(X)),
+        "gamma_T": float(sol.value(gam)),
+        "facts": facts,
+    }
+
+
+def shoot(opti, F, X, h, tau):
+    """Multiple-shooting constraints of one state trajectory ``X`` (3 x K+1) under the
+    traction nodes ``tau``: continuity by the interval integrator ``F``, node states kept
+    orientation tensors; returns the strain, work and effort integrals."""
+    # node states stay orientation tensors (0 <= A_xx, A_yy, A_zz; |A_xy| <= 1/2): outside,
+    # the closed-form pressure can turn negative and the integrator returns NaN
+    opti.subject_to(opti.bounded(0, X[0:2, 1:], 1))
+    opti.subject_to(X[0, 1:] + X[1, 1:] <= 1)
+    opti.subject_to(opti.bounded(-0.5, X[2, 1:], 0.5))
+    gam = work = effort = 0
+    for k in range(X.shape[1] - 1):
+        r = F(x0=X[:, k], p=ca.vertcat(h, tau[k], tau[k + 1]))
+        opti.subject_to(X[:, k + 1] == r["xf"])
+        gam += r["qf"][0]
+        work += r["qf"][1]
+        effort += r["qf"][2]
+    return gam, work, effort
+
+
+def actuator(opti, prob: Problem, L, h, Tvar):
+    """The actuator's constraints on the levels ``L`` (bounds, start level, rate) and on a free
+    final time; returns the peak-level variable (L <= peak)."""
+    opti.subject_to(opti.bounded(prob.level_min, L, prob.level_max))
+    if prob.level_start is not None:
+        opti.subject_to(L[0] == prob.level_start)
+    opti.subject_to(opti.bounded(-prob.rate_max * h, L[1:] - L[:-1], prob.rate_max * h))
+    if prob.T is None:
+        opti.subject_to(opti.bounded(1e-3, Tvar, prob.T_max))
+    peak = opti.variable()
+    opti.subject_to(L <= peak)
+    return peak
+
+
+def solve_ipopt(opti):
+    """IPOPT on an Opti problem: ``(solution or last iterate, status, stats, wall s)``; a
+    failure is a status, never an exception (except an interruption)."""
     opti.solver(
         "ipopt",
         {
@@ -121,23 +157,7 @@ def solve(prob: Problem, warm: dict | None = None) -> dict:
         interrupt.check(err)
         sol = opti.debug
         status = opti.stats().get("return_status", "failed")
-    wall = time.perf_counter() - t0
-    st = opti.stats()
-    Tval = float(sol.value(Tvar)) if prob.T is None else prob.T
-    levels = np.array(sol.value(L)).ravel()
-    return {
-        "status": status,
-        "success": bool(st.get("success", False)),
-        "iterations": int(st.get("iter_count", -1)),
-        "wall_s": wall,
-        "value": float(sol.value(J)),
-        "T": Tval,
-        "levels": levels,
-        "times": np.linspace(0.0, Tval, K + 1),
-        "X": np.array(sol.value(X)),
-        "gamma_T": float(sol.value(gam)),
-        "facts": facts,
-    }
+    return sol, status, opti.stats(), time.perf_counter() - t0
 
 
 def _shooting_integrator(prob: Problem, f, z0f):

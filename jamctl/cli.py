@@ -417,18 +417,23 @@ def _critical(args) -> int:
     return 0
 
 
-def _phase(args) -> int:
-    from jamctl.api import phase_diagram
-    from jamctl.io import bounds
-    from jamctl.io.output import check_target
-
-    check_target(args.out, args.overwrite)
+def _check_executor_flags(args) -> None:
+    """--scheduler and --workers only with an executor that uses them."""
     if args.scheduler is not None and args.executor != "dask":
         raise InputError("--scheduler: applies to --executor dask only")
     if args.workers is not None and args.executor == "serial":
         raise InputError(
             "--workers: does not apply to --executor serial; allowed: with processes or dask"
         )
+
+
+def _phase(args) -> int:
+    from jamctl.api import phase_diagram
+    from jamctl.io import bounds
+    from jamctl.io.output import check_target
+
+    check_target(args.out, args.overwrite)
+    _check_executor_flags(args)
     for flag in ("samples", "seed"):
         if getattr(args, flag) is not None and args.uncertainty is None:
             raise InputError(f"--{flag}: applies with --uncertainty only")
@@ -504,12 +509,7 @@ def _calibrate(args) -> int:
     from jamctl.io.scene import load_scene
 
     check_target(args.out, args.overwrite)
-    if args.scheduler is not None and args.executor != "dask":
-        raise InputError("--scheduler: applies to --executor dask only")
-    if args.workers is not None and args.executor == "serial":
-        raise InputError(
-            "--workers: does not apply to --executor serial; allowed: with processes or dask"
-        )
+    _check_executor_flags(args)
     scene = load_scene(args.scene, _overrides(args.set))
     res = calibrate(scene, executor=args.executor, workers=args.workers,
                     scheduler=args.scheduler, quiet=args.quiet)  # fmt: skip

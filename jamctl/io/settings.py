@@ -167,10 +167,6 @@ class SolverSettings(Settings):
             )
 
 
-def _optional_rg(key, val, where):
-    return None if val is None else v.number(key, val, v.OPEN_UNIT, where)
-
-
 def _tensor(key, val, where):
     """None, or a 3x3 orientation tensor: finite, symmetric, trace 1, positive semi-definite."""
     if val is None:
@@ -205,15 +201,11 @@ class InitialState(Settings):
     band_center: float = _spec(0.0, v.Range(-1, 1), "band centre, y/H")
     band_width: float = _spec(0.0, v.Range(0, 2), "Gaussian band half-width, y/H (0: none)")
     band_disorder: float = _spec(0.0, v.UNIT_INTERVAL, "in the band A -> (1 - d w) A + d w I/3")
-    band_rg: float | None = _spec(None, _optional_rg, "aspect ratio at the band centre")
+    band_rg: float | None = _spec(None, _optional(v.OPEN_UNIT), "aspect ratio at the band centre")
 
     def check(self, where):
         if self.state == "tensor" and self.A is None:
             raise v.InputError(f'{where}: initial.A: required with state = "tensor"')
-
-
-def _optional_positive(key, val, where):
-    return None if val is None else v.number(key, val, v.POSITIVE, where)
 
 
 def _final_time(key, val, where):
@@ -256,7 +248,7 @@ class ProtocolSettings(Settings):
     direction: int | None = _spec(None, _direction, "traction sign (default +1 steady, -1 jammed)")
     goal_strain: float = _spec(5.0, v.POSITIVE, "reversed strain to reach")
     goal_orientation_tol: float | None = _spec(
-        None, _optional_positive, "or: max |A - A_s| to the reversed steady state"
+        None, _optional(v.POSITIVE), "or: max |A - A_s| to the reversed steady state"
     )
     final_time: float | str = _spec(600.0, _final_time, 'time budget T (t_hat) or "free"')
     T_max: float = _spec(5000.0, v.POSITIVE, "upper bound of T when it is free")

@@ -29,3 +29,23 @@ def run_bundled(name: str, overrides: tuple = ()):
 
     scene = load_scene(PROBLEMS / f"{name}.toml", list(overrides))
     return simulate_scene(scene, quiet=True)
+
+
+def fiberoripy_steady(lam: float, psi: float):
+    """The steady orientation of simple shear in +x by a long fiberoripy integration
+    (Folgar-Tucker, quadratic closure, xi = lambda, C_I = psi/6): an independent reference."""
+    import numpy as np
+    from fiberoripy.closures import quadratic_closure
+    from fiberoripy.orientation import folgar_tucker_ode
+    from scipy.integrate import solve_ivp
+
+    L = np.zeros((3, 3))
+    L[0, 1] = 1.0
+    D, W = 0.5 * (L + L.T), 0.5 * (L - L.T)
+
+    def rhs(_, y):
+        A = y.reshape(3, 3)
+        return folgar_tucker_ode(A, quadratic_closure(A), D, W, xi=lam, Ci=psi / 6).ravel()
+
+    sol = solve_ivp(rhs, (0, 600), (np.eye(3) / 3).ravel(), method="LSODA", rtol=1e-11, atol=1e-13)
+    return sol.y[:, -1].reshape(3, 3)

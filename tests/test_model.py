@@ -3,6 +3,7 @@
 import casadi as ca
 import numpy as np
 import pytest
+from conftest import fiberoripy_steady
 from fiberoripy.closures import quadratic_closure
 from fiberoripy.orientation import folgar_tucker_ode
 from scipy.integrate import solve_ivp
@@ -47,16 +48,7 @@ def test_orientation_rate_matches_fiberoripy(rg):
 def test_steady_state_matches_long_fiberoripy_integration(rg):
     """Root-finder steady state = end of a long fiberoripy shear integration (second method)."""
     lam, psi, _ = (float(v) for v in model.shape_functions(rg))
-    L = np.zeros((3, 3))
-    L[0, 1] = 1.0
-    D, W = 0.5 * (L + L.T), 0.5 * (L - L.T)
-
-    def rhs(_, y):
-        A = y.reshape(3, 3)
-        return folgar_tucker_ode(A, quadratic_closure(A), D, W, xi=lam, Ci=psi / 6).ravel()
-
-    sol = solve_ivp(rhs, (0, 600), (np.eye(3) / 3).ravel(), method="LSODA", rtol=1e-11, atol=1e-13)
-    A_ref = sol.y[:, -1].reshape(3, 3)
+    A_ref = fiberoripy_steady(lam, psi)
     a = strain.steady_state(rg, 1.0)
     np.testing.assert_allclose(a, [A_ref[0, 0], A_ref[1, 1], A_ref[0, 1]], atol=1e-8)
     eig = strain.stability(a, rg)

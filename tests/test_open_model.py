@@ -7,10 +7,7 @@ import sys
 import casadi as ca
 import numpy as np
 import pytest
-from conftest import PROBLEMS
-from fiberoripy.closures import quadratic_closure
-from fiberoripy.orientation import folgar_tucker_ode
-from scipy.integrate import solve_ivp
+from conftest import PROBLEMS, fiberoripy_steady
 
 import jamctl
 from jamctl.errors import InputError
@@ -45,16 +42,7 @@ def test_custom_constants_against_numpy_and_fiberoripy(rg):
     k = model.shape_vector(CUSTOM)
     lam, psi, eta = (float(v) for v in model.shape_functions(rg, k))
     np.testing.assert_allclose([lam, psi, eta], numpy_eq5(rg, CUSTOM), rtol=1e-15)
-    L = np.zeros((3, 3))
-    L[0, 1] = 1.0
-    D, W = 0.5 * (L + L.T), 0.5 * (L - L.T)
-
-    def rhs(_, y):
-        A = y.reshape(3, 3)
-        return folgar_tucker_ode(A, quadratic_closure(A), D, W, xi=lam, Ci=psi / 6).ravel()
-
-    sol = solve_ivp(rhs, (0, 600), (np.eye(3) / 3).ravel(), method="LSODA", rtol=1e-11, atol=1e-13)
-    A = sol.y[:, -1].reshape(3, 3)
+    A = fiberoripy_steady(lam, psi)
     a = strain.steady_state(rg, 1.0, shape=k)
     np.testing.assert_allclose(a, [A[0, 0], A[1, 1], A[0, 1]], atol=1e-8)
 

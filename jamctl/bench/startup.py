@@ -122,37 +122,15 @@ def run(out, repeats: int = 5, shapes: int = 200) -> dict:
         ("band_256", "band", 256, 300.0, "1.3", "1", 300.0, ("1e-8", "1e-10")),
         ("fig4_case", "fig4", 1, 900.0, "1.1", "0", 300.0, ("1e-8", "1e-10")),
     ):
-        ref = json.loads(
-            _timed(
-                [
-                    PY,
-                    "-m",
-                    "jamctl.bench.scripts.scipy_layer",
-                    str(cells),
-                    str(t_end),
-                    level,
-                    "1e-12",
-                    band,
-                    str(t_check),
-                ]
-            )[1]
-        )
+        scipy = lambda rtol: [PY, "-m", "jamctl.bench.scripts.scipy_layer", str(cells),  # noqa: E731
+                              str(t_end), level, rtol, band, str(t_check)]  # fmt: skip
+        ref = json.loads(_timed(scipy("1e-12"))[1])
         entry = {
             "reference": "SciPy DOP853 at rtol 1e-12",
             "gamma_ref": ref["gamma_check"],
             "t_check": t_check,
         }
-        scipy_cmd = [
-            PY,
-            "-m",
-            "jamctl.bench.scripts.scipy_layer",
-            str(cells),
-            str(t_end),
-            level,
-            "1e-8",
-            band,
-            str(t_check),
-        ]
+        scipy_cmd = scipy("1e-8")
         for rt in reltols:
             jam_cmd = [
                 PY,

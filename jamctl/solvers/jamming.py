@@ -240,7 +240,7 @@ def held_sensitivities(setup, held: HeldReversal) -> dict | None:
         return None
     rg = float(setup.rg[0])
     q = np.asarray(strain._q(rg, setup.mu_s, setup.coupling, setup.shape), float)
-    guess = strain.steady_state(rg, -1.0, tol=1e-12, shape=q[3:])
+    guess = cal._guess(rg, q)
     g = held.gamma_at_margin
     Jq, Jg = (np.array(M) for M in cal._point_jacobian()(q, guess, g))
     n = strain.Q_SIZE + 2

@@ -47,7 +47,7 @@ def critical_sensitivities(record: dict, q, levels) -> dict:
     rg = float(q[0])
     names = _names(q)
     idx = [PARAMETERS[n] for n in names]
-    guess = strain.steady_state(rg, -1.0, tol=1e-12, shape=q[3:])
+    guess = cal._guess(rg, q)
     F, JF = cal._point_function(), cal._point_jacobian()
 
     def partials(g):

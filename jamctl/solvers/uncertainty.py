@@ -77,10 +77,11 @@ def load(path: str | Path) -> Uncertainty:
     return Uncertainty(names, mean, cov, str(path))
 
 
-def _q(rg, base_q, unc: Uncertainty, theta) -> np.ndarray:
+def _q(rg, base_q, names, theta) -> np.ndarray:
+    """The strain-model q at shape ``rg`` with the named parameters set to ``theta``."""
     q = np.array(base_q, float)
     q[0] = rg
-    for n, val in zip(unc.names, theta):
+    for n, val in zip(names, theta):
         q[PARAMETERS[n]] = val
     return q
 
@@ -91,9 +92,7 @@ def sample_chunk(job: list) -> list[list]:
 
     out = []
     for rgs, base_q, names, theta in job:
-        q = np.array(base_q, float)
-        for n, val in zip(names, theta):
-            q[PARAMETERS[n]] = val
+        q = _q(base_q[0], base_q, names, theta)
         try:
             recs = critical_records(rgs, (), float(q[1]), bool(q[2]), 1e-10, tuple(q[3:]))
             out.append([r["tau_cr_max_ratio"] for r in recs])
@@ -112,13 +111,13 @@ def boundary_band(
     from jamctl.solvers.sweep import run_sweep
 
     rgs = [float(r) for r in rgs]
-    q0 = _q(0.0, base_q, unc, unc.mean)
+    q0 = _q(0.0, base_q, unc.names, unc.mean)
     recs = critical_records(rgs, (), float(q0[1]), bool(q0[2]), 1e-10, tuple(q0[3:]))
     nominal = np.array([r["tau_cr_max_ratio"] for r in recs])
     sd_lin = np.empty(len(rgs))
     for k, (rg, rec) in enumerate(zip(rgs, recs)):
         rec = {"gamma_at_max": rec["gamma_at_max"], "gamma_at_min": None, "gamma_cr": {}}
-        s = critical_sensitivities(rec, _q(rg, base_q, unc, unc.mean), ())["tau_cr_max_ratio"]
+        s = critical_sensitivities(rec, _q(rg, base_q, unc.names, unc.mean), ())["tau_cr_max_ratio"]
         g = np.array([s[n] for n in unc.names])
         sd_lin[k] = float(np.sqrt(g @ unc.cov @ g))
     draws = np.random.default_rng(seed).multivariate_normal(unc.mean, unc.cov, size=samples)

@@ -36,7 +36,6 @@ import numpy as np
 
 from jamctl.integrators import integrator
 from jamctl.model import equations as model
-from jamctl.model.strain import strain_functions
 
 N_GLOBAL = 5  # mu_s, mu_1, H_over_d, alpha, coupling
 
@@ -142,6 +141,9 @@ def cell_function(reduction: str, beta: float) -> ca.Function:
     om, ad, al = cell_equations(
         a, p, u, tau, s, flow, (lam, psi, eta), mu_s, mu_1, Hd, cpl, reduction, beta
     )
+    # common subexpressions of one cell evaluated once (99 -> 84 instructions); done here, on
+    # one cell, not on the N-cell graph, where it cost 0.08 s at N = 256 for 3 % fewer
+    om, ad, al = ca.cse([om, ad, al])
     return ca.Function(
         "cell", [a, p, u, tau, s, flow, lam, psi, eta, mu_s, mu_1, Hd, cpl], [om, ad, al]
     )
@@ -179,9 +181,7 @@ def layer_dae(cells: int, reduction: str, beta: float) -> LayerDAE:
         zero = ca.SX.zeros(n, 1)
         div = (ca.horzcat(flux, zero) - ca.horzcat(zero, flux)) / dy
     ode = ca.vec(T * (adot + div))
-    # common subexpressions (each cell's rate and its products) evaluated once: 15 % fewer
-    # instructions in the residual (28929 -> 24579 at N = 256)
-    ode, alg, quad = ca.cse([ode, ca.vec(alg), T * s * ca.sum2(om) / N])
+    alg, quad = ca.vec(alg), T * s * ca.sum2(om) / N
     omegas = om.T
     # sigma enters only through the traction ramp: an explicit time variable
     dae = {"t": sigma, "x": x, "z": z, "p": P, "ode": ode, "alg": alg, "quad": quad}
@@ -336,26 +336,44 @@ def closed_form_cell(
     return float(p[0]), float(u[0]), float(omega[0])
 
 
+#: Columns per call of the mapped Eq. (7) (larger arrays are evaluated block by block).
+TAU_CR_BLOCK = 4096
+
+
 @cache
 def _critical_shear_map(reduction: str, n: int) -> ca.Function:
-    """Eq. (7) ``tau_cr(a, s, [rg, mu_s, coupling])`` mapped over ``n`` columns."""
-    return strain_functions(reduction).tau_cr.map(n)
+    """Eq. (7) ``tau_cr(a, s, eta, [mu_s, coupling])`` mapped over ``n`` columns; the last
+    input is one column, broadcast by the map (converting NumPy arrays to CasADi costs ~35 ns
+    per value, as much as evaluating Eq. 7 given eta)."""
+    a = ca.SX.sym("a", model.state_size(reduction))
+    s, eta, rest = ca.SX.sym("s"), ca.SX.sym("eta"), ca.SX.sym("rest", 2)
+    tau = model.critical_shear_eta(a, s, eta, rest[0], rest[1], reduction)
+    return ca.Function("tau_cr_eta", [a, s, eta, rest], [tau]).map(n)
 
 
-def critical_shear_cells(
-    a, s, rg, mu_s, coupling, reduction, shape=model.DEFAULT_SHAPE
-) -> np.ndarray:
+def cell_eta(rg, shape=model.DEFAULT_SHAPE) -> np.ndarray:
+    """Eq. (5) factor eta of each r_g (array like ``rg``)."""
+    rg = np.asarray(rg, float)
+    eta = model.shape_functions(ca.DM(rg.ravel()), [float(v) for v in shape])[2]
+    return np.array(eta, float).reshape(rg.shape)
+
+
+def critical_shear_cells(a, s, eta, mu_s, coupling, reduction) -> np.ndarray:
     """Eq. (7) ``tau_cr`` (units of sigma_n) of many cells at once: ``a`` of shape (M, n),
-    ``s`` and ``rg`` scalars or one per row; one CasADi call."""
+    ``s`` and ``eta`` (:func:`cell_eta`) scalars or one per row; one CasADi call per
+    TAU_CR_BLOCK rows."""
     a = np.atleast_2d(np.asarray(a, float))
     M = a.shape[0]
-    q = np.vstack(
-        [
-            np.broadcast_to(np.asarray(rg, float), M),
-            np.full(M, float(mu_s)),
-            np.full(M, 1.0 if coupling else 0.0),
-            np.tile(np.asarray(shape, float)[:, None], (1, M)),
-        ]
-    )
-    s_row = np.broadcast_to(np.asarray(s, float), M)[None, :]
-    return np.array(_critical_shear_map(reduction, M)(a.T, s_row, q), float).ravel()
+    rest = [float(mu_s), 1.0 if coupling else 0.0]
+    s_row = np.broadcast_to(np.asarray(s, float), M)
+    eta_row = np.broadcast_to(np.asarray(eta, float), M)
+    n = min(TAU_CR_BLOCK, 1 << max(0, (M - 1).bit_length()))  # a power of two: few maps built
+    F = _critical_shear_map(reduction, n)
+    out = np.empty(M)
+    for i in range(0, M, n):
+        k = min(n, M - i)
+        pad = (0, n - k)  # the last block: repeat the last row (its values are dropped)
+        A, S, E = (np.pad(v[i : i + k], [pad] + [(0, 0)] * (v.ndim - 1), mode="edge")
+                   for v in (a, s_row, eta_row))  # fmt: skip
+        out[i : i + k] = np.array(F(A.T, S[None, :], E[None, :], rest), float).ravel()[:k]
+    return out

@@ -263,8 +263,13 @@ def critical_pressure(mu_s, eta, s, A_xy, coupling):
 
 
 def critical_shear(a, s, rg, mu_s, coupling, reduction: str, shape=DEFAULT_SHAPE):
-    """Eq. (7): ``tau_cr = p_cr mu_s (1 - eta A_p)`` in units of sigma_n."""
+    """Eq. (7): ``tau_cr = p_cr mu_s (1 - eta A_p)`` in units of sigma_n, eta from r_g (Eq. 5)."""
     _, _, eta = shape_functions(rg, shape)
+    return critical_shear_eta(a, s, eta, mu_s, coupling, reduction)
+
+
+def critical_shear_eta(a, s, eta, mu_s, coupling, reduction: str):
+    """Eq. (7) given the factor eta of Eq. (5) (cells whose eta is already known)."""
     p_cr = critical_pressure(mu_s, eta, s, shear_alignment(a, reduction), coupling)
     return shear_resistance(p_cr, mu_s, eta, shear_ordering(a))
 

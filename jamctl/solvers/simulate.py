@@ -87,6 +87,7 @@ class Simulator:
         self.threshold = setup.jam_rate_fraction * setup.omega_ref
         self.by_margin = setup.jam_criterion == "margin"
         self.eps = setup.jam_margin
+        self.eta = daemod.cell_eta(setup.rg, setup.shape)  # Eq. (5) per cell, for Eq. (7)
 
     @cached_property
     def step_idas(self):
@@ -126,7 +127,7 @@ class Simulator:
         """Stress margin ``|tau_b|/tau_cr(A_i) - 1`` of every cell of state ``x`` (Eq. 7)."""
         S = self.setup
         tcr = daemod.critical_shear_cells(
-            self._cells(x), s, S.rg, S.mu_s, S.coupling, S.reduction, S.shape
+            self._cells(x), s, self.eta, S.mu_s, S.coupling, S.reduction
         )
         return jamming.stress_margin(tau_abs, tcr)
 
@@ -140,7 +141,7 @@ class Simulator:
         K = X.shape[0]
         cells = X[:, :-1].reshape(K * S.cells, self.n)
         tcr = daemod.critical_shear_cells(
-            cells, s, np.tile(S.rg, K), S.mu_s, S.coupling, S.reduction, S.shape
+            cells, s, np.tile(self.eta, K), S.mu_s, S.coupling, S.reduction
         ).reshape(K, S.cells)
         m = jamming.stress_margin(np.asarray(taus, float)[:, None], tcr)
         return m / self.eps - 1.0
@@ -176,7 +177,7 @@ class Simulator:
         if self.by_margin:
             S = self.setup
             tcr = daemod.critical_shear_cells(
-                self._cells(x), s, S.rg, S.mu_s, S.coupling, S.reduction, S.shape
+                self._cells(x), s, self.eta, S.mu_s, S.coupling, S.reduction
             )
             return np.where(jammed, (1 + self.eps * (1 + jamming.UNJAM_SLACK)) * tcr, np.inf)
         thr = self.threshold * (1 + UNJAM_MARGIN)

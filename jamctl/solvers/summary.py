@@ -49,9 +49,10 @@ def derived(setup: Setup, tr: Trajectory, schedule: Schedule) -> dict:
     X = arr["x"]
     cells = X[:, :-1].reshape(len(X), setup.cells, n)
     K = len(X)
+    eta = dae.cell_eta(setup.rg, setup.shape)
     tau = dae.critical_shear_cells(
         cells.reshape(K * setup.cells, n), np.repeat(arr["sign"], setup.cells),
-        np.tile(setup.rg, K), setup.mu_s, setup.coupling, setup.reduction, setup.shape,
+        np.tile(eta, K), setup.mu_s, setup.coupling, setup.reduction,
     ).reshape(K, setup.cells)  # fmt: skip
     return {
         "t": arr["t"],

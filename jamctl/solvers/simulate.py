@@ -42,11 +42,12 @@ class Trajectory:
     omega: list = field(default_factory=list)  # cell rates (>= 0)
     sign: list = field(default_factory=list)  # traction direction
     flow: list = field(default_factory=list)  # cell flags (1 flowing, 0 jammed)
+    tau_cr: list = field(default_factory=list)  # Eq. (7) per cell (units of sigma_n)
     events: list = field(default_factory=list)  # (t, "jam"/"unjam", [cells])
     held: jamming.HeldReversal | None = None  # strain-space decision of the first hold
 
     def arrays(self) -> dict:
-        keys = ("t", "level", "x", "omega", "sign", "flow")
+        keys = ("t", "level", "x", "omega", "sign", "flow", "tau_cr")
         return {k: np.asarray(getattr(self, k)) for k in keys}
 
 
@@ -123,26 +124,29 @@ class Simulator:
         z[0::2], z[1::2] = p, u
         return z
 
-    def margins(self, x, tau_abs, s) -> np.ndarray:
-        """Stress margin ``|tau_b|/tau_cr(A_i) - 1`` of every cell of state ``x`` (Eq. 7)."""
-        S = self.setup
-        tcr = daemod.critical_shear_cells(
-            self._cells(x), s, self.eta, S.mu_s, S.coupling, S.reduction
-        )
-        return jamming.stress_margin(tau_abs, tcr)
-
-    def _jam_distance(self, X, taus, s, omegas):
-        """Criterion per output row and cell, ``<= 0`` where a flowing cell is jammed by it:
-        ``m/eps - 1`` (margin) or ``omega/threshold - 1`` (rate). ``X`` rows of states."""
-        if not self.by_margin:
-            return np.asarray(omegas, float) / self.threshold - 1.0
+    def critical_shear(self, X, s) -> np.ndarray:
+        """Eq. (7) ``tau_cr`` (units of sigma_n) of every cell of each row of states ``X``
+        (K, N n + 1) in direction ``s``: (K, N), one CasADi call."""
         S = self.setup
         X = np.atleast_2d(X)
         K = X.shape[0]
         cells = X[:, :-1].reshape(K * S.cells, self.n)
         tcr = daemod.critical_shear_cells(
             cells, s, np.tile(self.eta, K), S.mu_s, S.coupling, S.reduction
-        ).reshape(K, S.cells)
+        )
+        return tcr.reshape(K, S.cells)
+
+    def margins(self, x, tau_abs, s) -> np.ndarray:
+        """Stress margin ``|tau_b|/tau_cr(A_i) - 1`` of every cell of state ``x`` (Eq. 7)."""
+        return jamming.stress_margin(tau_abs, self.critical_shear(x, s)[0])
+
+    def _jam_distance(self, X, taus, s, omegas, tcr=None):
+        """Criterion per output row and cell, ``<= 0`` where a flowing cell is jammed by it:
+        ``m/eps - 1`` (margin) or ``omega/threshold - 1`` (rate). ``X`` rows of states,
+        ``tcr`` their :meth:`critical_shear` if already known."""
+        if not self.by_margin:
+            return np.asarray(omegas, float) / self.threshold - 1.0
+        tcr = self.critical_shear(X, s) if tcr is None else tcr
         m = jamming.stress_margin(np.asarray(taus, float)[:, None], tcr)
         return m / self.eps - 1.0
 
@@ -175,10 +179,7 @@ class Simulator:
         bisection on all jammed cells at once (64 halvings: the upper end of the bracket, within
         ~1e-19 of the root relative to the bracket, with a rate above the threshold)."""
         if self.by_margin:
-            S = self.setup
-            tcr = daemod.critical_shear_cells(
-                self._cells(x), s, self.eta, S.mu_s, S.coupling, S.reduction
-            )
+            tcr = self.critical_shear(x, s)[0]
             return np.where(jammed, (1 + self.eps * (1 + jamming.UNJAM_SLACK)) * tcr, np.inf)
         thr = self.threshold * (1 + UNJAM_MARGIN)
 
@@ -339,15 +340,18 @@ class Simulator:
             self._record(tr, t_next, seg.level(t_next), x, ld.s, ld.flow, np.zeros(S.cells))
             return t_next, x, ld
         outs = self._chunk(x, ld, t, t_next)
+        tcr = self.critical_shear(np.array([xk for _, xk, _ in outs]), ld.s)
         k_jam = None
         if ld.can_jam:
-            X = np.array([xk for _, xk, _ in outs])
             taus = [abs(seg.level(tk)) * S.tau_scale for tk, _, _ in outs]
-            dist = self._jam_distance(X, taus, ld.s, np.array([om for _, _, om in outs]))
+            omegas = np.array([om for _, _, om in outs])
+            dist = self._jam_distance(None, taus, ld.s, omegas, tcr)
             hit = np.any((dist <= 0) & (ld.flow > 0), axis=1)
             k_jam = int(np.argmax(hit)) if hit.any() else None
-        for tk, xk, om in outs[: len(outs) - 1 if k_jam is None else k_jam]:
-            self._record(tr, tk, seg.level(tk), xk, ld.s, ld.flow, om)
+        last = len(outs) - 1 if k_jam is None else k_jam
+        for (tk, xk, om), tc in zip(outs[:last], tcr[:last]):
+            self._record(tr, tk, seg.level(tk), xk, ld.s, ld.flow, om, tc)
+        tc = None  # tau_cr of the row recorded last (known unless a jam was located)
         if k_jam is not None:
             t_a, x_a = (t, x) if k_jam == 0 else outs[k_jam - 1][:2]
             t, x, omega, dist = self._locate_jam(x_a, ld, t_a, outs[k_jam][0])
@@ -355,6 +359,7 @@ class Simulator:
             flow[(ld.flow > 0) & (dist <= self._accept)] = 0.0
         else:
             t, x, omega = outs[-1]
+            tc = tcr[-1]
             flow = ld.flow
             if t_unjam is not None and t == t_unjam:
                 tau = abs(seg.level(t)) * S.tau_scale * (1 + 2 * UNJAM_MARGIN)
@@ -362,7 +367,7 @@ class Simulator:
         if not np.array_equal(flow, ld.flow):
             self._note_changes(tr, t, ld.flow, flow)
             ld = replace(ld, flow=flow)
-        self._record(tr, t, seg.level(t), x, ld.s, ld.flow, omega)
+        self._record(tr, t, seg.level(t), x, ld.s, ld.flow, omega, tc)
         return t, x, ld
 
     @property
@@ -440,7 +445,10 @@ class Simulator:
         if len(unjam):
             tr.events.append((t, "unjam", unjam.tolist()))
 
-    def _record(self, tr, t, level, x, s, flow, omega=None):
+    def _record(self, tr, t, level, x, s, flow, omega=None, tau_cr=None):
+        """Append one output row; ``omega`` and ``tau_cr`` (of ``x``) are computed if not
+        given."""
+        tr.tau_cr.append(self.critical_shear(x, s)[0] if tau_cr is None else tau_cr)
         if omega is None:
             S = self.setup
             omega = self._closed(x, np.where(flow > 0, abs(level) * S.tau_scale, 0.0), s)[2]

@@ -7,6 +7,8 @@ second reversal, as in the Letter's Fig. 4. Rates are ``d gamma / d t_hat``.
 
 from __future__ import annotations
 
+import statistics
+
 import numpy as np
 
 from jamctl.discretise import layer as dae
@@ -24,7 +26,7 @@ RECOVERY_BAND = 0.01  # recovered: overall rate within 1 % of its steady value a
 def _steady_rate(setup: Setup, level: float) -> float:
     """Homogeneous steady rate of the bulk grains at a traction level (d gamma/d t_hat)."""
     s = float(np.sign(level))
-    rg = float(setup.rg[0]) if setup.cells == 1 else float(np.median(setup.rg))
+    rg = float(setup.rg[0]) if setup.cells == 1 else statistics.median(map(float, setup.rg))
     a = strain.steady_state(rg, s, shape=setup.shape)
     return dae.closed_form_cell(
         a,
@@ -48,12 +50,7 @@ def derived(setup: Setup, tr: Trajectory, schedule: Schedule) -> dict:
     s_ref = float(np.sign(schedule.first_level()))
     X = arr["x"]
     cells = X[:, :-1].reshape(len(X), setup.cells, n)
-    K = len(X)
-    eta = dae.cell_eta(setup.rg, setup.shape)
-    tau = dae.critical_shear_cells(
-        cells.reshape(K * setup.cells, n), np.repeat(arr["sign"], setup.cells),
-        np.tile(eta, K), setup.mu_s, setup.coupling, setup.reduction,
-    ).reshape(K, setup.cells)  # fmt: skip
+    tau = arr["tau_cr"]
     return {
         "t": arr["t"],
         "level": arr["level"],

@@ -56,7 +56,8 @@ class LayerDAE:
     reduction: str
     beta: float
     dae: dict  # {'x','z','p','ode','alg'} in scaled time
-    rates: ca.Function  # (x, z, P) -> cell rates omega_i = d gamma_i / d t_hat (>= 0)
+    rates: ca.Function  # (x, z, P, sigma) -> cell rates omega_i = d gamma_i / d t_hat (>= 0)
+    #                     and tau_cr_i (Eq. 7, units of sigma_n), rows of N
     residual: ca.Function  # (x, z, P, sigma) -> ode, alg, quad in scaled time
 
     @property
@@ -131,7 +132,8 @@ def cell_equations(
 def cell_function(reduction: str, beta: float) -> ca.Function:
     """One cell's local physics (:func:`cell_equations`) as an SX Function, built once and
     mapped over the cells of every layer: inputs ``a, p, u, tau_abs, s, flow, lambda, psi, eta,
-    mu_s, mu_1, H_over_d, coupling``; outputs ``omega, adot, alg``."""
+    mu_s, mu_1, H_over_d, coupling``; outputs ``omega, adot, alg`` and the cell's ``tau_cr``
+    (Eq. 7, for the jamming criterion; it does not enter the DAE)."""
     n = model.state_size(reduction)
     a = ca.SX.sym("a", n)
     p, u, tau, s, flow, lam, psi, eta, mu_s, mu_1, Hd, cpl = (
@@ -143,9 +145,10 @@ def cell_function(reduction: str, beta: float) -> ca.Function:
     )
     # common subexpressions of one cell evaluated once (99 -> 84 instructions); done here, on
     # one cell, not on the N-cell graph, where it cost 0.08 s at N = 256 for 3 % fewer
-    om, ad, al = ca.cse([om, ad, al])
+    tcr = model.critical_shear_eta(a, s, eta, mu_s, cpl, reduction)
+    om, ad, al, tcr = ca.cse([om, ad, al, tcr])
     return ca.Function(
-        "cell", [a, p, u, tau, s, flow, lam, psi, eta, mu_s, mu_1, Hd, cpl], [om, ad, al]
+        "cell", [a, p, u, tau, s, flow, lam, psi, eta, mu_s, mu_1, Hd, cpl], [om, ad, al, tcr]
     )
 
 
@@ -166,7 +169,7 @@ def layer_dae(cells: int, reduction: str, beta: float) -> LayerDAE:
 
     Acells = ca.reshape(x, n, N)  # column i: cell i
     Z = ca.reshape(z, 2, N)  # rows p, u
-    om, adot, alg = cell_function(reduction, float(beta)).map(N)(
+    om, adot, alg, tcr = cell_function(reduction, float(beta)).map(N)(
         Acells, Z[0, :], Z[1, :], tau_abs, s, flow.T, lam.T, psi.T, eta.T,
         mu_s, mu_1, H_over_d, coupling,
     )  # fmt: skip
@@ -186,8 +189,9 @@ def layer_dae(cells: int, reduction: str, beta: float) -> LayerDAE:
     # sigma enters only through the traction ramp: an explicit time variable
     dae = {"t": sigma, "x": x, "z": z, "p": P, "ode": ode, "alg": alg, "quad": quad}
     rates = ca.Function(
-        "cell_rates", [x, z, P, sigma], [omegas], ["x", "z", "P", "sigma"], ["omega"]
-    )
+        "cell_rates", [x, z, P, sigma], [omegas, tcr.T], ["x", "z", "P", "sigma"],
+        ["omega", "tau_cr"],
+    )  # fmt: skip
     residual = ca.Function(
         "residual",
         [x, z, P, sigma],

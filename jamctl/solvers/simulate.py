@@ -218,18 +218,19 @@ class Simulator:
         zf = np.array(r["zf"]).ravel()
         if not (np.all(np.isfinite(xf)) and np.all(np.isfinite(zf))):
             raise _StepFailed("non-finite state")
-        omega = np.array(self.layer.rates(xf[:-1], zf, P, 1.0)).ravel()
+        omega = np.array(self.layer.rates(xf[:-1], zf, P, 1.0)[0]).ravel()
         return xf, omega
 
     def _chunk(self, x, ld: Loading, ta, tb):
-        """One IDAS call over [ta, tb] with CHUNK outputs: ``[(t_k, x_k, omega_k)]``.
+        """One IDAS call over [ta, tb] with CHUNK outputs: ``[(t_k, x_k, omega_k)]`` and the
+        cells' tau_cr at each output (rows; None where the chunk was walked step by step).
 
         An interval no longer than ``output_dt`` is one single-output call (output points force
         IDAS to stop). On IDAS failure the interval is walked with single, halving steps."""
         S = self.setup
         if tb - ta <= S.output_dt * (1 + 1e-9):
             xn, om, t = self._robust_step(x, ld, ta, tb)  # t < tb after halving:
-            return [(t, xn, om)]  # the caller goes on
+            return [(t, xn, om)], None  # the caller goes on
         P, z0 = self._inputs(x, ld, ta, tb)
         try:
             r = self.chunk_idas(x0=x[:-1], z0=z0, p=P)
@@ -248,11 +249,11 @@ class Simulator:
                 d = self._jam_distance(xn[None, :], [tau], ld.s, om[None, :])[0]
                 if ld.can_jam and np.any((ld.flow > 0) & (d <= 0)):
                     break  # a cell reached the jamming criterion: the caller locates it
-            return out
-        om = np.array(self.rates_chunk(X, Z, P, 1.0)).T
+            return out, None
+        om, tcr = (np.array(v).T for v in self.rates_chunk(X, Z, P, 1.0))
         ts = ta + (tb - ta) * np.arange(1, CHUNK + 1) / CHUNK
         XQ = np.vstack([X, x[-1] + Q]).T
-        return list(zip(ts, XQ, om))
+        return list(zip(ts, XQ, om)), tcr
 
     def _robust_step(self, x, ld: Loading, ta, tb):
         """Step ``ta -> tb``; on IDAS failure, retry with halved steps (reported if hopeless)."""
@@ -339,8 +340,9 @@ class Simulator:
             # exactly, so there is nothing to integrate (no creeping, no cost)
             self._record(tr, t_next, seg.level(t_next), x, ld.s, ld.flow, np.zeros(S.cells))
             return t_next, x, ld
-        outs = self._chunk(x, ld, t, t_next)
-        tcr = self.critical_shear(np.array([xk for _, xk, _ in outs]), ld.s)
+        outs, tcr = self._chunk(x, ld, t, t_next)
+        if tcr is None:
+            tcr = self.critical_shear(np.array([xk for _, xk, _ in outs]), ld.s)
         k_jam = None
         if ld.can_jam:
             taus = [abs(seg.level(tk)) * S.tau_scale for tk, _, _ in outs]

@@ -8,28 +8,24 @@ sampled grid (the grid only brackets them):
   ``max_gamma tau_cr(A(gamma))`` solved by IPOPT through the CVODES integrator (``method="nlp"``);
 * ``gamma_cr(level)``: first root of ``tau_cr(gamma)/tau_cr^s - level``.
 
-Newton iterates start from a cubic Hermite guess on the bracket and integrate the strain ODE
-from the bracket's left end; the derivative along the path is exact because each residual
-depends on gamma only through A(gamma).
+The pieces: the bracketing grid (:mod:`.strain_scan`), the roots (:mod:`.strain_roots`: Newton
+from a quintic Hermite guess on the bracket, each iterate integrating the strain ODE from the
+bracket's left end, so the derivative along the path is exact) and the NLP check
+(:mod:`.critical_nlp`). :class:`Reversal` holds one shape's problem and its answers.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from functools import cache
+from functools import cached_property
 
-import casadi as ca
 import numpy as np
 
 from jamctl.model import equations as model
 from jamctl.model import strain
 from jamctl.model.strain import SolverError, strain_functions
 from jamctl.solvers.strain_roots import newton_roots
-
-#: Strain per bracketing chunk and grid points per chunk.
-CHUNK, CHUNK_POINTS = 4.0, 32
-#: The search for the extrema gives up beyond this strain (reported, not hidden).
-GAMMA_SEARCH_MAX = 400.0
+from jamctl.solvers.strain_scan import StrainScan
 
 
 @dataclass
@@ -64,7 +60,6 @@ class Reversal:
         self.fn = strain_functions("planar")
         self.tau_s = float(self.fn.tau_cr(self.a_steady, -self.s, self.q))
         self.Ap_s = float(self.a_steady[0] + self.a_steady[1])
-        self._scan_cache = None
         self._max_cache = {}
 
     # ---- evaluations ------------------------------------------------------------------------
@@ -106,64 +101,12 @@ class Reversal:
         tau = np.array(self.fn.tau_cr.map(len(gam))(X.T, self.s, self.q)).ravel() / self.tau_s
         return gam, tau, (X[:, 0] + X[:, 1]) / self.Ap_s, X
 
-    # ---- bracketing scan --------------------------------------------------------------------
-    def _extend(self) -> None:
-        """Append one chunk of the strain path to the bracketing grid."""
-        if self._scan_cache is None:
-            gam, X = np.array([0.0]), np.array([self.a0])
-        else:
-            gam, X = self._scan_cache[0], self._scan_cache[1]
-        if gam[-1] >= GAMMA_SEARCH_MAX:
-            raise SolverError(
-                f"critical shear: no bracket within gamma <= {GAMMA_SEARCH_MAX:g} (rg={self.rg})"
-            )
-        g, Xc = strain.trajectory(
-            X[-1],
-            self.s,
-            CHUNK,
-            self.rg,
-            self.mu_s,
-            self.coupling,
-            npts=CHUNK_POINTS,
-            tol=self.tol,
-            method=self.integrator,
-            steps=self.steps,
-            shape=self.shape,
+    @cached_property
+    def scan(self) -> StrainScan:
+        """The bracketing grid of the path after the reversal (built on first use)."""
+        return StrainScan(
+            self.a0, self.s, self.q, self.tau_s, self.tol, self.integrator, self.steps
         )
-        gam, X = np.r_[gam, gam[-1] + g[1:]], np.vstack([X, Xc[1:]])
-        D = np.array(self.fn.derivs.map(len(gam))(X.T, self.s, self.q)).T
-        if not np.all(np.isfinite(D)):
-            raise SolverError(
-                f"critical shear: non-finite values on the strain path (rg={self.rg})"
-            )
-        self._scan_cache = (gam, X, D[:, 1], D[:, 0] / self.tau_s, D)
-
-    def _scan(self):
-        """``(gamma, states, g, tau_cr/tau_cr^s, [tau_cr, g, g2, g3])`` on the grid so far."""
-        if self._scan_cache is None:
-            self._extend()
-        return self._scan_cache
-
-    def _bracket_max(self):
-        """Grid index k with g(k) > 0 >= g(k+1) (the first maximum), or None if g(0) <= 0."""
-        while True:
-            gam, X, G, tau, _ = self._scan()
-            if G[0] <= 0:
-                return None
-            idx = np.nonzero(G[1:] <= 0)[0]
-            if len(idx):
-                return int(idx[0])
-            self._extend()
-
-    def _bracket_min(self, k_max):
-        """Grid index k with g(k) < 0 <= g(k+1) after the first maximum."""
-        start = 0 if k_max is None else k_max + 1
-        while True:
-            gam, X, G, tau, _ = self._scan()
-            idx = np.nonzero(G[start + 1 :] >= 0)[0]
-            if len(idx):
-                return start + int(idx[0])
-            self._extend()
 
     # ---- safeguarded Newton on the strain -----------------------------------------------------
     def _probe(self, a_from, h):
@@ -181,7 +124,7 @@ class Reversal:
         """Root of the residual (the slope for ``level=None``, else ``tau_cr/tau_cr^s - level``)
         in [gam[k], gam[k+1]] (or [gam[k], hi]) by :func:`.strain_roots.newton_roots`.
         Returns ``(gamma, state, D)``."""
-        gam, X, _, _, D = self._scan()
+        gam, X, D = self.scan.gamma, self.scan.states, self.scan.derivs
         if hi is None:
             hi, D_hi = gam[k + 1], D[k + 1]
         g, a, Dg = newton_roots(
@@ -200,13 +143,13 @@ class Reversal:
         jump ``tau_cr_0_ratio``). The relaxation is a damped oscillation, so the first maximum
         is the largest. ``minimum=False`` skips the minimum (its values are then None).
         """
-        k_max = self._bracket_max()
-        out = {"tau_cr_0_ratio": float(self._scan()[3][0])}
+        k_max = self.scan.bracket_max()
+        out = {"tau_cr_0_ratio": float(self.scan.ratio[0])}
         g_max, _, D_max = self._maximum(method)
         out["gamma_at_max"], out["tau_cr_max_ratio"] = float(g_max), float(D_max[0]) / self.tau_s
         out["gamma_at_min"] = out["tau_cr_min_ratio"] = None
         if minimum:
-            g_min, _, D_min = self._newton(None, self._bracket_min(k_max), "tau_cr^min")
+            g_min, _, D_min = self._newton(None, self.scan.bracket_min(k_max), "tau_cr^min")
             out["gamma_at_min"] = float(g_min)
             out["tau_cr_min_ratio"] = float(D_min[0]) / self.tau_s
         return out
@@ -215,11 +158,13 @@ class Reversal:
         """``(gamma, state, D)`` at the first maximum of tau_cr (cached per method)."""
         if method in self._max_cache:
             return self._max_cache[method]
-        k_max = self._bracket_max()
+        k_max = self.scan.bracket_max()
         if k_max is None:
-            res = (0.0, self.a0, self._scan()[4][0])
+            res = (0.0, self.a0, self.scan.derivs[0])
         elif method == "nlp":
-            res = self._nlp_max(k_max)
+            from jamctl.solvers.critical_nlp import nlp_maximum
+
+            res = nlp_maximum(self, k_max)
         elif method == "newton":
             res = self._newton(None, k_max, "tau_cr^max")
         else:
@@ -231,8 +176,8 @@ class Reversal:
         """First strain at which ``tau_cr/tau_cr^s`` reaches ``level``: 0.0 if at once (the
         reversal jump already exceeds it), None if never (``level`` above the first maximum,
         the largest)."""
-        k_max = self._bracket_max()
-        gam, X, G, tau, _ = self._scan()
+        k_max = self.scan.bracket_max()
+        tau = self.scan.ratio
         if tau[0] >= level:
             return 0.0
         last = len(tau) - 1 if k_max is None else k_max + 1
@@ -277,40 +222,3 @@ class Reversal:
                 return g_new, float(D[0]) / self.tau_s
             g = g_new
         return None
-
-    # ---- the NLP form of the maximum ----------------------------------------------------------
-    def _nlp_max(self, k):
-        """``max tau_cr(A(gamma))`` over the bracket, IPOPT through the CVODES integrator."""
-        gam, X, _, _, _ = self._scan()
-        lo, hi = gam[k], gam[k + 1]
-        solver = _nlp_solver(self.tol)
-        par = np.r_[X[k], self.s, self.q, self.tau_s]
-        sol = solver(x0=0.5 * (hi - lo), lbx=0.0, ubx=hi - lo, p=par)
-        st = solver.stats()
-        if not st["success"]:
-            raise SolverError(f"tau_cr^max NLP: IPOPT {st['return_status']} (rg={self.rg})")
-        h = float(sol["x"])
-        a, D = self._probe(X[k], h)
-        return lo + h, a, D
-
-
-@cache
-def _nlp_solver(tol: float):
-    """IPOPT on ``min_h -tau_cr(step(a_lo, h))/tau_cr^s``, parameters [a_lo, s, q, tau_s]."""
-    step, _ = strain._integrators("planar", tol, 1)
-    fn = strain_functions("planar")
-    h = ca.MX.sym("h")
-    par = ca.MX.sym("par", 5 + strain.Q_SIZE)
-    a_lo, s, q, tau_s = par[0:3], par[3], par[4 : 4 + strain.Q_SIZE], par[4 + strain.Q_SIZE]
-    a = step(x0=a_lo, p=ca.vertcat(h, s, q))["xf"]
-    f = -fn.tau_cr(a, s, q) / tau_s
-    opts = {
-        "ipopt.print_level": 0,
-        "show_eval_warnings": False,  # NaN trial points are IPOPT's to handle, not a flood
-        "print_time": False,
-        "ipopt.tol": 1e-14,
-        "ipopt.sb": "yes",
-        "ipopt.hessian_approximation": "limited-memory",
-        "ipopt.max_iter": 200,
-    }
-    return ca.nlpsol("tau_cr_max", "ipopt", {"x": h, "p": par, "f": f}, opts)

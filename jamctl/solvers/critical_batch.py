@@ -20,8 +20,9 @@ import numpy as np
 from jamctl.errors import SolverError
 from jamctl.model import equations as model
 from jamctl.model import strain
-from jamctl.solvers.critical import CHUNK, CHUNK_POINTS, Reversal
+from jamctl.solvers.critical import Reversal
 from jamctl.solvers.strain_roots import newton_roots
+from jamctl.solvers.strain_scan import CHUNK, CHUNK_POINTS
 
 #: Chunks of strain (CHUNK each) scanned at most per shape before the per-shape fallback.
 SCAN_CHUNKS = 3

@@ -75,13 +75,15 @@ def run_interruptible(fn: Callable[[], int]) -> int:
         finally:
             done.set()
 
-    # Waiting is polled with sleep, not Thread.join: a KeyboardInterrupt inside join() marks a
-    # running thread as stopped (CPython 3.11, threading._wait_for_tstate_lock).
+    # Waiting is polled (Event.wait with a timeout, which returns as soon as the job ends), not
+    # Thread.join: a KeyboardInterrupt inside join() marks a running thread as stopped (CPython
+    # 3.11, threading._wait_for_tstate_lock). A plain sleep(0.02) loop cost 10 ms on average
+    # after every job.
     worker = threading.Thread(target=target, name="jamctl-job", daemon=True)
     worker.start()
     try:
-        while not done.is_set():
-            time.sleep(0.02)
+        while not done.wait(0.02):
+            pass
     except KeyboardInterrupt as e:  # ours, or a library's default handler (plain SIGINT)
         global _received
         if _received is None:

@@ -79,6 +79,9 @@ def test_layered_fields_and_xarray(tmp_path):
 #: the layered band) were then bit-identical to the former references; the jamming cases changed
 #: in t_jam, gamma_jam (now at the margin 1e-6) and what follows from them, by design. When Eq. (5)
 #: was opened (issue 14) only the new parameter keys were added: every number stayed bit-identical.
+#: The critical-shear reference was rewritten when the batch integrated all shapes as one CVODES
+#: system (issue 11): its answers moved by at most 8.7e-12 (relative), each one towards the
+#: one-shape path at tol 1e-14 (tested in test_critical.py against that tight reference).
 NEW_FIELDS = {"wall_s"}
 
 

@@ -199,7 +199,9 @@ def test_cli_critical_json_contract():
         assert set(x["gamma_cr"]) == {"1.1", "1.13"}
         A = np.array(x["steady_A"])
         assert A.shape == (3, 3) and abs(np.trace(A) - 1) < 1e-12
-    assert recs[0]["gamma_cr"]["1.1"] == pytest.approx(Reversal(0.6).gamma_cr(1.1), rel=1e-12)
+    # against the one-shape path at a tight tolerance (both paths reach ~1e-11 at tol 1e-12)
+    tight = Reversal(0.6, tol=1e-14).gamma_cr(1.1)
+    assert recs[0]["gamma_cr"]["1.1"] == pytest.approx(tight, rel=2e-11)
     assert recs[2]["gamma_cr"]["1.1"] is None
     r = jamctl("critical", "--rg", "0.6", "--set", "normal_stress_coupling=false", "--json")
     assert json.loads(r.stdout)[0]["normal_stress_coupling"] is False
@@ -240,10 +242,13 @@ def test_phase_diagram_cli_and_figs_scene(tmp_path):
 
 
 @pytest.mark.parametrize("coupling", [True, False])
-def test_batch_matches_the_one_shape_path(coupling):
-    """Many shapes as one mapped computation give the one-shape answers (second implementation
-    of the organisation, same equations): extrema to 1e-12, strains to 1e-9, the same
-    reached/never pattern; edge shapes (0, 1e-6, oblate) go through the fallback unchanged."""
+def test_batch_and_one_shape_path_against_a_tight_reference(coupling):
+    """Many shapes as one computation (critical_batch: one CVODES run for all shapes) and the
+    one-shape path (Reversal), both at tol 1e-12, against the one-shape path at tol 1e-14:
+    ratios to 2e-11, the strains of the extrema and gamma_cr to 1e-9, the same reached/never
+    pattern. (The strain of an extremum is not determined where tau_cr is flat to round-off, as
+    for the near-sphere r_g = 1e-6: there it is not compared.) Edge shapes (0, oblate) go
+    through the one-shape fallback."""
     from jamctl.solvers.critical import Reversal
     from jamctl.solvers.critical_batch import critical_records
 
@@ -251,13 +256,16 @@ def test_batch_matches_the_one_shape_path(coupling):
     levels = [1.05, 1.1, 1.13, 1.3]
     batch = critical_records(rgs, levels, 0.38, coupling, 1e-12)
     for r, b in zip(rgs, batch):
-        c = Reversal(r, 0.38, coupling, tol=1e-12).critical(levels)
-        for k in ("tau_cr_max_ratio", "tau_cr_min_ratio", "tau_cr_0_ratio"):
-            assert b[k] == pytest.approx(c[k], rel=1e-12, abs=1e-13), (r, k)
-        for k in ("gamma_at_max", "gamma_at_min"):
-            assert b[k] == pytest.approx(c[k], abs=1e-9), (r, k)
-        for lv in levels:
-            x, y = c["gamma_cr"][lv], b["gamma_cr"][lv]
-            assert (x is None) == (y is None), (r, lv)
-            if x is not None:
-                assert y == pytest.approx(x, abs=1e-10), (r, lv)
+        ref = Reversal(r, 0.38, coupling, tol=1e-14).critical(levels)
+        one = Reversal(r, 0.38, coupling, tol=1e-12).critical(levels)
+        flat = ref["tau_cr_max_ratio"] - ref["tau_cr_min_ratio"] < 1e-6
+        for name, got in (("batch", b), ("one shape", one)):
+            for k in ("tau_cr_max_ratio", "tau_cr_min_ratio", "tau_cr_0_ratio"):
+                assert got[k] == pytest.approx(ref[k], rel=2e-11), (name, r, k)
+            for k in ("gamma_at_max", "gamma_at_min"):
+                assert flat or got[k] == pytest.approx(ref[k], abs=1e-9), (name, r, k)
+            for lv in levels:
+                x, y = ref["gamma_cr"][lv], got["gamma_cr"][lv]
+                assert (x is None) == (y is None), (name, r, lv)
+                if x is not None:
+                    assert y == pytest.approx(x, abs=1e-9), (name, r, lv)

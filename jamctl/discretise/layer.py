@@ -36,6 +36,7 @@ import numpy as np
 
 from jamctl.integrators import integrator
 from jamctl.model import equations as model
+from jamctl.model.columns import on_columns
 
 N_GLOBAL = 5  # mu_s, mu_1, H_over_d, alpha, coupling
 
@@ -340,19 +341,13 @@ def closed_form_cell(
     return float(p[0]), float(u[0]), float(omega[0])
 
 
-#: Columns per call of the mapped Eq. (7) (larger arrays are evaluated block by block).
-TAU_CR_BLOCK = 4096
-
-
 @cache
-def _critical_shear_map(reduction: str, n: int) -> ca.Function:
-    """Eq. (7) ``tau_cr(a, s, eta, [mu_s, coupling])`` mapped over ``n`` columns; the last
-    input is one column, broadcast by the map (converting NumPy arrays to CasADi costs ~35 ns
-    per value, as much as evaluating Eq. 7 given eta)."""
+def _critical_shear_eta(reduction: str) -> ca.Function:
+    """Eq. (7) ``tau_cr(a, s, eta, [mu_s, coupling])`` of one cell."""
     a = ca.SX.sym("a", model.state_size(reduction))
     s, eta, rest = ca.SX.sym("s"), ca.SX.sym("eta"), ca.SX.sym("rest", 2)
     tau = model.critical_shear_eta(a, s, eta, rest[0], rest[1], reduction)
-    return ca.Function("tau_cr_eta", [a, s, eta, rest], [tau]).map(n)
+    return ca.Function("tau_cr_eta", [a, s, eta, rest], [tau])
 
 
 def cell_eta(rg, shape=model.DEFAULT_SHAPE) -> np.ndarray:
@@ -364,20 +359,9 @@ def cell_eta(rg, shape=model.DEFAULT_SHAPE) -> np.ndarray:
 
 def critical_shear_cells(a, s, eta, mu_s, coupling, reduction) -> np.ndarray:
     """Eq. (7) ``tau_cr`` (units of sigma_n) of many cells at once: ``a`` of shape (M, n),
-    ``s`` and ``eta`` (:func:`cell_eta`) scalars or one per row; one CasADi call per
-    TAU_CR_BLOCK rows."""
+    ``s`` and ``eta`` (:func:`cell_eta`) scalars or one per row."""
     a = np.atleast_2d(np.asarray(a, float))
     M = a.shape[0]
-    rest = [float(mu_s), 1.0 if coupling else 0.0]
-    s_row = np.broadcast_to(np.asarray(s, float), M)
-    eta_row = np.broadcast_to(np.asarray(eta, float), M)
-    n = min(TAU_CR_BLOCK, 1 << max(0, (M - 1).bit_length()))  # a power of two: few maps built
-    F = _critical_shear_map(reduction, n)
-    out = np.empty(M)
-    for i in range(0, M, n):
-        k = min(n, M - i)
-        pad = (0, n - k)  # the last block: repeat the last row (its values are dropped)
-        A, S, E = (np.pad(v[i : i + k], [pad] + [(0, 0)] * (v.ndim - 1), mode="edge")
-                   for v in (a, s_row, eta_row))  # fmt: skip
-        out[i : i + k] = np.array(F(A.T, S[None, :], E[None, :], rest), float).ravel()[:k]
-    return out
+    rows = [np.broadcast_to(np.asarray(v, float), M)[None, :] for v in (s, eta)]
+    rest = np.array([float(mu_s), 1.0 if coupling else 0.0])
+    return on_columns(_critical_shear_eta(reduction), M, a.T, *rows, rest)[0].ravel()

@@ -19,6 +19,7 @@ import numpy as np
 from jamctl.errors import SolverError
 from jamctl.integrators import integrator
 from jamctl.model import equations as model
+from jamctl.model.columns import on_columns
 
 #: CVODES/Newton tolerances used for strain-space answers unless the caller asks otherwise.
 DEFAULT_TOL = 1e-12
@@ -46,6 +47,7 @@ class StrainFunctions:
     slope: ca.Function  # (a, s, q) -> [dtau_cr/dgamma, d2tau_cr/dgamma2]
     level_slope: ca.Function  # (a, s, q) -> dtau_cr/dgamma (for level crossings)
     derivs: ca.Function  # (a, s, q) -> [tau_cr, g, g2, g3]: d^k tau_cr / d gamma^k
+    grid_values: ca.Function  # (a, s, q) -> [tau_cr, g]: what a bracketing grid needs
 
 
 @cache
@@ -71,7 +73,26 @@ def strain_functions(reduction: str = "planar") -> StrainFunctions:
         slope=ca.Function("tau_cr_slope", args, [g, g2], names, ["g", "g2"]),
         level_slope=ca.Function("tau_cr_level_slope", args, [g], names, ["g"]),
         derivs=ca.Function("tau_cr_derivs", args, [ca.vertcat(tau, g, g2, g3)], names, ["d"]),
+        grid_values=ca.Function("tau_cr_grid", args, [ca.vertcat(tau, g)], names, ["d"]),
     )
+
+
+@cache
+def by_rg(name: str, reduction: str = "planar") -> ca.Function:
+    """The strain function ``name`` with q split as ``(a, s, rg, rest)``, ``rest = q[1:]``:
+    shapes that differ only in r_g pass ``rest`` once (:func:`jamctl.model.columns.on_columns`)."""
+    fn = getattr(strain_functions(reduction), name)
+    a = ca.SX.sym("a", model.state_size(reduction))
+    s, rg, rest = ca.SX.sym("s"), ca.SX.sym("rg"), ca.SX.sym("rest", Q_SIZE - 1)
+    return ca.Function(f"{fn.name()}_rg", [a, s, rg, rest], [fn(a, s, ca.vertcat(rg, rest))])
+
+
+def on_shapes(name: str, a, s: float, rg, rest) -> np.ndarray:
+    """Strain function ``name`` at states ``a`` (3, n) of shapes ``rg`` (n,) that share
+    ``rest = q[1:]``: its output as an array (rows, n)."""
+    a = np.asarray(a, float).reshape(3, -1)
+    rg = np.asarray(rg, float).reshape(1, -1)
+    return on_columns(by_rg(name), a.shape[1], a, float(s), rg, np.asarray(rest, float))[0]
 
 
 #: Strain integrators: CVODES (Adams, error-controlled by ``tol``) or, for work-precision
@@ -121,6 +142,47 @@ def _integrators(reduction: str, tol: float, npts: int, method: str = "cvodes", 
     else:
         raise ValueError(f"integrator {method!r}; allowed: {', '.join(METHODS)}")
     return step, grid
+
+
+#: Smallest relative tolerance given to a stacked CVODES run (below it, round-off dominates).
+STACKED_TOL_MIN = 1e-14
+
+
+@cache
+def _stacked_integrator(tol: float, npts: int, n: int) -> ca.Function:
+    """CVODES (Adams) on ``n`` strain ODEs as one system: ``x = vec(a_1..a_n)``,
+    ``p = vec(par_1..par_n)`` with ``par_i = [h_i, s_i, *q_i]``; outputs at ``k/npts``."""
+    fn = strain_functions("planar")
+    x = ca.SX.sym("x", 3 * n)
+    par = ca.SX.sym("par", 2 + Q_SIZE, n)
+    rates = fn.rate.map(n)(ca.reshape(x, 3, n), par[1, :], par[2:, :])
+    ode = ca.vec(ca.repmat(par[0, :], 3, 1) * rates)
+    opts = {
+        "rtol": max(tol / np.sqrt(n), STACKED_TOL_MIN),
+        "atol": max(tol / np.sqrt(n), STACKED_TOL_MIN) * 1e-2,
+        "max_num_steps": 200000,
+        "linear_multistep_method": "adams",
+        "nonlinear_solver_iteration": "functional",
+    }
+    out = list(np.arange(1, npts + 1) / npts)
+    return integrator("strain_stacked", "cvodes", {"x": x, "p": ca.vec(par), "ode": ode}, out,
+                      **opts)  # fmt: skip
+
+
+def stacked_grid(a0, par, tol: float, npts: int) -> np.ndarray:
+    """States of ``n`` shapes (columns of ``a0``, (3, n); ``par`` (2 + Q_SIZE, n) as
+    :func:`_integrators`) at strains ``h_i k/npts``, k = 1..npts: array (3, n, npts).
+
+    One CVODES run for all shapes instead of one per shape: 5x less time for 200 shapes (the
+    steps and their overhead are shared; the Adams functional iteration needs no Jacobian).
+    The weighted RMS error test then runs over 3n components, so a shape's own error norm may
+    reach sqrt(n) times the tolerance; the relative tolerance is divided by sqrt(n) (not below
+    STACKED_TOL_MIN), which keeps each shape's error test at least as strict as alone."""
+    a0, par = np.asarray(a0, float), np.asarray(par, float)
+    n = a0.shape[1]
+    F = _stacked_integrator(float(tol), int(npts), n)
+    xf = np.array(F(x0=a0.ravel(order="F"), p=par.ravel(order="F"))["xf"])
+    return xf.reshape(3, n, npts, order="F")
 
 
 @cache

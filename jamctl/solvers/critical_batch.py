@@ -1,14 +1,15 @@
 """Critical shear for many shapes at once: the algorithm of :class:`~.critical.Reversal`
 (bracket on a strain grid, quintic Hermite start, safeguarded Newton on exact derivatives), with
-every CasADi evaluation mapped over the shapes (``Function.map``) instead of looped in Python.
+every CasADi evaluation done for all shapes in one call.
 
-Each shape keeps its own integrations (a mapped integrator integrates each column with its own
-step control), so the answers are those of the one-shape path, which the tests check. Measured
-for 200 shapes: 0.19 s against 0.49 s shape by shape; what remains is CVODES itself (the first
-4 units of strain cost ~0.35 ms per shape at tolerance 1e-12; a "thread" map on 2 cores saved
-only ~12 %, so it is not used). A shape the
-batch cannot bracket within the scanned strain (no maximum after the reversal, or extrema beyond
-it) is handed to :class:`~.critical.Reversal` unchanged.
+The bracketing grid integrates the strain ODEs of all shapes as one CVODES system
+(:func:`jamctl.model.strain.stacked_grid`, its tolerance divided by sqrt(shapes) so that each
+shape's error test is at least as strict as alone): for 200 shapes 0.012 s per chunk against
+0.06 s for one CVODES run per shape, and closer to a tol-1e-14 reference (tested). The grid
+carries ``[tau_cr, g]``; the full derivatives are evaluated only at the bracket ends. Newton's
+iterates integrate each shape from its bracket (mapped, one CVODES run per shape). A shape the
+batch cannot bracket within the scanned strain (no maximum after the reversal, or extrema
+beyond it) is handed to :class:`~.critical.Reversal` unchanged.
 """
 
 from __future__ import annotations
@@ -32,8 +33,6 @@ SCAN_CHUNKS = 3
 def _mapped(name: str, tol: float, n: int):
     """CasADi functions of the strain model mapped over ``n`` columns."""
     fn = strain.strain_functions("planar")
-    if name == "grid":
-        return strain._integrators("planar", tol, CHUNK_POINTS)[1].map(n)
     if name == "steady":
         return strain._steady_rootfinder(tol).map(n)
     return getattr(fn, name).map(n)
@@ -87,8 +86,14 @@ def critical_records(
     # it needs: until its minimum after the first maximum is bracketed (or SCAN_CHUNKS chunks)
     K = 1 + SCAN_CHUNKS * CHUNK_POINTS
     gam = CHUNK * np.arange(K) / CHUNK_POINTS
-    X, D = np.full((3, M, K), np.nan), np.full((4, M, K), np.nan)
+    X, D = np.full((3, M, K), np.nan), np.full((2, M, K), np.nan)  # D: [tau_cr, g] on the grid
     X[:, :, 0] = a_ss.T
+    rest = q[1:, 0]  # mu_s, coupling and the shape vector: the same for every r_g
+
+    def derivs_at(i, k):
+        """[tau_cr, g, g2, g3] (4, len) at grid points ``k`` of shapes ``i`` (arrays)."""
+        return strain.on_shapes("derivs", X[:, i, k], s, rgs[i], rest)
+
     k_max, k_min = np.full(M, -1), np.full(M, -1)
     todo = np.arange(M)
     for chunk in range(SCAN_CHUNKS):
@@ -97,18 +102,16 @@ def critical_records(
             break
         x0 = X[:, todo, chunk * CHUNK_POINTS]
         par = np.vstack([np.full(n, CHUNK), np.full(n, s), q[:, todo]])
-        xf = np.array(_mapped("grid", tol, n)(x0=x0, p=par)["xf"]).reshape(3, n, CHUNK_POINTS)
+        xf = strain.stacked_grid(x0, par, tol, CHUNK_POINTS)
         cols = slice(chunk * CHUNK_POINTS + 1, (chunk + 1) * CHUNK_POINTS + 1)
         X[:, todo, cols] = xf
         first = 0 if chunk == 0 else cols.start
         span = np.arange(first, cols.stop)
         Xs = X[:, todo][:, :, span].reshape(3, n * len(span))
-        Ds = np.array(
-            _mapped("derivs", 0.0, n * len(span))(Xs, s, np.repeat(q[:, todo], len(span), axis=1))
-        )
+        Ds = strain.on_shapes("grid_values", Xs, s, np.repeat(rgs[todo], len(span)), rest)
         if not np.isfinite(Ds).all():
             raise SolverError("critical shear: non-finite values on the strain path")
-        D[:, todo[:, None], span[None, :]] = Ds.reshape(4, n, len(span))
+        D[:, todo[:, None], span[None, :]] = Ds.reshape(2, n, len(span))
         still = []
         for i in todo:
             G = D[1, i, : cols.stop]
@@ -131,8 +134,8 @@ def critical_records(
         gam[k_max[ok]],
         gam[k_max[ok] + 1],
         X[:, ok, k_max[ok]],
-        D[:, ok, k_max[ok]],
-        D[:, ok, k_max[ok] + 1],
+        derivs_at(ok, k_max[ok]),
+        derivs_at(ok, k_max[ok] + 1),
         nan,
         tau_s[ok],
         "tau_cr^max",
@@ -143,8 +146,8 @@ def critical_records(
         gam[k_min[ok]],
         gam[k_min[ok] + 1],
         X[:, ok, k_min[ok]],
-        D[:, ok, k_min[ok]],
-        D[:, ok, k_min[ok] + 1],
+        derivs_at(ok, k_min[ok]),
+        derivs_at(ok, k_min[ok] + 1),
         nan,
         tau_s[ok],
         "tau_cr^min",
@@ -161,7 +164,7 @@ def critical_records(
         }
     # level crossings: the first grid point at or above the level before the maximum
     for lv in levels:
-        prob_i, prob_k, prob_hi, prob_Dhi = [], [], [], []
+        prob_i, prob_k, prob_hi, prob_Dhi = [], [], [], []  # Dhi: None = at grid point k + 1
         for j, i in enumerate(ok):
             if tau[i, 0] >= lv:
                 recs[i]["gamma_cr"][lv] = 0.0
@@ -169,7 +172,7 @@ def critical_records(
             idx = np.nonzero(tau[i, : k_max[i] + 2] >= lv)[0]
             if len(idx):
                 prob_i.append(i), prob_k.append(idx[0] - 1)
-                prob_hi.append(gam[idx[0]]), prob_Dhi.append(D[:, i, idx[0]])
+                prob_hi.append(gam[idx[0]]), prob_Dhi.append(None)
             elif recs[i]["tau_cr_max_ratio"] < lv:
                 recs[i]["gamma_cr"][lv] = None
             else:  # between the grid point before the maximum and the maximum itself
@@ -177,14 +180,18 @@ def critical_records(
                 prob_hi.append(g_max[j]), prob_Dhi.append(D_max[:, j])
         if prob_i:
             pi, pk = np.array(prob_i), np.array(prob_k)
+            D_hi = derivs_at(pi, pk + 1)
+            for j, d in enumerate(prob_Dhi):
+                if d is not None:
+                    D_hi[:, j] = d
             gl, _, _ = newton_roots(
                 q[:, pi],
                 tol,
                 gam[pk],
                 np.array(prob_hi),
                 X[:, pi, pk],
-                D[:, pi, pk],
-                np.array(prob_Dhi).T,
+                derivs_at(pi, pk),
+                D_hi,
                 np.full(len(pi), lv),
                 tau_s[pi],
                 "gamma_cr",

@@ -1,0 +1,47 @@
+"""One CasADi function of a column evaluated on many columns at once (``Function.map``), the
+way jamctl evaluates a model function over cells, output rows or shapes.
+
+Two costs shape it (measured with CasADi 3.7): building a map is O(columns) (23 ms for 26112
+columns), so maps are built for power-of-two blocks of at most ``BLOCK`` columns and reused; and
+converting NumPy arrays to CasADi costs ~35 ns per value, as much as evaluating a short
+function, so an input that is the same for every column is passed once (broadcast by the map).
+"""
+
+from __future__ import annotations
+
+from functools import cache
+
+import casadi as ca
+import numpy as np
+
+#: Largest number of columns per mapped call.
+BLOCK = 4096
+
+
+@cache
+def _mapped(fn: ca.Function, n: int) -> ca.Function:
+    return fn.map(n)
+
+
+def on_columns(fn: ca.Function, n: int, *args) -> list[np.ndarray]:
+    """``fn`` on ``n`` columns: an argument given as a 2-D array ``(fn.size1_in(i), n)`` is
+    mapped (one column each); any other argument is the input itself, the same for every
+    column. Returns every output as an array ``(rows, n)``."""
+    mapped = [
+        isinstance(a, np.ndarray) and a.ndim == 2 and a.shape == (fn.size1_in(i), n) and n > 1
+        for i, a in enumerate(args)
+    ]
+    B = min(BLOCK, 1 << max(0, (n - 1).bit_length()))  # a power of two: few maps are built
+    F = _mapped(fn, B)
+    outs = [np.empty((fn.size1_out(j), n)) for j in range(fn.n_out())]
+    for i0 in range(0, n, B):
+        k = min(B, n - i0)
+        blk = [
+            np.pad(a[:, i0 : i0 + k], [(0, 0), (0, B - k)], mode="edge") if m else a
+            for a, m in zip(args, mapped)
+        ]  # the last block repeats its last column (values dropped)
+        res = F(*blk)
+        res = res if isinstance(res, (list, tuple)) else [res]
+        for j, r in enumerate(res):
+            outs[j][:, i0 : i0 + k] = np.array(r, float).reshape(-1, B)[:, :k]
+    return outs

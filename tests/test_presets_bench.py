@@ -42,3 +42,20 @@ def test_critical_benchmark_reports_errors_and_times():
         assert all(v["mismatches"] == 0 for v in e.values())
     assert res["error_vs_reference"]["jamctl"]["tau_cr_max_ratio"]["max_rel_error"] < 1e-10
     assert res["reference_vs_scipy_1e-13"]["tau_cr_max_ratio"]["max_rel_error"] < 1e-11
+
+
+@pytest.mark.slow
+def test_time_to_answer_bench_times_equal_or_better_accuracy(tmp_path):
+    """Whole-process pairs: each layered peer is timed at a tolerance at least as accurate as
+    jamctl's run (the bench picks the loosest such DOP853 tolerance), every time is positive."""
+    from jamctl.bench import startup
+
+    res = startup.run(tmp_path, repeats=1, shapes=3)
+    assert res["critical_startup"]["ratio_jamctl_over_import"] > 0
+    assert res["critical_batch"]["max_rel_diff_tau_cr_max"] < 1e-8
+    for key in ("band_256", "fig4_case"):
+        for rt in ("1e-8", "1e-10"):
+            e = res[key][f"jamctl_reltol_{rt}"]
+            assert e["scipy_dop853_s"] > 0 and e["jamctl_api_s"] > 0
+            peer_ok = e["error_scipy"] <= e["error_jamctl"]
+            assert peer_ok or e["scipy_dop853_rtol"] == startup.PEER_RTOLS[-1], (key, rt, e)

@@ -1,7 +1,13 @@
 """Time to answer: what a user waits for, whole process (imports and set-up included), each
 jamctl command beside the fastest plain SciPy script of the same physics, run alternately in
 fresh processes; medians of ``repeats`` pairs. Accuracy is measured against an independent
-reference (the SciPy script at a tight tolerance), so ratios are at equal or better accuracy.
+reference (the SciPy script at a tight tolerance); for the layered problems the peer is timed at
+the loosest of its tolerances that is at least as accurate as jamctl, so each ratio is at equal
+or better accuracy for the peer.
+
+Every command runs once untimed first, and the child processes may write bytecode (this VM sets
+``PYTHONDONTWRITEBYTECODE=1``; a user's installation has compiled ``.pyc`` files), so both sides
+are timed as a user runs them, not with their Python sources compiled afresh each time.
 
 ``jamctl bench time-to-answer --out DIR`` writes ``time_to_answer.json``.
 """
@@ -9,6 +15,7 @@ reference (the SciPy script at a tight tolerance), so ratios are at equal or bet
 from __future__ import annotations
 
 import json
+import os
 import statistics
 import subprocess
 import sys
@@ -19,11 +26,15 @@ import numpy as np
 from jamctl.io.progress import log
 
 PY = sys.executable
+#: The child processes' environment: as the caller's, but allowed to cache bytecode.
+ENV = {k: v for k, v in os.environ.items() if k != "PYTHONDONTWRITEBYTECODE"}
+#: DOP853 tolerances tried for the peer of the layered problems (loosest first).
+PEER_RTOLS = ("1e-4", "1e-5", "1e-6", "1e-8")
 
 
 def _timed(cmd: list[str]) -> tuple[float, str]:
     t0 = time.perf_counter()
-    r = subprocess.run(cmd, capture_output=True, text=True)
+    r = subprocess.run(cmd, capture_output=True, text=True, env=ENV)
     wall = time.perf_counter() - t0
     if r.returncode != 0:
         raise RuntimeError(f"{' '.join(cmd[:6])} ...: exit {r.returncode}: {r.stderr[-300:]}")
@@ -31,7 +42,9 @@ def _timed(cmd: list[str]) -> tuple[float, str]:
 
 
 def _pair(name: str, a: list[str], b: list[str], repeats: int) -> dict:
-    """Alternate ``a`` and ``b`` ``repeats`` times; medians and the last outputs."""
+    """Alternate ``a`` and ``b`` ``repeats`` times after one untimed run of each; medians and
+    the last outputs."""
+    _timed(a), _timed(b)
     ta, tb, out_a, out_b = [], [], "", ""
     for _ in range(repeats):
         t, out_a = _timed(a)
@@ -130,7 +143,11 @@ def run(out, repeats: int = 5, shapes: int = 200) -> dict:
             "gamma_ref": ref["gamma_check"],
             "t_check": t_check,
         }
-        scipy_cmd = scipy("1e-8")
+        peer_error = {
+            r: abs(json.loads(_timed(scipy(r))[1])["gamma_check"] - ref["gamma_check"])
+            for r in PEER_RTOLS
+        }
+        entry["peer_error_by_rtol"] = peer_error
         for rt in reltols:
             jam_cmd = [
                 PY,
@@ -143,11 +160,15 @@ def run(out, repeats: int = 5, shapes: int = 200) -> dict:
                 rt,
                 str(t_check),
             ]
-            p = _pair(f"{key} reltol {rt}", scipy_cmd, jam_cmd, repeats)
+            eb = abs(json.loads(_timed(jam_cmd)[1])["gamma_check"] - ref["gamma_check"])
+            # the peer at its loosest tolerance that is at least as accurate as jamctl
+            peer = next((r for r in PEER_RTOLS if peer_error[r] <= eb), PEER_RTOLS[-1])
+            p = _pair(f"{key} reltol {rt} (DOP853 rtol {peer})", scipy(peer), jam_cmd, repeats)
             ea = abs(json.loads(p["out_a"])["gamma_check"] - ref["gamma_check"])
             eb = abs(json.loads(p["out_b"])["gamma_check"] - ref["gamma_check"])
             entry[f"jamctl_reltol_{rt}"] = {
-                "scipy_dop853_1e-8_s": p["a_s"],
+                "scipy_dop853_rtol": peer,
+                "scipy_dop853_s": p["a_s"],
                 "jamctl_api_s": p["b_s"],
                 "ratio_scipy_over_jamctl": p["a_s"] / p["b_s"],
                 "error_scipy": ea,
@@ -160,7 +181,7 @@ def run(out, repeats: int = 5, shapes: int = 200) -> dict:
             / ("layered_disordered_band.toml" if scene == "band" else "fig4_double_reversal.toml")
         )
         cli = []
-        for _ in range(repeats):
+        for _ in range(repeats + 1):  # the first run untimed (as in _pair)
             cli.append(
                 _timed(
                     _jamctl(
@@ -175,7 +196,7 @@ def run(out, repeats: int = 5, shapes: int = 200) -> dict:
                     )
                 )[0]
             )
-        entry["jamctl_cli_with_plots_s"] = statistics.median(cli)
+        entry["jamctl_cli_with_plots_s"] = statistics.median(cli[1:])
         entry["cli_note"] = "the whole bundled scene (all its cases and its t_end), with plots"
         res[key] = entry
     return res

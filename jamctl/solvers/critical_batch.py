@@ -52,7 +52,7 @@ def _steady_states(rgs: np.ndarray, s: float, tol: float, shape) -> np.ndarray:
         return np.array([strain.steady_state(r, s, tol=tol, shape=shape) for r in rgs])
     out = np.empty((M, 3))
     nsteps = np.maximum(1, np.ceil(np.abs(rgs) / 0.1).astype(int))
-    for n in np.unique(nsteps):
+    for n in sorted(set(nsteps.tolist())):  # (np.unique would import numpy.ma: 17 ms)
         idx = np.nonzero(nsteps == n)[0]
         a = np.tile([1 / 3, 1 / 3, 0.0], (len(idx), 1))
         rf = _mapped("steady", tol, len(idx))

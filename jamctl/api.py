@@ -14,17 +14,18 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from functools import cache
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from jamctl.errors import InputError
 from jamctl.io import plots
-from jamctl.io.scene import Scene
-from jamctl.io.scene import load_scene as _load_scene_file
 from jamctl.letter import LETTER
 from jamctl.model import equations
 from jamctl.results import CaseResult, SimulationResult, load_result
+
+if TYPE_CHECKING:
+    from jamctl.io.scene import Scene
 
 __all__ = [
     "LETTER",
@@ -47,7 +48,9 @@ def load_scene(path: str | Path, overrides: dict[str, Any] | None = None, **keys
     """Read and validate a scene file, with overrides as ``--set``: keywords for
     ``[parameters]``/``[solver]`` keys (``rg=0.5, accuracy="fast"``) and ``overrides`` for
     any table's key by its dotted name (``{"protocol.level_max": 1.15}``)."""
-    return _load_scene_file(path, [*(overrides or {}).items(), *keys.items()])
+    from jamctl.io.scene import load_scene as load_scene_file
+
+    return load_scene_file(path, [*(overrides or {}).items(), *keys.items()])
 
 
 def simulate(
@@ -123,6 +126,8 @@ def simulate(
 
 
 def _as_scene(scene: Scene | str | Path) -> Scene:
+    from jamctl.io.scene import Scene
+
     return scene if isinstance(scene, Scene) else load_scene(scene)
 
 
@@ -246,7 +251,7 @@ def critical_shear(
     add their exact derivatives in rg, mu_s and every Eq. (5) entry (implicit-function
     theorem, :mod:`jamctl.solvers.sensitivity`)."""
     from jamctl.io import validate as v
-    from jamctl.jobs.critical import critical_record, make_record
+    from jamctl.jobs.critical_record import critical_record, make_record
 
     many = not np.isscalar(rg)
     rgs = [v.number("rg", r, v.OPEN_UNIT) for r in (rg if many else [rg])]

@@ -332,7 +332,7 @@ def _join_negative_values(argv: list[str]) -> list[str]:
 
 
 def _overrides(sets: list[str]) -> list[tuple[str, object]]:
-    from jamctl.io.scene import parse_override
+    from jamctl.io.overrides import parse_override
 
     return [parse_override(s) for s in sets]
 

@@ -80,8 +80,9 @@ def test_layered_fields_and_xarray(tmp_path):
 #: in t_jam, gamma_jam (now at the margin 1e-6) and what follows from them, by design. When Eq. (5)
 #: was opened (issue 14) only the new parameter keys were added: every number stayed bit-identical.
 #: The critical-shear reference was rewritten when the batch integrated all shapes as one CVODES
-#: system (issue 11): its answers moved by at most 8.7e-12 (relative), each one towards the
-#: one-shape path at tol 1e-14 (tested in test_critical.py against that tight reference).
+#: system (issue 11): its answers moved by at most 1.6e-11 (relative); their largest error
+#: against the one-shape path at tol 1e-14 fell from 1.75e-11 to 9.1e-12 (test_critical.py
+#: checks both paths against that tight reference).
 NEW_FIELDS = {"wall_s"}
 
 

@@ -121,19 +121,6 @@ def merge_table(path, name, given, defaults):
     return out
 
 
-def parse_override(text: str) -> tuple[str, Any]:
-    """``KEY=VALUE`` from the CLI; VALUE is read as a TOML value (bare words as strings)."""
-    if "=" not in text:
-        raise SceneError(f"--set {text}: expected KEY=VALUE")
-    key, raw = text.split("=", 1)
-    key = key.strip()
-    try:
-        value = tomllib.loads(f"v = {raw}")["v"]
-    except tomllib.TOMLDecodeError:
-        value = raw.strip()
-    return key, value
-
-
 def load_scene(path: str | Path, overrides: list[tuple[str, Any]] = ()) -> Scene:
     """Read, merge defaults, apply ``--set`` overrides and validate a scene file."""
     path = Path(path)

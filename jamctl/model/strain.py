@@ -169,9 +169,11 @@ def _stacked_integrator(tol: float, npts: int, n: int) -> ca.Function:
                       **opts)  # fmt: skip
 
 
-def stacked_grid(a0, par, tol: float, npts: int) -> np.ndarray:
+def stacked_grid(a0, par, tol: float, npts: int, columns: int | None = None) -> np.ndarray:
     """States of ``n`` shapes (columns of ``a0``, (3, n); ``par`` (2 + Q_SIZE, n) as
     :func:`_integrators`) at strains ``h_i k/npts``, k = 1..npts: array (3, n, npts).
+    ``columns`` (>= n): integrate as a system of that many shapes, the extra ones at rest
+    (h = 0, no error, no step-size limit), so that one integrator serves smaller problems.
 
     One CVODES run for all shapes instead of one per shape: 5x less time for 200 shapes (the
     steps and their overhead are shared; the Adams functional iteration needs no Jacobian).
@@ -180,9 +182,15 @@ def stacked_grid(a0, par, tol: float, npts: int) -> np.ndarray:
     STACKED_TOL_MIN), which keeps each shape's error test at least as strict as alone."""
     a0, par = np.asarray(a0, float), np.asarray(par, float)
     n = a0.shape[1]
-    F = _stacked_integrator(float(tol), int(npts), n)
+    N = n if columns is None else int(columns)
+    if N > n:
+        rest = np.repeat(par[:, :1], N - n, axis=1)
+        rest[0] = 0.0
+        a0 = np.hstack([a0, np.repeat(a0[:, :1], N - n, axis=1)])
+        par = np.hstack([par, rest])
+    F = _stacked_integrator(float(tol), int(npts), N)
     xf = np.array(F(x0=a0.ravel(order="F"), p=par.ravel(order="F"))["xf"])
-    return xf.reshape(3, n, npts, order="F")
+    return xf.reshape(3, N, npts, order="F")[:, :n]
 
 
 @cache

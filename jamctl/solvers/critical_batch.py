@@ -45,22 +45,27 @@ def _columns(shape, M: int) -> np.ndarray:
 
 def _steady_states(rgs: np.ndarray, s: float, tol: float, shape) -> np.ndarray:
     """Steady states (M, 3) by Newton continuation from isotropy in steps of at most 0.1 in r_g,
-    as :func:`jamctl.model.strain.steady_state` (shapes grouped by their number of steps); where
-    lambda is given directly (no continuation in r_g) shape by shape, as there."""
+    as :func:`jamctl.model.strain.steady_state`: the steady states at r_g = +-0.1 k are
+    continued once (anchors), then every shape is one Newton solve from the anchor next to it
+    towards isotropy (11 CasADi calls for 200 shapes, not one chain per shape), taken to a
+    residual of 1e-14; where lambda is given directly (no continuation in r_g) shape by shape,
+    as there."""
     M = len(rgs)
     if shape[5] != 0.0:
         return np.array([strain.steady_state(r, s, tol=tol, shape=shape) for r in rgs])
-    out = np.empty((M, 3))
-    nsteps = np.maximum(1, np.ceil(np.abs(rgs) / 0.1).astype(int))
-    for n in sorted(set(nsteps.tolist())):  # (np.unique would import numpy.ma: 17 ms)
-        idx = np.nonzero(nsteps == n)[0]
-        a = np.tile([1 / 3, 1 / 3, 0.0], (len(idx), 1))
-        rf = _mapped("steady", tol, len(idx))
-        K = _columns(shape, len(idx))
-        for k in range(1, n + 1):
-            path = rgs[idx] * k / n
-            a = np.array(rf(a.T, np.vstack([path, np.full(len(idx), s), K]))).T
-        out[idx] = a
+    k = np.maximum(0, np.ceil(np.abs(rgs) / 0.1 - 1e-9).astype(int) - 1)  # |rg| - 0.1 k <= 0.1
+    one = _mapped("steady", tol, 1)
+    anchor = {}  # (sign, k) -> steady state at r_g = sign 0.1 k (k = 0: the isotropic start)
+    for sign in (1.0, -1.0):
+        a = np.array([1 / 3, 1 / 3, 0.0])
+        anchor[sign, 0] = a
+        for j in range(1, int(k[np.sign(rgs) == sign].max(initial=0)) + 1):
+            a = np.array(one(a, np.r_[sign * 0.1 * j, s, shape])).ravel()
+            anchor[sign, j] = a
+    start = np.array([anchor[1.0 if r >= 0 else -1.0, j] for r, j in zip(rgs, k)])
+    # the last solve to 1e-14 (Newton converges quadratically: at most one more iteration)
+    rf = _mapped("steady", 1e-14, M)
+    out = np.array(rf(start.T, np.vstack([rgs, np.full(M, s), _columns(shape, M)]))).T
     q0 = np.vstack([rgs, 0 * rgs, 0 * rgs, _columns(shape, M)])
     res = np.array(_mapped("rate", 0.0, M)(out.T, s, q0))
     bad = ~np.isfinite(res).all(axis=0) | (np.abs(res).max(axis=0) > 1e3 * tol)
@@ -139,6 +144,7 @@ def critical_records(
         nan,
         tau_s[ok],
         "tau_cr^max",
+        stacked=M,
     )
     g_min, _, D_min = newton_roots(
         q[:, ok],
@@ -151,6 +157,7 @@ def critical_records(
         nan,
         tau_s[ok],
         "tau_cr^min",
+        stacked=M,
     )
     recs: list[dict | None] = [None] * M
     for j, i in enumerate(ok):
@@ -195,6 +202,7 @@ def critical_records(
                 np.full(len(pi), lv),
                 tau_s[pi],
                 "gamma_cr",
+                stacked=M,
             )
             for i, g in zip(pi, gl):
                 recs[i]["gamma_cr"][lv] = float(g)

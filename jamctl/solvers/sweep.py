@@ -8,8 +8,6 @@ whatever runs them (warm starts inside a chunk follow the same path everywhere).
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
-from concurrent.futures import ProcessPoolExecutor, as_completed
-from multiprocessing import get_context
 
 from jamctl.errors import ExecutorError
 from jamctl.io.progress import ProgressLine
@@ -42,6 +40,11 @@ def run_sweep(
             out[k] = func(c)
             bar.update()
     elif executor == "processes":
+        # imported here: concurrent.futures and multiprocessing cost ~10 ms to import, which a
+        # serial run (the CLI's critical command, a notebook) should not pay
+        from concurrent.futures import ProcessPoolExecutor, as_completed
+        from multiprocessing import get_context
+
         with ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn")) as pool:
             futs = {pool.submit(func, c): k for k, c in enumerate(chunks)}
             for f in as_completed(futs):

@@ -9,6 +9,7 @@ infeasible problem, 3 solver failure, 4 a check or verification failed, 130/143 
 from __future__ import annotations
 
 import argparse
+import os
 import re
 import sys
 
@@ -680,5 +681,22 @@ def _one_line(e: Exception) -> str:
     return " ".join(str(e).split())
 
 
+def run() -> None:
+    """The ``jamctl`` command: :func:`main`, then exit without interpreter finalisation once the
+    streams and logs are flushed. Every output is complete when ``main`` returns (files are
+    written atomically); finalisation would only free memory, CasADi's graphs and integrators
+    among it (~20 ms per command). Exceptions that escape ``main`` (bugs) exit as usual."""
+    rc = main()
+    import logging
+
+    logging.shutdown()
+    try:
+        sys.stdout.flush()
+        sys.stderr.flush()
+    except BrokenPipeError:  # a reader that closed early (``| head``): nothing left to say
+        pass
+    os._exit(rc)
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    run()

@@ -54,7 +54,7 @@ def test_time_to_answer_bench_times_equal_or_better_accuracy(tmp_path):
     assert res["critical_startup"]["ratio_jamctl_over_import"] > 0
     assert res["critical_batch"]["max_rel_diff_tau_cr_max"] < 1e-8
     for key in ("band_256", "fig4_case"):
-        for rt in ("1e-8", "1e-10"):
+        for rt in ("1e-7", "1e-8", "1e-10"):
             e = res[key][f"jamctl_reltol_{rt}"]
             assert e["scipy_dop853_s"] > 0 and e["jamctl_api_s"] > 0
             peer_ok = e["error_scipy"] <= e["error_jamctl"]

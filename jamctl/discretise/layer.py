@@ -350,16 +350,10 @@ def _critical_shear_eta(reduction: str) -> ca.Function:
     return ca.Function("tau_cr_eta", [a, s, eta, rest], [tau])
 
 
-def cell_eta(rg, shape=model.DEFAULT_SHAPE) -> np.ndarray:
-    """Eq. (5) factor eta of each r_g (array like ``rg``)."""
-    rg = np.asarray(rg, float)
-    eta = model.shape_functions(ca.DM(rg.ravel()), [float(v) for v in shape])[2]
-    return np.array(eta, float).reshape(rg.shape)
-
-
 def critical_shear_cells(a, s, eta, mu_s, coupling, reduction) -> np.ndarray:
     """Eq. (7) ``tau_cr`` (units of sigma_n) of many cells at once: ``a`` of shape (M, n),
-    ``s`` and ``eta`` (:func:`cell_eta`) scalars or one per row."""
+    ``s`` and ``eta`` (the Eq. 5 factor of each cell, as in :meth:`LayerDAE.constants`) scalars
+    or one per row."""
     a = np.atleast_2d(np.asarray(a, float))
     M = a.shape[0]
     rows = [np.broadcast_to(np.asarray(v, float), M)[None, :] for v in (s, eta)]

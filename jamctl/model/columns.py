@@ -23,6 +23,15 @@ def _mapped(fn: ca.Function, n: int) -> ca.Function:
     return fn.map(n)
 
 
+def _block(a: np.ndarray, i0: int, k: int, B: int) -> np.ndarray:
+    """Columns ``i0 .. i0 + k`` of ``a`` as a block of ``B``: the last block repeats its last
+    column (those values are dropped)."""
+    blk = a[:, i0 : i0 + k]
+    if k == B:
+        return blk
+    return np.concatenate([blk, np.repeat(blk[:, -1:], B - k, axis=1)], axis=1)
+
+
 def on_columns(fn: ca.Function, n: int, *args) -> list[np.ndarray]:
     """``fn`` on ``n`` columns: an argument given as a 2-D array ``(fn.size1_in(i), n)`` is
     mapped (one column each); any other argument is the input itself, the same for every
@@ -36,10 +45,7 @@ def on_columns(fn: ca.Function, n: int, *args) -> list[np.ndarray]:
     outs = [np.empty((fn.size1_out(j), n)) for j in range(fn.n_out())]
     for i0 in range(0, n, B):
         k = min(B, n - i0)
-        blk = [
-            np.pad(a[:, i0 : i0 + k], [(0, 0), (0, B - k)], mode="edge") if m else a
-            for a, m in zip(args, mapped)
-        ]  # the last block repeats its last column (values dropped)
+        blk = [_block(a, i0, k, B) if m else a for a, m in zip(args, mapped)]
         res = F(*blk)
         res = res if isinstance(res, (list, tuple)) else [res]
         for j, r in enumerate(res):

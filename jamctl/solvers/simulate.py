@@ -88,7 +88,8 @@ class Simulator:
         self.threshold = setup.jam_rate_fraction * setup.omega_ref
         self.by_margin = setup.jam_criterion == "margin"
         self.eps = setup.jam_margin
-        self.eta = daemod.cell_eta(setup.rg, setup.shape)  # Eq. (5) per cell, for Eq. (7)
+        N = setup.cells  # Eq. (5) eta per cell, for Eq. (7): already in the constants of P
+        self.eta = self.constants[2 * N : 3 * N]
 
     @cached_property
     def step_idas(self):

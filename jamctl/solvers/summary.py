@@ -7,8 +7,6 @@ second reversal, as in the Letter's Fig. 4. Rates are ``d gamma / d t_hat``.
 
 from __future__ import annotations
 
-import statistics
-
 import numpy as np
 
 from jamctl.discretise import layer as dae
@@ -23,10 +21,17 @@ from jamctl.solvers.simulate import Trajectory
 RECOVERY_BAND = 0.01  # recovered: overall rate within 1 % of its steady value at the end
 
 
+def _median(values) -> float:
+    """Median (np.median would import numpy.ma, 17 ms; statistics imports decimal, 3 ms)."""
+    v = np.sort(np.asarray(values, float))
+    m = len(v) // 2
+    return float(v[m]) if len(v) % 2 else float((v[m - 1] + v[m]) / 2)
+
+
 def _steady_rate(setup: Setup, level: float) -> float:
     """Homogeneous steady rate of the bulk grains at a traction level (d gamma/d t_hat)."""
     s = float(np.sign(level))
-    rg = float(setup.rg[0]) if setup.cells == 1 else statistics.median(map(float, setup.rg))
+    rg = float(setup.rg[0]) if setup.cells == 1 else _median(setup.rg)
     a = strain.steady_state(rg, s, shape=setup.shape)
     return dae.closed_form_cell(
         a,

@@ -35,7 +35,9 @@ def _block(a: np.ndarray, i0: int, k: int, B: int) -> np.ndarray:
 def on_columns(fn: ca.Function, n: int, *args) -> list[np.ndarray]:
     """``fn`` on ``n`` columns: an argument given as a 2-D array ``(fn.size1_in(i), n)`` is
     mapped (one column each); any other argument is the input itself, the same for every
-    column. Returns every output as an array ``(rows, n)``."""
+    column. Returns every output as an array ``(rows, n)`` (outputs must be columns)."""
+    if any(fn.size2_out(j) != 1 for j in range(fn.n_out())):
+        raise ValueError(f"{fn.name()}: on_columns needs column outputs (vec a matrix output)")
     mapped = [
         isinstance(a, np.ndarray) and a.ndim == 2 and a.shape == (fn.size1_in(i), n) and n > 1
         for i, a in enumerate(args)

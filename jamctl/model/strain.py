@@ -80,11 +80,13 @@ def strain_functions(reduction: str = "planar") -> StrainFunctions:
 @cache
 def by_rg(name: str, reduction: str = "planar") -> ca.Function:
     """The strain function ``name`` with q split as ``(a, s, rg, rest)``, ``rest = q[1:]``:
-    shapes that differ only in r_g pass ``rest`` once (:func:`jamctl.model.columns.on_columns`)."""
+    shapes that differ only in r_g pass ``rest`` once (:func:`jamctl.model.columns.on_columns`).
+    A matrix output (``jac``) is returned as its column-major vec."""
     fn = getattr(strain_functions(reduction), name)
     a = ca.SX.sym("a", model.state_size(reduction))
     s, rg, rest = ca.SX.sym("s"), ca.SX.sym("rg"), ca.SX.sym("rest", Q_SIZE - 1)
-    return ca.Function(f"{fn.name()}_rg", [a, s, rg, rest], [fn(a, s, ca.vertcat(rg, rest))])
+    out = ca.vec(fn(a, s, ca.vertcat(rg, rest)))
+    return ca.Function(f"{fn.name()}_rg", [a, s, rg, rest], [out])
 
 
 def on_shapes(name: str, a, s: float, rg, rest) -> np.ndarray:

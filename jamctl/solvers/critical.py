@@ -23,6 +23,7 @@ import numpy as np
 
 from jamctl.model import equations as model
 from jamctl.model import strain
+from jamctl.model.columns import on_columns
 from jamctl.model.strain import SolverError, strain_functions
 from jamctl.solvers.strain_roots import newton_roots
 from jamctl.solvers.strain_scan import StrainScan
@@ -98,7 +99,7 @@ class Reversal:
             steps=self.steps,
             shape=self.shape,
         )
-        tau = np.array(self.fn.tau_cr.map(len(gam))(X.T, self.s, self.q)).ravel() / self.tau_s
+        tau = on_columns(self.fn.tau_cr, len(gam), X.T, self.s, self.q)[0].ravel() / self.tau_s
         return gam, tau, (X[:, 0] + X[:, 1]) / self.Ap_s, X
 
     @cached_property

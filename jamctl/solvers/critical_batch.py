@@ -14,33 +14,18 @@ beyond it) is handed to :class:`~.critical.Reversal` unchanged.
 
 from __future__ import annotations
 
-from functools import cache
-
 import numpy as np
 
 from jamctl.errors import SolverError
 from jamctl.model import equations as model
 from jamctl.model import strain
+from jamctl.model.columns import on_columns
 from jamctl.solvers.critical import Reversal
 from jamctl.solvers.strain_roots import newton_roots
 from jamctl.solvers.strain_scan import CHUNK, CHUNK_POINTS
 
 #: Chunks of strain (CHUNK each) scanned at most per shape before the per-shape fallback.
 SCAN_CHUNKS = 3
-
-
-@cache
-def _mapped(name: str, tol: float, n: int):
-    """CasADi functions of the strain model mapped over ``n`` columns."""
-    fn = strain.strain_functions("planar")
-    if name == "steady":
-        return strain._steady_rootfinder(tol).map(n)
-    return getattr(fn, name).map(n)
-
-
-def _columns(shape, M: int) -> np.ndarray:
-    """The shape vector as M columns."""
-    return np.tile(np.asarray(shape, float)[:, None], (1, M))
 
 
 def _steady_states(rgs: np.ndarray, s: float, tol: float, shape) -> np.ndarray:
@@ -54,7 +39,7 @@ def _steady_states(rgs: np.ndarray, s: float, tol: float, shape) -> np.ndarray:
     if shape[5] != 0.0:
         return np.array([strain.steady_state(r, s, tol=tol, shape=shape) for r in rgs])
     k = np.maximum(0, np.ceil(np.abs(rgs) / 0.1 - 1e-9).astype(int) - 1)  # |rg| - 0.1 k <= 0.1
-    one = _mapped("steady", tol, 1)
+    one = strain._steady_rootfinder(tol)
     anchor = {}  # (sign, k) -> steady state at r_g = sign 0.1 k (k = 0: the isotropic start)
     for sign in (1.0, -1.0):
         a = np.array([1 / 3, 1 / 3, 0.0])
@@ -64,10 +49,9 @@ def _steady_states(rgs: np.ndarray, s: float, tol: float, shape) -> np.ndarray:
             anchor[sign, j] = a
     start = np.array([anchor[1.0 if r >= 0 else -1.0, j] for r, j in zip(rgs, k)])
     # the last solve to 1e-14 (Newton converges quadratically: at most one more iteration)
-    rf = _mapped("steady", 1e-14, M)
-    out = np.array(rf(start.T, np.vstack([rgs, np.full(M, s), _columns(shape, M)]))).T
-    q0 = np.vstack([rgs, 0 * rgs, 0 * rgs, _columns(shape, M)])
-    res = np.array(_mapped("rate", 0.0, M)(out.T, s, q0))
+    par = np.vstack([rgs, np.full(M, s), np.repeat(np.asarray(shape, float)[:, None], M, 1)])
+    out = on_columns(strain._steady_rootfinder(1e-14), M, start.T, par)[0].T
+    res = strain.on_shapes("rate", out.T, s, rgs, np.r_[0.0, 0.0, shape])
     bad = ~np.isfinite(res).all(axis=0) | (np.abs(res).max(axis=0) > 1e3 * tol)
     if bad.any():
         raise SolverError(f"steady state: Newton did not converge at rg={rgs[bad][0]}")
@@ -84,16 +68,16 @@ def critical_records(
     rgs = np.asarray(rgs, float)
     shape = tuple(map(float, shape))
     M, s, c = len(rgs), 1.0, 1.0 if coupling else 0.0
-    q = np.vstack([rgs, np.full(M, mu_s), np.full(M, c), _columns(shape, M)])
+    rest = np.r_[mu_s, c, shape]  # q[1:]: the same for every r_g
+    q = np.vstack([rgs, np.repeat(rest[:, None], M, 1)])
     a_ss = _steady_states(rgs, -s, min(tol, 1e-12), shape)
-    tau_s = np.array(_mapped("tau_cr", 0.0, M)(a_ss.T, -s, q)).ravel()
+    tau_s = strain.on_shapes("tau_cr", a_ss.T, -s, rgs, rest).ravel()
     # the bracketing scan, chunk by chunk (one mapped call per chunk), each shape only as far as
     # it needs: until its minimum after the first maximum is bracketed (or SCAN_CHUNKS chunks)
     K = 1 + SCAN_CHUNKS * CHUNK_POINTS
     gam = CHUNK * np.arange(K) / CHUNK_POINTS
     X, D = np.full((3, M, K), np.nan), np.full((2, M, K), np.nan)  # D: [tau_cr, g] on the grid
     X[:, :, 0] = a_ss.T
-    rest = q[1:, 0]  # mu_s, coupling and the shape vector: the same for every r_g
 
     def derivs_at(i, k):
         """[tau_cr, g, g2, g3] (4, len) at grid points ``k`` of shapes ``i`` (arrays)."""
@@ -206,9 +190,8 @@ def critical_records(
             )
             for i, g in zip(pi, gl):
                 recs[i]["gamma_cr"][lv] = float(g)
-    q0 = np.vstack([rgs, 0 * rgs, 0 * rgs, _columns(shape, M)])
-    J = np.array(_mapped("jac", 0.0, M)(a_ss.T, -s, q0))
-    eig = np.linalg.eigvals(J.reshape(3, M, 3).transpose(1, 0, 2))
+    J = strain.on_shapes("jac", a_ss.T, -s, rgs, np.r_[0.0, 0.0, shape])  # vec(dF/da) each
+    eig = np.linalg.eigvals(J.T.reshape(M, 3, 3).transpose(0, 2, 1))
     for i in range(M):
         if recs[i] is None:  # outside the batch's scan: the one-shape path, unchanged
             R = Reversal(float(rgs[i]), mu_s, coupling, tol=tol, shape=shape)

@@ -342,13 +342,14 @@ class Simulator:
             self._record(tr, t_next, seg.level(t_next), x, ld.s, ld.flow, np.zeros(S.cells))
             return t_next, x, ld
         outs, tcr = self._chunk(x, ld, t, t_next)
+        X = np.array([xk for _, xk, _ in outs])
         if tcr is None:
-            tcr = self.critical_shear(np.array([xk for _, xk, _ in outs]), ld.s)
+            tcr = self.critical_shear(X, ld.s)
         k_jam = None
         if ld.can_jam:
             taus = [abs(seg.level(tk)) * S.tau_scale for tk, _, _ in outs]
             omegas = np.array([om for _, _, om in outs])
-            dist = self._jam_distance(None, taus, ld.s, omegas, tcr)
+            dist = self._jam_distance(X, taus, ld.s, omegas, tcr)
             hit = np.any((dist <= 0) & (ld.flow > 0), axis=1)
             k_jam = int(np.argmax(hit)) if hit.any() else None
         last = len(outs) - 1 if k_jam is None else k_jam

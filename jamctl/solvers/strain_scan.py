@@ -12,6 +12,7 @@ import numpy as np
 
 from jamctl.errors import SolverError
 from jamctl.model import strain
+from jamctl.model.columns import on_columns
 
 #: Strain per bracketing chunk and grid points per chunk.
 CHUNK, CHUNK_POINTS = 4.0, 32
@@ -37,6 +38,7 @@ class StrainScan:
 
     def __post_init__(self):
         self.gamma, self.states = np.array([0.0]), np.array([self.a0], float)
+        self.derivs = self._derivs(self.states)
         self.extend()
 
     @property
@@ -63,11 +65,17 @@ class StrainScan:
         )  # fmt: skip
         self.gamma = np.r_[self.gamma, self.gamma[-1] + g[1:]]
         self.states = np.vstack([self.states, X[1:]])
+        self.derivs = np.vstack([self.derivs, self._derivs(X[1:])])
+
+    def _derivs(self, X) -> np.ndarray:
+        """``[tau_cr, g, g2, g3]`` (K, 4) at the states ``X`` (K, 3), checked finite."""
         fn = strain.strain_functions("planar")
-        D = np.array(fn.derivs.map(len(self.gamma))(self.states.T, self.s, q)).T
+        D = on_columns(fn.derivs, len(X), np.asarray(X, float).T, self.s, self.q)[0].T
         if not np.all(np.isfinite(D)):
-            raise SolverError(f"critical shear: non-finite values on the strain path (rg={rg})")
-        self.derivs = D
+            raise SolverError(
+                f"critical shear: non-finite values on the strain path (rg={self.q[0]})"
+            )
+        return D
 
     def bracket_max(self) -> int | None:
         """Grid index k with g(k) > 0 >= g(k+1) (the first maximum), or None if g(0) <= 0."""

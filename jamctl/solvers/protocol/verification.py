@@ -7,7 +7,6 @@ import numpy as np
 
 from jamctl.discretise.setup import Setup
 from jamctl.io.schedule import Schedule
-from jamctl.model import strain
 from jamctl.solvers.protocol.problem import Problem
 from jamctl.solvers.simulate import Simulator
 
@@ -43,12 +42,10 @@ def verify(prob: Problem, times, levels, points_per_interval: int = 20) -> dict:
     pre = prob.start_level * (-s) if prob.start_jammed else -s * max(levels[0], 1.0 + 1e-3)
     pts = tuple((float(t), float(s * lv)) for t, lv in zip(times, levels))
     tr = Simulator(setup).run(Schedule(pre=pre, points=pts))
-    fn = strain.strain_functions("planar")
-    q = strain._q(prob.rg, prob.mu_s, prob.coupling, prob.shape)
     X = np.asarray(tr.x)
     t = np.asarray(tr.t)
     keep = t > 0
-    tcr = np.array(fn.tau_cr.map(int(keep.sum()))(X[keep, :3].T, s, q)).ravel() / prob.tau_s
+    tcr = np.asarray(tr.tau_cr)[keep, 0] / prob.tau_s  # Eq. (7), recorded by the simulation
     lv = np.abs(np.asarray(tr.level)[keep])
     margin = lv / tcr - 1.0
     gamma = s * X[keep, -1] - (s * X[0, -1])

@@ -269,3 +269,36 @@ def test_batch_and_one_shape_path_against_a_tight_reference(coupling):
                 assert (x is None) == (y is None), (name, r, lv)
                 if x is not None:
                     assert y == pytest.approx(x, abs=1e-9), (name, r, lv)
+
+
+def test_stacked_rate_is_the_strain_rate_and_its_jacobian_block_diagonal():
+    """The batch's n-shape right-hand side (Eq. 5 factors passed in, not recomputed) is h times
+    the strain functions' dA/dgamma of each shape, bit for bit, and its custom block-diagonal
+    Jacobian (which CVODES' functional iteration never evaluates, so nothing else would catch an
+    error in it) is, block by block, h times the strain functions' dF/da, to round-off, and
+    zero outside the blocks."""
+    import casadi as ca
+
+    rng = np.random.default_rng(3)
+    n = 5
+    rgs = np.array([-0.7, 0.0, 0.2, 0.6, 0.95])
+    q = np.array([strain._q(r, 0.38, c) for r, c in zip(rgs, [True, False] * 3)]).T
+    a = np.vstack([0.2 + 0.2 * rng.random((2, n)), 0.2 * rng.random(n) - 0.1])
+    hs = np.array([[0.7, -1.0], [1.3, 1.0], [0.4, -1.0], [2.0, 1.0], [1.0, -1.0]]).T
+    p = np.vstack([hs, strain._stacked_factors(q)])
+    F = strain._stacked_rate(n)
+    fn = strain.strain_functions("planar")
+    got = np.array(F(a.ravel(order="F"), p.ravel(order="F"))).reshape(3, n, order="F")
+    for i in range(n):
+        want = hs[0, i] * np.array(fn.rate(a[:, i], hs[1, i], q[:, i])).ravel()
+        assert np.array_equal(got[:, i], want), i
+    xm, pm = ca.MX.sym("x", 3 * n), ca.MX.sym("p", 4 * n)
+    custom = ca.Function("custom", [xm, pm], [ca.jacobian(F(xm, pm), xm)])
+    J = custom(a.ravel(order="F"), p.ravel(order="F"))
+    J = np.array(ca.densify(J))
+    for i in range(n):  # each block: h times the strain functions' dF/da (their jac)
+        block = hs[0, i] * np.array(fn.jac(a[:, i], hs[1, i], q[:, i]))
+        rows = slice(3 * i, 3 * i + 3)
+        assert np.max(np.abs(J[rows, rows] - block)) < 1e-14, i
+        J[rows, rows] = 0.0
+    assert not J.any()  # nothing outside the blocks

@@ -151,24 +151,71 @@ STACKED_TOL_MIN = 1e-14
 
 
 @cache
+def _stacked_rate(n: int) -> ca.Function:
+    """``h F(a, s)`` (planar, Eq. 2 in strain) of ``n`` shapes as one SX Function of
+    ``x = vec(a_1..a_n)`` and ``p = vec([h_i, s_i, lambda_i, psi_i])``: the Eq. (5) factors
+    enter as parameters, evaluated once per shape (:func:`_stacked_factors`), not at every
+    right-hand side. Its ``custom_jacobian`` is block-diagonal, one shape's 3x3 block mapped
+    over the shapes (built in ~1 ms, where CasADi's derivation on the n-shape graph took ~6 ms
+    for 200 shapes; CVODES' functional iteration never evaluates it, but CasADi builds one)."""
+    a, par = ca.SX.sym("a", 3), ca.SX.sym("par", 4)  # [h, s, lambda, psi]
+    rate = par[0] * model.orientation_rate_strain(a, par[1], par[2], par[3], "planar")
+    one = ca.Function("dA_dsigma", [a, par], [ca.cse(rate)])  # 61 -> 46 instructions
+    block = ca.jacobian(rate, a)
+    jac_one = ca.Function("dA_dsigma_jac", [a, par], [ca.vertcat(*block.nonzeros())])
+    x, p = ca.SX.sym("x", 3 * n), ca.SX.sym("p", 4 * n)
+    ode = ca.vec(one.map(n)(ca.reshape(x, 3, n), ca.reshape(p, 4, n)))
+    # the block-diagonal Jacobian: an MX Function around the mapped block (never expanded)
+    r, c = block.sparsity().get_triplet()
+    rows = (3 * np.arange(n)[:, None] + np.asarray(r)[None, :]).ravel().tolist()
+    cols = (3 * np.arange(n)[:, None] + np.asarray(c)[None, :]).ravel().tolist()
+    sp, mapping = ca.Sparsity.triplet(3 * n, 3 * n, rows, cols, True)
+    xm, pm = ca.MX.sym("x", 3 * n), ca.MX.sym("p", 4 * n)
+    vals = ca.vec(jac_one.map(n)(ca.reshape(xm, 3, n), ca.reshape(pm, 4, n)))
+    J = ca.MX(sp, vals[np.argsort(np.asarray(mapping)).tolist()])
+    seed = ca.MX.sym("out_ode", ca.Sparsity(3 * n, 1))
+    jac = ca.Function(
+        "jac_stacked_rate", [xm, pm, seed], [J, ca.MX(3 * n, 4 * n)], ["x", "p", "out_ode"],
+        ["jac_ode_x", "jac_ode_p"],
+    )  # fmt: skip
+    return ca.Function(
+        "stacked_rate", [x, p], [ode], ["x", "p"], ["ode"],
+        {"custom_jacobian": jac, "jac_penalty": 0, "enable_forward": False,
+         "enable_reverse": False, "enable_fd": False, "is_diff_in": [True, False],
+         "never_inline": True},
+    )  # fmt: skip
+
+
+@cache
 def _stacked_integrator(tol: float, npts: int, n: int) -> ca.Function:
-    """CVODES (Adams) on ``n`` strain ODEs as one system: ``x = vec(a_1..a_n)``,
-    ``p = vec(par_1..par_n)`` with ``par_i = [h_i, s_i, *q_i]``; outputs at ``k/npts``."""
-    fn = strain_functions("planar")
-    x = ca.SX.sym("x", 3 * n)
-    par = ca.SX.sym("par", 2 + Q_SIZE, n)
-    rates = fn.rate.map(n)(ca.reshape(x, 3, n), par[1, :], par[2:, :])
-    ode = ca.vec(ca.repmat(par[0, :], 3, 1) * rates)
+    """CVODES (Adams) on ``n`` strain ODEs as one system (:func:`_stacked_rate`): ``x0`` and
+    ``p`` as there; outputs at ``k/npts``."""
+    x, p = ca.MX.sym("x", 3 * n), ca.MX.sym("p", 4 * n)
+    rtol = max(tol / np.sqrt(n), STACKED_TOL_MIN)
     opts = {
-        "rtol": max(tol / np.sqrt(n), STACKED_TOL_MIN),
-        "atol": max(tol / np.sqrt(n), STACKED_TOL_MIN) * 1e-2,
+        "rtol": rtol,
+        "atol": rtol * 1e-2,
         "max_num_steps": 200000,
         "linear_multistep_method": "adams",
         "nonlinear_solver_iteration": "functional",
     }
     out = list(np.arange(1, npts + 1) / npts)
-    return integrator("strain_stacked", "cvodes", {"x": x, "p": ca.vec(par), "ode": ode}, out,
-                      **opts)  # fmt: skip
+    dae = {"x": x, "p": p, "ode": _stacked_rate(n)(x, p)}
+    return integrator("strain_stacked", "cvodes", dae, out, **opts)
+
+
+@cache
+def _shape_factors() -> ca.Function:
+    """``q -> (lambda, psi)`` (Eq. 5) of one shape, as the strain functions evaluate them."""
+    q = ca.SX.sym("q", Q_SIZE)
+    lam, psi, _ = model.shape_functions(q[0], q[3:])
+    return ca.Function("lambda_psi", [q], [ca.vertcat(lam, psi)])
+
+
+def _stacked_factors(q: np.ndarray) -> np.ndarray:
+    """Eq. (5) ``(lambda, psi)`` (2, n) of the shapes ``q`` (Q_SIZE, n)."""
+    n = q.shape[1]
+    return np.array(_shape_factors().map(n)(q)).reshape(2, n)
 
 
 def stacked_grid(a0, par, tol: float, npts: int, columns: int | None = None) -> np.ndarray:
@@ -191,7 +238,8 @@ def stacked_grid(a0, par, tol: float, npts: int, columns: int | None = None) -> 
         a0 = np.hstack([a0, np.repeat(a0[:, :1], N - n, axis=1)])
         par = np.hstack([par, rest])
     F = _stacked_integrator(float(tol), int(npts), N)
-    xf = np.array(F(x0=a0.ravel(order="F"), p=par.ravel(order="F"))["xf"])
+    p = np.vstack([par[:2], _stacked_factors(par[2:])])
+    xf = np.array(F(x0=a0.ravel(order="F"), p=p.ravel(order="F"))["xf"])
     return xf.reshape(3, N, npts, order="F")[:, :n]
 
 

@@ -236,10 +236,10 @@ class Simulator:
         try:
             r = self.chunk_idas(x0=x[:-1], z0=z0, p=P)
             Xd, Zd = r["xf"], r["zf"]  # CasADi matrices: passed to the rates as they are
-            X, Z = np.array(Xd), np.array(Zd)
-            Q = np.array(r["qf"]).ravel()
-            if not (np.all(np.isfinite(X)) and np.all(np.isfinite(Z))):
+            # z is checked where it is (is_regular: no NaN or inf), not converted (~1 ms)
+            if not (Xd.is_regular() and Zd.is_regular()):
                 raise RuntimeError("non-finite state")
+            X, Q = np.array(Xd), np.array(r["qf"]).ravel()
         except RuntimeError as err:
             interrupt.check(err)
             out, t = [], ta

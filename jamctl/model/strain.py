@@ -64,15 +64,11 @@ def strain_functions(reduction: str = "planar") -> StrainFunctions:
     g = ca.dot(ca.gradient(tau, a), F)  # d tau_cr / d gamma along the flow
     g2 = ca.dot(ca.gradient(g, a), F)  # d2 tau_cr / d gamma2
     g3 = ca.dot(ca.gradient(g2, a), F)  # d3 tau_cr / d gamma3
-    # common subexpressions evaluated once (the same values, fewer instructions: the CasADi
-    # virtual machine costs ~6 ns per instruction, and these run on every strain grid point)
-    J = ca.jacobian(F, a)
-    F, J, tau, g, g2, g3 = ca.cse([F, J, tau, g, g2, g3])
     args, names = [a, s, q], ["a", "s", "q"]
     return StrainFunctions(
         reduction=reduction,
         rate=ca.Function("dA_dgamma", args, [F], names, ["F"]),
-        jac=ca.Function("dF_da", args, [J], names, ["J"]),
+        jac=ca.Function("dF_da", args, [ca.jacobian(F, a)], names, ["J"]),
         tau_cr=ca.Function("tau_cr", args, [tau], names, ["tau_cr"]),
         slope=ca.Function("tau_cr_slope", args, [g, g2], names, ["g", "g2"]),
         level_slope=ca.Function("tau_cr_level_slope", args, [g], names, ["g"]),

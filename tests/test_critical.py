@@ -275,8 +275,8 @@ def test_stacked_rate_is_the_strain_rate_and_its_jacobian_block_diagonal():
     """The batch's n-shape right-hand side (Eq. 5 factors passed in, not recomputed) is h times
     the strain functions' dA/dgamma of each shape, bit for bit, and its custom block-diagonal
     Jacobian (which CVODES' functional iteration never evaluates, so nothing else would catch an
-    error in it) is, block by block, h times the strain functions' dF/da, to round-off, and
-    zero outside the blocks."""
+    error in it) is, block by block, h times the strain functions' dF/da, to round-off, zero
+    outside the blocks, and in the parameters the central differences."""
     import casadi as ca
 
     rng = np.random.default_rng(3)
@@ -294,7 +294,8 @@ def test_stacked_rate_is_the_strain_rate_and_its_jacobian_block_diagonal():
         assert np.array_equal(got[:, i], want), i
     xm, pm = ca.MX.sym("x", 3 * n), ca.MX.sym("p", 4 * n)
     custom = ca.Function("custom", [xm, pm], [ca.jacobian(F(xm, pm), xm)])
-    J = custom(a.ravel(order="F"), p.ravel(order="F"))
+    args = (a.ravel(order="F"), p.ravel(order="F"))
+    J = custom(*args)
     J = np.array(ca.densify(J))
     for i in range(n):  # each block: h times the strain functions' dF/da (their jac)
         block = hs[0, i] * np.array(fn.jac(a[:, i], hs[1, i], q[:, i]))
@@ -302,3 +303,11 @@ def test_stacked_rate_is_the_strain_rate_and_its_jacobian_block_diagonal():
         assert np.max(np.abs(J[rows, rows] - block)) < 1e-14, i
         J[rows, rows] = 0.0
     assert not J.any()  # nothing outside the blocks
+    # and in the parameters [h, s, lambda, psi] (central differences; h and s enter linearly)
+    Jp = np.array(ca.densify(ca.Function("Jp", [xm, pm], [ca.jacobian(F(xm, pm), pm)])(*args)))
+    pv, d = p.ravel(order="F"), 1e-6
+    for k in range(4 * n):
+        e = np.zeros(4 * n)
+        e[k] = d
+        fd = (np.array(F(args[0], pv + e)) - np.array(F(args[0], pv - e))).ravel() / (2 * d)
+        assert np.allclose(Jp[:, k], fd, rtol=1e-6, atol=1e-8), k

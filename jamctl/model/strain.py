@@ -150,39 +150,45 @@ def _integrators(reduction: str, tol: float, npts: int, method: str = "cvodes", 
 STACKED_TOL_MIN = 1e-14
 
 
+def _block_diagonal(block: ca.Sparsity, nz: ca.MX, n: int) -> ca.MX:
+    """The block-diagonal matrix of ``n`` blocks of pattern ``block`` whose structural nonzeros,
+    block after block, are ``nz``."""
+    r, c = block.get_triplet()
+    m1, m2 = block.size1(), block.size2()
+    rows = (m1 * np.arange(n)[:, None] + np.asarray(r)[None, :]).ravel().tolist()
+    cols = (m2 * np.arange(n)[:, None] + np.asarray(c)[None, :]).ravel().tolist()
+    sp, mapping = ca.Sparsity.triplet(m1 * n, m2 * n, rows, cols, True)
+    return ca.MX(sp, nz[np.argsort(np.asarray(mapping)).tolist()])
+
+
 @cache
 def _stacked_rate(n: int) -> ca.Function:
     """``h F(a, s)`` (planar, Eq. 2 in strain) of ``n`` shapes as one SX Function of
     ``x = vec(a_1..a_n)`` and ``p = vec([h_i, s_i, lambda_i, psi_i])``: the Eq. (5) factors
     enter as parameters, evaluated once per shape (:func:`_stacked_factors`), not at every
-    right-hand side. Its ``custom_jacobian`` is block-diagonal, one shape's 3x3 block mapped
-    over the shapes (built in ~1 ms, where CasADi's derivation on the n-shape graph took ~6 ms
-    for 200 shapes; CVODES' functional iteration never evaluates it, but CasADi builds one)."""
+    right-hand side. Its ``custom_jacobian`` (in x and in p) is block-diagonal, one shape's
+    blocks mapped over the shapes (built in ~1 ms, where CasADi's derivation on the n-shape
+    graph took ~6 ms for 200 shapes; CVODES' functional iteration never evaluates it, but
+    CasADi builds one)."""
     a, par = ca.SX.sym("a", 3), ca.SX.sym("par", 4)  # [h, s, lambda, psi]
     rate = par[0] * model.orientation_rate_strain(a, par[1], par[2], par[3], "planar")
     one = ca.Function("dA_dsigma", [a, par], [ca.cse(rate)])  # 61 -> 46 instructions
-    block = ca.jacobian(rate, a)
-    jac_one = ca.Function("dA_dsigma_jac", [a, par], [ca.vertcat(*block.nonzeros())])
     x, p = ca.SX.sym("x", 3 * n), ca.SX.sym("p", 4 * n)
     ode = ca.vec(one.map(n)(ca.reshape(x, 3, n), ca.reshape(p, 4, n)))
-    # the block-diagonal Jacobian: an MX Function around the mapped block (never expanded)
-    r, c = block.sparsity().get_triplet()
-    rows = (3 * np.arange(n)[:, None] + np.asarray(r)[None, :]).ravel().tolist()
-    cols = (3 * np.arange(n)[:, None] + np.asarray(c)[None, :]).ravel().tolist()
-    sp, mapping = ca.Sparsity.triplet(3 * n, 3 * n, rows, cols, True)
+    # the Jacobian blocks (3 x 3 in a, 3 x 4 in par) of one shape, mapped (never expanded)
+    blocks = [ca.jacobian(rate, a), ca.jacobian(rate, par)]
+    jac_one = ca.Function("dA_dsigma_jac", [a, par], [ca.vertcat(*b.nonzeros()) for b in blocks])
     xm, pm = ca.MX.sym("x", 3 * n), ca.MX.sym("p", 4 * n)
-    vals = ca.vec(jac_one.map(n)(ca.reshape(xm, 3, n), ca.reshape(pm, 4, n)))
-    J = ca.MX(sp, vals[np.argsort(np.asarray(mapping)).tolist()])
+    vals = jac_one.map(n)(ca.reshape(xm, 3, n), ca.reshape(pm, 4, n))
+    J = [_block_diagonal(b.sparsity(), ca.vec(v), n) for b, v in zip(blocks, vals)]
     seed = ca.MX.sym("out_ode", ca.Sparsity(3 * n, 1))
     jac = ca.Function(
-        "jac_stacked_rate", [xm, pm, seed], [J, ca.MX(3 * n, 4 * n)], ["x", "p", "out_ode"],
-        ["jac_ode_x", "jac_ode_p"],
-    )  # fmt: skip
+        "jac_stacked_rate", [xm, pm, seed], J, ["x", "p", "out_ode"], ["jac_ode_x", "jac_ode_p"]
+    )
     return ca.Function(
         "stacked_rate", [x, p], [ode], ["x", "p"], ["ode"],
         {"custom_jacobian": jac, "jac_penalty": 0, "enable_forward": False,
-         "enable_reverse": False, "enable_fd": False, "is_diff_in": [True, False],
-         "never_inline": True},
+         "enable_reverse": False, "enable_fd": False, "never_inline": True},
     )  # fmt: skip
 
 

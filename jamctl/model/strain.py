@@ -103,6 +103,18 @@ def on_shapes(name: str, a, s: float, rg, rest) -> np.ndarray:
 METHODS = ("cvodes", "rk", "collocation")
 
 
+def _adams_options(tol: float) -> dict:
+    """CVODES options of every strain integrator: Adams with functional iteration (the strain
+    ODE is non-stiff: at 1e-12 ~2.4x fewer steps than BDF), rtol ``tol``, atol ``tol/100``."""
+    return {
+        "rtol": tol,
+        "atol": tol * 1e-2,
+        "max_num_steps": 200000,
+        "linear_multistep_method": "adams",
+        "nonlinear_solver_iteration": "functional",
+    }
+
+
 @cache
 def _integrators(reduction: str, tol: float, npts: int, method: str = "cvodes", steps: int = 0):
     """Integrators in scaled strain: ``da/dsigma = h F(a)``, sigma in [0, 1].
@@ -117,14 +129,7 @@ def _integrators(reduction: str, tol: float, npts: int, method: str = "cvodes", 
     dae = {"x": a, "p": par, "ode": ode}
     out = list(np.arange(1, npts + 1) / npts)
     if method == "cvodes":
-        # Adams (non-stiff, functional iteration): at 1e-12 ~2.4x fewer steps than BDF
-        opts = {
-            "rtol": tol,
-            "atol": tol * 1e-2,
-            "max_num_steps": 200000,
-            "linear_multistep_method": "adams",
-            "nonlinear_solver_iteration": "functional",
-        }
+        opts = _adams_options(tol)
         step = integrator("strain_step", "cvodes", dae, 1.0, **opts)
         grid = integrator("strain_grid", "cvodes", dae, out, **opts)
     elif method in ("rk", "collocation"):
@@ -197,16 +202,9 @@ def _stacked_integrator(tol: float, npts: int, n: int) -> ca.Function:
     """CVODES (Adams) on ``n`` strain ODEs as one system (:func:`_stacked_rate`): ``x0`` and
     ``p`` as there; outputs at ``k/npts``."""
     x, p = ca.MX.sym("x", 3 * n), ca.MX.sym("p", 4 * n)
-    rtol = max(tol / np.sqrt(n), STACKED_TOL_MIN)
-    opts = {
-        "rtol": rtol,
-        "atol": rtol * 1e-2,
-        "max_num_steps": 200000,
-        "linear_multistep_method": "adams",
-        "nonlinear_solver_iteration": "functional",
-    }
     out = list(np.arange(1, npts + 1) / npts)
     dae = {"x": x, "p": p, "ode": _stacked_rate(n)(x, p)}
+    opts = _adams_options(max(tol / np.sqrt(n), STACKED_TOL_MIN))
     return integrator("strain_stacked", "cvodes", dae, out, **opts)
 
 

@@ -14,6 +14,10 @@ from __future__ import annotations
 
 __version__ = "0.2.0"
 
+from jamctl import teardown as _teardown
+
+_teardown.register()  # caches are kept, not freed, at exit (jamctl/teardown.py)
+
 _API = {
     "load_scene": "jamctl.api",
     "simulate": "jamctl.api",

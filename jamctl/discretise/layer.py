@@ -34,6 +34,7 @@ from functools import cache, cached_property
 import casadi as ca
 import numpy as np
 
+from jamctl import buffers
 from jamctl.integrators import integrator
 from jamctl.model import equations as model
 from jamctl.model.columns import on_columns
@@ -207,8 +208,9 @@ def layer_dae(cells: int, reduction: str, beta: float) -> LayerDAE:
 
 @cache
 def mapped_rates(cells: int, reduction: str, beta: float, n: int) -> ca.Function:
-    """:attr:`LayerDAE.rates` mapped over ``n`` output times (built once per layer shape)."""
-    return layer_dae(cells, reduction, beta).rates.map(n)
+    """:attr:`LayerDAE.rates` mapped over ``n`` output times (built once per layer shape): ``x``
+    and ``z`` one column per time, ``P`` and ``sigma`` the same for all."""
+    return layer_dae(cells, reduction, beta).rates.map(f"rates_{n}", "serial", n, [2, 3], [])
 
 
 #: Layers with more cells than this use CasADi's sparse QR; smaller ones CSparse's LU.
@@ -244,8 +246,17 @@ class SegmentIntegrator:
     def __call__(self, **kw):
         return self.F(**kw)
 
+    def outputs(self, x0, z0, p) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """One call on NumPy inputs, its outputs at the ``grid`` times written by IDAS into NumPy
+        arrays (:mod:`jamctl.buffers`, no DM conversions): states ``(nx, grid)``, algebraic
+        ``(nz, grid)`` and the strain increments ``(grid,)``. Raises RuntimeError as a call."""
+        X, Z, Q = buffers.call(self.F, x0=x0, z0=z0, p=p)[:3]
+        return X, Z, Q.ravel()
+
     def stats(self) -> dict:
-        return self.F.stats()
+        """IDAS statistics of this thread's last :meth:`outputs` (else of the last plain call)."""
+        st = buffers.stats(self.F)
+        return self.F.stats() if st is None else st
 
 
 @cache

@@ -4,7 +4,9 @@ way jamctl evaluates a model function over cells, output rows or shapes.
 Two costs shape it (measured with CasADi 3.7): building a map is O(columns) (23 ms for 26112
 columns), so maps are built for power-of-two blocks of at most ``BLOCK`` columns and reused; and
 converting NumPy arrays to CasADi costs ~35 ns per value, as much as evaluating a short
-function, so an input that is the same for every column is passed once (broadcast by the map).
+function, so the maps are called through buffers on the NumPy arrays themselves
+(:mod:`jamctl.buffers`), and an input that is the same for every column is passed once (the map
+does not repeat it).
 """
 
 from __future__ import annotations
@@ -14,13 +16,16 @@ from functools import cache
 import casadi as ca
 import numpy as np
 
+from jamctl import buffers
+
 #: Largest number of columns per mapped call.
 BLOCK = 4096
 
 
 @cache
-def _mapped(fn: ca.Function, n: int) -> ca.Function:
-    return fn.map(n)
+def _mapped(fn: ca.Function, n: int, shared: tuple[int, ...]) -> ca.Function:
+    """``fn`` on ``n`` columns, the inputs ``shared`` the same for all of them."""
+    return fn.map(f"{fn.name()}_on_{n}", "serial", n, list(shared), [])
 
 
 def _block(a: np.ndarray, i0: int, k: int, B: int) -> np.ndarray:
@@ -43,13 +48,14 @@ def on_columns(fn: ca.Function, n: int, *args) -> list[np.ndarray]:
         for i, a in enumerate(args)
     ]
     B = min(BLOCK, 1 << max(0, (n - 1).bit_length()))  # a power of two: few maps are built
-    F = _mapped(fn, B)
+    F = _mapped(fn, B, tuple(i for i, m in enumerate(mapped) if not m))
+    if B >= n:  # one block (the usual case): the outputs as they are
+        blk = [_block(a, 0, n, B) if m else a for a, m in zip(args, mapped)]
+        return [r[:, :n] for r in buffers.call(F, *blk)]
     outs = [np.empty((fn.size1_out(j), n)) for j in range(fn.n_out())]
     for i0 in range(0, n, B):
         k = min(B, n - i0)
         blk = [_block(a, i0, k, B) if m else a for a, m in zip(args, mapped)]
-        res = F(*blk)
-        res = res if isinstance(res, (list, tuple)) else [res]
-        for j, r in enumerate(res):
-            outs[j][:, i0 : i0 + k] = np.array(r, float).reshape(-1, B)[:, :k]
+        for j, r in enumerate(buffers.call(F, *blk)):
+            outs[j][:, i0 : i0 + k] = r[:, :k]
     return outs

@@ -22,7 +22,7 @@ from functools import cached_property
 
 import numpy as np
 
-from jamctl import interrupt
+from jamctl import buffers, interrupt
 from jamctl.discretise import layer as daemod
 from jamctl.discretise.setup import Setup
 from jamctl.io.schedule import Schedule, Segment
@@ -234,12 +234,9 @@ class Simulator:
             return [(t, xn, om)], None  # the caller goes on
         P, z0 = self._inputs(x, ld, ta, tb)
         try:
-            r = self.chunk_idas(x0=x[:-1], z0=z0, p=P)
-            Xd, Zd = r["xf"], r["zf"]  # CasADi matrices: passed to the rates as they are
-            # z is checked where it is (is_regular: no NaN or inf), not converted (~1 ms)
-            if not (Xd.is_regular() and Zd.is_regular()):
+            X, Z, Q = self.chunk_idas.outputs(x[:-1], z0, P)
+            if not (np.isfinite(X).all() and np.isfinite(Z).all() and np.isfinite(Q).all()):
                 raise RuntimeError("non-finite state")
-            X, Q = np.array(Xd), np.array(r["qf"]).ravel()
         except RuntimeError as err:
             interrupt.check(err)
             out, t = [], ta
@@ -252,7 +249,7 @@ class Simulator:
                 if ld.can_jam and np.any((ld.flow > 0) & (d <= 0)):
                     break  # a cell reached the jamming criterion: the caller locates it
             return out, None
-        om, tcr = (np.array(v).T for v in self.rates_chunk(Xd, Zd, P, 1.0))
+        om, tcr = (v.T for v in buffers.call(self.rates_chunk, X, Z, P, 1.0))
         ts = ta + (tb - ta) * np.arange(1, CHUNK + 1) / CHUNK
         XQ = np.vstack([X, x[-1] + Q]).T
         return list(zip(ts, XQ, om)), tcr

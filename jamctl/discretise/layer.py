@@ -316,7 +316,8 @@ def closed_form_cells(
     N = a.shape[0]
     F = _closed_form_function(reduction, float(beta), N)
     tau = np.broadcast_to(np.asarray(tau_abs, float), N)
-    out = F(
+    out = buffers.call(
+        F,
         a.T,
         tau,
         s,
@@ -327,7 +328,7 @@ def closed_form_cells(
         1.0 if coupling else 0.0,
         np.asarray(shape, float),
     )
-    p, u, omega, p_cr, tau_max = (np.array(o, float).ravel() for o in out)
+    p, u, omega, p_cr, tau_max = (o.ravel() for o in out)
     if np.any(p <= 0):
         i = int(np.argmax(p <= 0))
         from jamctl.model.strain import SolverError

@@ -10,8 +10,7 @@ Parameters are CasADi inputs, so one set of compiled functions serves every grai
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-from functools import cache, lru_cache
+from functools import cache, cached_property, lru_cache
 
 import casadi as ca
 import numpy as np
@@ -32,49 +31,97 @@ Q_INDEX = {"rg": 0, "mu_s": 1, "normal_stress_coupling": 2,
 Q_INDEX.update(lam=Q_INDEX["lambda_v"], psi=Q_INDEX["psi_v"], eta=Q_INDEX["eta_v"])
 
 
-@dataclass(frozen=True)
 class StrainFunctions:
-    """Compiled CasADi functions of the strain-space model for one reduction.
+    """Compiled CasADi functions of the strain-space model for one reduction, each built on first
+    use (a run that needs only the rate and tau_cr does not pay for the derivatives of tau_cr).
 
     ``q = [rg, mu_s, coupling, *shape]`` is the parameter vector of every function (``shape``
-    the Eq. 5 shape vector, ``model.SHAPE_VECTOR``; ``Q_SIZE`` entries in all).
+    the Eq. 5 shape vector, ``model.SHAPE_VECTOR``; ``Q_SIZE`` entries in all). Every function
+    takes ``(a, s, q)``.
     """
 
-    reduction: str
-    rate: ca.Function  # (a, s, q) -> dA/dgamma
-    jac: ca.Function  # (a, s, q) -> dF/da
-    tau_cr: ca.Function  # (a, s, q) -> tau_cr (Eq. 7, units of sigma_n)
-    slope: ca.Function  # (a, s, q) -> [dtau_cr/dgamma, d2tau_cr/dgamma2]
-    level_slope: ca.Function  # (a, s, q) -> dtau_cr/dgamma (for level crossings)
-    derivs: ca.Function  # (a, s, q) -> [tau_cr, g, g2, g3]: d^k tau_cr / d gamma^k
-    grid_values: ca.Function  # (a, s, q) -> [tau_cr, g]: what a bracketing grid needs
+    def __init__(self, reduction: str):
+        self.reduction = reduction
+        self._a = ca.SX.sym("a", model.state_size(reduction))
+        self._s = ca.SX.sym("s")
+        self._q = ca.SX.sym("q", Q_SIZE)
+
+    def __repr__(self) -> str:
+        return f"StrainFunctions({self.reduction!r})"
+
+    # ---- the symbolic pieces, shared by the functions ------------------------------------
+    @cached_property
+    def _F(self) -> ca.SX:
+        """dA/dgamma (Eq. 2 in strain)."""
+        q = self._q
+        lam, psi, _ = model.shape_functions(q[0], q[3:])
+        return model.orientation_rate_strain(self._a, self._s, lam, psi, self.reduction)
+
+    @cached_property
+    def _tau(self) -> ca.SX:
+        """tau_cr (Eq. 7)."""
+        q = self._q
+        return model.critical_shear(self._a, self._s, q[0], q[1], q[2], self.reduction, q[3:])
+
+    @cached_property
+    def _g(self) -> ca.SX:
+        return ca.dot(ca.gradient(self._tau, self._a), self._F)  # d tau_cr / d gamma
+
+    @cached_property
+    def _g2(self) -> ca.SX:
+        return ca.dot(ca.gradient(self._g, self._a), self._F)  # d2 tau_cr / d gamma2
+
+    @cached_property
+    def _g3(self) -> ca.SX:
+        return ca.dot(ca.gradient(self._g2, self._a), self._F)  # d3 tau_cr / d gamma3
+
+    def _function(self, name: str, outputs: list, names: list[str]) -> ca.Function:
+        return ca.Function(name, [self._a, self._s, self._q], outputs, ["a", "s", "q"], names)
+
+    # ---- the functions ---------------------------------------------------------------------
+    @cached_property
+    def rate(self) -> ca.Function:
+        """(a, s, q) -> dA/dgamma."""
+        return self._function("dA_dgamma", [self._F], ["F"])
+
+    @cached_property
+    def jac(self) -> ca.Function:
+        """(a, s, q) -> dF/da."""
+        return self._function("dF_da", [ca.jacobian(self._F, self._a)], ["J"])
+
+    @cached_property
+    def tau_cr(self) -> ca.Function:
+        """(a, s, q) -> tau_cr (Eq. 7, units of sigma_n)."""
+        return self._function("tau_cr", [self._tau], ["tau_cr"])
+
+    @cached_property
+    def slope(self) -> ca.Function:
+        """(a, s, q) -> [dtau_cr/dgamma, d2tau_cr/dgamma2]."""
+        return self._function("tau_cr_slope", [self._g, self._g2], ["g", "g2"])
+
+    @cached_property
+    def level_slope(self) -> ca.Function:
+        """(a, s, q) -> dtau_cr/dgamma (for level crossings)."""
+        return self._function("tau_cr_level_slope", [self._g], ["g"])
+
+    @cached_property
+    def derivs(self) -> ca.Function:
+        """(a, s, q) -> [tau_cr, g, g2, g3]: d^k tau_cr / d gamma^k."""
+        d = ca.vertcat(self._tau, self._g, self._g2, self._g3)
+        return self._function("tau_cr_derivs", [d], ["d"])
+
+    @cached_property
+    def grid_values(self) -> ca.Function:
+        """(a, s, q) -> [tau_cr, g]: what a bracketing grid needs."""
+        return self._function("tau_cr_grid", [ca.vertcat(self._tau, self._g)], ["d"])
 
 
 @cache
 def strain_functions(reduction: str = "planar") -> StrainFunctions:
-    """Build (once per reduction) the strain-space functions from :mod:`jamctl.model`."""
-    n = model.state_size(reduction)
-    a = ca.SX.sym("a", n)
-    s = ca.SX.sym("s")
-    q = ca.SX.sym("q", Q_SIZE)
-    rg, mu_s, coupling, shape = q[0], q[1], q[2], q[3:]
-    lam, psi, _ = model.shape_functions(rg, shape)
-    F = model.orientation_rate_strain(a, s, lam, psi, reduction)
-    tau = model.critical_shear(a, s, rg, mu_s, coupling, reduction, shape)
-    g = ca.dot(ca.gradient(tau, a), F)  # d tau_cr / d gamma along the flow
-    g2 = ca.dot(ca.gradient(g, a), F)  # d2 tau_cr / d gamma2
-    g3 = ca.dot(ca.gradient(g2, a), F)  # d3 tau_cr / d gamma3
-    args, names = [a, s, q], ["a", "s", "q"]
-    return StrainFunctions(
-        reduction=reduction,
-        rate=ca.Function("dA_dgamma", args, [F], names, ["F"]),
-        jac=ca.Function("dF_da", args, [ca.jacobian(F, a)], names, ["J"]),
-        tau_cr=ca.Function("tau_cr", args, [tau], names, ["tau_cr"]),
-        slope=ca.Function("tau_cr_slope", args, [g, g2], names, ["g", "g2"]),
-        level_slope=ca.Function("tau_cr_level_slope", args, [g], names, ["g"]),
-        derivs=ca.Function("tau_cr_derivs", args, [ca.vertcat(tau, g, g2, g3)], names, ["d"]),
-        grid_values=ca.Function("tau_cr_grid", args, [ca.vertcat(tau, g)], names, ["d"]),
-    )
+    """The strain-space functions of ``reduction`` (one object per reduction, from
+    :mod:`jamctl.model`)."""
+    model.state_size(reduction)  # an unknown reduction is an error here, not on first use
+    return StrainFunctions(reduction)
 
 
 @cache

@@ -11,6 +11,22 @@ ROOT = Path(__file__).resolve().parents[1]
 PROBLEMS = ROOT / "problems"
 
 
+def pytest_configure(config):
+    """The suite (and every process it starts) keeps jamctl's disk cache in a directory of its
+    own, not in the user's ~/.cache (jamctl/diskcache.py)."""
+    import os
+    import tempfile
+
+    config._jamctl_cache = tempfile.mkdtemp(prefix="jamctl-cache-")
+    os.environ["JAMCTL_CACHE_DIR"] = config._jamctl_cache
+
+
+def pytest_unconfigure(config):
+    import shutil
+
+    shutil.rmtree(getattr(config, "_jamctl_cache", ""), ignore_errors=True)
+
+
 @pytest.fixture
 def write_scene(tmp_path):
     def _write(text: str, name: str = "scene.toml") -> Path:

@@ -72,3 +72,5 @@ def test_time_to_answer_bench_times_equal_or_better_accuracy(tmp_path):
             assert 0 < q1 <= q2 <= q3
             peer_ok = e["error_scipy"] <= e["error_jamctl"]
             assert peer_ok or e["scipy_dop853_rtol"] == startup.PEER_RTOLS[-1], (key, rt, e)
+        cold = res[key]["jamctl_reltol_1e-8_cold_cache"]  # a first run, empty disk cache
+        assert cold["jamctl_api_s"] > 0 and cold["ratio_pair_quartiles"][0] > 0

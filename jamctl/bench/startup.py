@@ -19,9 +19,11 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import statistics
 import subprocess
 import sys
+import tempfile
 import time
 
 import numpy as np
@@ -35,25 +37,33 @@ ENV = {k: v for k, v in os.environ.items() if k != "PYTHONDONTWRITEBYTECODE"}
 PEER_RTOLS = ("1e-3", "1e-4", "1e-5", "1e-6", "1e-8")
 
 
-def _timed(cmd: list[str]) -> tuple[float, str]:
+def _timed(cmd: list[str], env: dict | None = None) -> tuple[float, str]:
     t0 = time.perf_counter()
-    r = subprocess.run(cmd, capture_output=True, text=True, env=ENV)
+    r = subprocess.run(cmd, capture_output=True, text=True, env=ENV if env is None else env)
     wall = time.perf_counter() - t0
     if r.returncode != 0:
         raise RuntimeError(f"{' '.join(cmd[:6])} ...: exit {r.returncode}: {r.stderr[-300:]}")
     return wall, r.stdout
 
 
-def _pair(name: str, a: list[str], b: list[str], repeats: int) -> dict:
+def _cold_cache_env() -> dict:
+    """The children's environment with an empty jamctl disk cache of its own (a first run)."""
+    return {**ENV, "JAMCTL_CACHE_DIR": tempfile.mkdtemp(prefix="jamctl-cold-")}
+
+
+def _pair(name: str, a: list[str], b: list[str], repeats: int, cold: bool = False) -> dict:
     """Alternate ``a`` and ``b`` ``repeats`` times after one untimed run of each; medians and
-    the last outputs."""
+    the last outputs. ``cold``: every run of ``b`` starts with an empty disk cache."""
     _timed(a), _timed(b)
     ta, tb, out_a, out_b = [], [], "", ""
     for _ in range(repeats):
         t, out_a = _timed(a)
         ta.append(t)
-        t, out_b = _timed(b)
+        env = _cold_cache_env() if cold else None
+        t, out_b = _timed(b, env)
         tb.append(t)
+        if env is not None:
+            shutil.rmtree(env["JAMCTL_CACHE_DIR"], ignore_errors=True)
     ma, mb = statistics.median(ta), statistics.median(tb)
     log.info(f"  {name}: {ma:.3f} s vs {mb:.3f} s (medians of {repeats})")
     return {"a_s": ma, "b_s": mb, "a_runs": ta, "b_runs": tb, "out_a": out_a, "out_b": out_b}
@@ -191,6 +201,14 @@ def run(out, repeats: int = 5, shapes: int = 200) -> dict:
                 "error_scipy": ea,
                 "error_jamctl": eb,
             }
+            if rt == "1e-8":  # the default: also a first run (empty disk cache)
+                p = _pair(f"{key} reltol {rt}, cold cache", scipy(peer), jam_cmd, repeats, True)
+                entry[f"jamctl_reltol_{rt}_cold_cache"] = {
+                    "scipy_dop853_s": p["a_s"],
+                    "jamctl_api_s": p["b_s"],
+                    "ratio_scipy_over_jamctl": p["a_s"] / p["b_s"],
+                    "ratio_pair_quartiles": _pair_ratios(p["a_runs"], p["b_runs"]),
+                }
         # the CLI with its plots (what `jamctl run` costs), default tolerances
         src = (
             Path(__file__).resolve().parent

@@ -34,7 +34,7 @@ from functools import cache, cached_property
 import casadi as ca
 import numpy as np
 
-from jamctl import buffers
+from jamctl import buffers, diskcache
 from jamctl.integrators import integrator
 from jamctl.model import equations as model
 from jamctl.model.columns import on_columns
@@ -140,6 +140,7 @@ def cell_equations(
 
 
 @cache
+@diskcache.stored("cell")
 def cell_function(reduction: str, beta: float) -> ca.Function:
     """One cell's local physics (:func:`cell_equations`) as an SX Function, built once and
     mapped over the cells of every layer: inputs ``a, p, u, tau_abs, s, flow, lambda, psi, eta,
@@ -272,14 +273,20 @@ def segment_integrator(
 # --------------------------------------------------------------------------------------------
 @cache
 def _closed_form_function(reduction: str, beta: float, cells: int = 1) -> ca.Function:
-    """One cell's closed form as a CasADi Function, mapped over ``cells`` cells.
+    """One cell's closed form (:func:`_closed_form_cell`), mapped over ``cells`` cells."""
+    if cells > 1:
+        return _closed_form_function(reduction, beta).map(cells)
+    return _closed_form_cell(reduction, beta)
+
+
+@diskcache.stored("closed_form_cell")
+def _closed_form_cell(reduction: str, beta: float) -> ca.Function:
+    """One cell's closed form as a CasADi Function.
 
     Inputs ``a, |tau_b|, s, rg, mu_s, mu_1, H_over_d, coupling, shape``; outputs the flowing ``p``,
     ``u``, ``omega`` (0 if ``u <= 0``), ``p_cr`` and the largest traction with a positive
     pressure, ``c/k`` (inf when ``k <= 0``).
     """
-    if cells > 1:
-        return _closed_form_function(reduction, beta).map(cells)
     a = ca.SX.sym("a", model.state_size(reduction))
     tau, s, rg, mu_s, mu_1, Hd, cpl = (
         ca.SX.sym(n) for n in ("tau", "s", "rg", "mu_s", "mu_1", "Hd", "cpl")
@@ -354,6 +361,7 @@ def closed_form_cell(
 
 
 @cache
+@diskcache.stored("tau_cr_eta")
 def _critical_shear_eta(reduction: str) -> ca.Function:
     """Eq. (7) ``tau_cr(a, s, eta, [mu_s, coupling])`` of one cell."""
     a = ca.SX.sym("a", model.state_size(reduction))

@@ -10,11 +10,13 @@ Parameters are CasADi inputs, so one set of compiled functions serves every grai
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from functools import cache, cached_property, lru_cache
 
 import casadi as ca
 import numpy as np
 
+from jamctl import diskcache
 from jamctl.errors import SolverError
 from jamctl.integrators import integrator
 from jamctl.model import equations as model
@@ -75,45 +77,52 @@ class StrainFunctions:
     def _g3(self) -> ca.SX:
         return ca.dot(ca.gradient(self._g2, self._a), self._F)  # d3 tau_cr / d gamma3
 
-    def _function(self, name: str, outputs: list, names: list[str]) -> ca.Function:
-        return ca.Function(name, [self._a, self._s, self._q], outputs, ["a", "s", "q"], names)
+    def _function(self, name: str, outputs: Callable[[], list], names: list[str]) -> ca.Function:
+        """Function ``name`` of ``(a, s, q)``: from the disk cache, else built from the symbolic
+        ``outputs()`` (:mod:`jamctl.diskcache`)."""
+        args = [self._a, self._s, self._q]
+        return diskcache.function(
+            name, (self.reduction,),
+            lambda: ca.Function(name, args, outputs(), ["a", "s", "q"], names),
+        )  # fmt: skip
 
     # ---- the functions ---------------------------------------------------------------------
     @cached_property
     def rate(self) -> ca.Function:
         """(a, s, q) -> dA/dgamma."""
-        return self._function("dA_dgamma", [self._F], ["F"])
+        return self._function("dA_dgamma", lambda: [self._F], ["F"])
 
     @cached_property
     def jac(self) -> ca.Function:
         """(a, s, q) -> dF/da."""
-        return self._function("dF_da", [ca.jacobian(self._F, self._a)], ["J"])
+        return self._function("dF_da", lambda: [ca.jacobian(self._F, self._a)], ["J"])
 
     @cached_property
     def tau_cr(self) -> ca.Function:
         """(a, s, q) -> tau_cr (Eq. 7, units of sigma_n)."""
-        return self._function("tau_cr", [self._tau], ["tau_cr"])
+        return self._function("tau_cr", lambda: [self._tau], ["tau_cr"])
 
     @cached_property
     def slope(self) -> ca.Function:
         """(a, s, q) -> [dtau_cr/dgamma, d2tau_cr/dgamma2]."""
-        return self._function("tau_cr_slope", [self._g, self._g2], ["g", "g2"])
+        return self._function("tau_cr_slope", lambda: [self._g, self._g2], ["g", "g2"])
 
     @cached_property
     def level_slope(self) -> ca.Function:
         """(a, s, q) -> dtau_cr/dgamma (for level crossings)."""
-        return self._function("tau_cr_level_slope", [self._g], ["g"])
+        return self._function("tau_cr_level_slope", lambda: [self._g], ["g"])
 
     @cached_property
     def derivs(self) -> ca.Function:
         """(a, s, q) -> [tau_cr, g, g2, g3]: d^k tau_cr / d gamma^k."""
-        d = ca.vertcat(self._tau, self._g, self._g2, self._g3)
-        return self._function("tau_cr_derivs", [d], ["d"])
+        return self._function(
+            "tau_cr_derivs", lambda: [ca.vertcat(self._tau, self._g, self._g2, self._g3)], ["d"]
+        )
 
     @cached_property
     def grid_values(self) -> ca.Function:
         """(a, s, q) -> [tau_cr, g]: what a bracketing grid needs."""
-        return self._function("tau_cr_grid", [ca.vertcat(self._tau, self._g)], ["d"])
+        return self._function("tau_cr_grid", lambda: [ca.vertcat(self._tau, self._g)], ["d"])
 
 
 @cache
@@ -130,10 +139,14 @@ def by_rg(name: str, reduction: str = "planar") -> ca.Function:
     shapes that differ only in r_g pass ``rest`` once (:func:`jamctl.model.columns.on_columns`).
     A matrix output (``jac``) is returned as its column-major vec."""
     fn = getattr(strain_functions(reduction), name)
-    a = ca.SX.sym("a", model.state_size(reduction))
-    s, rg, rest = ca.SX.sym("s"), ca.SX.sym("rg"), ca.SX.sym("rest", Q_SIZE - 1)
-    out = ca.vec(fn(a, s, ca.vertcat(rg, rest)))
-    return ca.Function(f"{fn.name()}_rg", [a, s, rg, rest], [out])
+
+    def build() -> ca.Function:
+        a = ca.SX.sym("a", model.state_size(reduction))
+        s, rg, rest = ca.SX.sym("s"), ca.SX.sym("rg"), ca.SX.sym("rest", Q_SIZE - 1)
+        out = ca.vec(fn(a, s, ca.vertcat(rg, rest)))
+        return ca.Function(f"{fn.name()}_rg", [a, s, rg, rest], [out])
+
+    return diskcache.function(f"{fn.name()}_rg", (reduction,), build)
 
 
 def on_shapes(name: str, a, s: float, rg, rest) -> np.ndarray:
@@ -311,6 +324,7 @@ def _q(rg: float, mu_s: float, coupling: bool, shape=model.DEFAULT_SHAPE) -> lis
 
 
 @cache
+@diskcache.stored("steady_state")
 def _steady_rootfinder(tol: float):
     """CasADi Newton root finder for ``F(a, s) = 0`` (planar), parameters ``[rg, s, *shape]``."""
     fn = strain_functions("planar")

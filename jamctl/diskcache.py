@@ -10,7 +10,7 @@ integrator), so they are built in each process and cached in it only.
 **Where.** ``$JAMCTL_CACHE_DIR``, else ``$XDG_CACHE_HOME/jamctl``, else ``~/.cache/jamctl``;
 ``JAMCTL_CACHE_DIR=off`` turns the cache off. One file per Function, ``<key>.casadi``.
 
-**Keyed by** the SHA-256 of: the CasADi version, jamctl's version, the source text of
+**Keyed by** the SHA-512 of: the CasADi version, jamctl's version, the source text of
 ``jamctl/model/`` and ``jamctl/discretise/`` (where every cached Function is defined) and the
 Function's name and arguments. Any change to those sources, to jamctl or to CasADi gives new keys,
 so a stale file is never read (old files stay until the directory is removed).
@@ -23,7 +23,6 @@ be written, the Function is just built.
 
 from __future__ import annotations
 
-import hashlib
 import os
 from collections.abc import Callable
 from contextlib import suppress
@@ -31,6 +30,14 @@ from functools import cache, wraps
 from pathlib import Path
 
 import casadi as ca
+
+try:  # CPython's builtin SHA-512, which NumPy has loaded already; hashlib would load OpenSSL (3 ms)
+    from _sha512 import sha512 as _sha
+except ImportError:  # pragma: no cover - CPython >= 3.12 names it _sha2
+    try:
+        from _sha2 import sha512 as _sha
+    except ImportError:
+        from hashlib import sha512 as _sha
 
 #: Environment variable: the cache directory, or "off".
 CACHE_DIR = "JAMCTL_CACHE_DIR"
@@ -52,7 +59,7 @@ def directory() -> Path | None:
 def _source_digest() -> str:
     from jamctl import __version__
 
-    h = hashlib.sha256(f"casadi {ca.__version__} jamctl {__version__}".encode())
+    h = _sha(f"casadi {ca.__version__} jamctl {__version__}".encode())
     for sub in SOURCES:
         for path in sorted((_PACKAGE / sub).glob("*.py")):
             h.update(path.name.encode())
@@ -63,7 +70,7 @@ def _source_digest() -> str:
 def key(name: str, *args) -> str:
     """The file key of Function ``name`` built from ``args`` (reprs of plain values)."""
     text = f"{_source_digest()} {name} {args!r}"
-    return hashlib.sha256(text.encode()).hexdigest()[:32]
+    return _sha(text.encode()).hexdigest()[:32]
 
 
 def function(name: str, args: tuple, build: Callable[[], ca.Function]) -> ca.Function:

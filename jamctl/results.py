@@ -10,7 +10,6 @@ float, so a saved result loads back bit for bit.
 
 from __future__ import annotations
 
-import csv
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -258,6 +257,8 @@ def _safe(label: str) -> str:
 
 # ---- reading back -------------------------------------------------------------------------------
 def _read_csv(path: Path) -> tuple[list[str], list[list[str]]]:
+    import csv  # here: a run that does not read CSV does not import it
+
     with open(path, newline="") as fh:
         rows = list(csv.reader(fh))
     return rows[0], rows[1:]

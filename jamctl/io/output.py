@@ -12,7 +12,6 @@ earlier result at the target is untouched. Files and folders get the user's umas
 
 from __future__ import annotations
 
-import csv
 import json
 import os
 import shutil
@@ -130,6 +129,8 @@ def write_json(path: Path, obj) -> None:
 
 def write_csv(path: Path, header: list[str], rows) -> None:
     """CSV; floats as the shortest text that reads back to the same value."""
+    import csv  # here: a run that writes no CSV does not import it
+
     with open(path, "w", newline="") as fh:
         w = csv.writer(fh)
         w.writerow(header)

@@ -4,35 +4,71 @@ line says how far the work is (done/total, percent, elapsed)."""
 
 from __future__ import annotations
 
-import logging
 import sys
 import time
+from functools import cache
 
 from jamctl import interrupt
 
-log = logging.getLogger("jamctl")
+
+class _Log:
+    """The ``jamctl`` logger, with ``logging`` imported only when a message can be seen.
+
+    While nothing in the process has imported ``logging``, no handler can exist, and the module's
+    default (its "last resort" handler) shows WARNING and above only: an INFO or DEBUG message is
+    then dropped without importing ``logging`` (3 ms with its imports), as ``logging`` itself
+    would drop it. Everything else goes to ``logging.getLogger("jamctl")``."""
+
+    @staticmethod
+    def logger():
+        import logging
+
+        return logging.getLogger("jamctl")
+
+    def info(self, msg, *args, **kwargs) -> None:
+        if "logging" in sys.modules:
+            self.logger().info(msg, *args, **kwargs)
+
+    def debug(self, msg, *args, **kwargs) -> None:
+        if "logging" in sys.modules:
+            self.logger().debug(msg, *args, **kwargs)
+
+    def __getattr__(self, name):
+        return getattr(self.logger(), name)
 
 
-class _StderrHandler(logging.StreamHandler):
-    """Writes to whatever ``sys.stderr`` is at the time of the message."""
+log = _Log()
 
-    @property
-    def stream(self):
-        return sys.stderr
 
-    @stream.setter
-    def stream(self, value):
-        pass
+@cache
+def _stderr_handler() -> type:
+    """The handler class that writes to whatever ``sys.stderr`` is at the time of the message
+    (defined on first use, with ``logging``)."""
+    import logging
+
+    class StderrHandler(logging.StreamHandler):
+        @property
+        def stream(self):
+            return sys.stderr
+
+        @stream.setter
+        def stream(self, value):
+            pass
+
+    return StderrHandler
 
 
 def setup_cli_logging(quiet: bool) -> None:
     """CLI: messages to stderr as plain lines (WARNING only when ``quiet``)."""
-    if not any(isinstance(h, _StderrHandler) for h in log.handlers):
-        h = _StderrHandler()
+    import logging
+
+    logger, handler = log.logger(), _stderr_handler()
+    if not any(isinstance(h, handler) for h in logger.handlers):
+        h = handler()
         h.setFormatter(logging.Formatter("%(message)s"))
-        log.addHandler(h)
-    log.setLevel(logging.WARNING if quiet else logging.INFO)
-    log.propagate = False
+        logger.addHandler(h)
+    logger.setLevel(logging.WARNING if quiet else logging.INFO)
+    logger.propagate = False
 
 
 class ProgressLine:

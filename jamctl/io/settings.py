@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from collections.abc import Iterator, Mapping
 from dataclasses import MISSING, asdict, dataclass, field, fields
+from functools import cache
 from typing import Any
 
 import numpy as np
@@ -20,6 +21,11 @@ def _spec(default, allowed, doc: str):
     """A field with its default, its allowed values (a ``validate.Range``, a tuple of choices,
     ``bool``, or a callable checker) and its documentation."""
     return field(default=default, metadata={"allowed": allowed, "doc": doc})
+
+
+@cache
+def _field_names(cls: type) -> tuple[str, ...]:
+    return tuple(f.name for f in fields(cls))
 
 
 class Settings(Mapping):
@@ -71,7 +77,7 @@ class Settings(Mapping):
 
     @classmethod
     def _names(cls) -> tuple[str, ...]:
-        return tuple(f.name for f in fields(cls))
+        return _field_names(cls)
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)

@@ -46,7 +46,6 @@ from jamctl.errors import SolverError
 from jamctl.integrators import integrator
 from jamctl.model import equations as model
 from jamctl.model import strain
-from jamctl.solvers.critical import Reversal
 
 #: A jammed cell flows again when its margin exceeds eps (1 + UNJAM_SLACK); a located jam is
 #: accepted at m <= eps (1 + ACCEPT_SLACK) (the root finder's end of the bracket).
@@ -136,6 +135,8 @@ def held_reversal(
 ) -> HeldReversal:
     """Decide in strain space whether holding ``|tau_b| = level tau_scale`` in direction ``s``
     from the planar state ``a0`` jams, and where and when the margin reaches ``eps``."""
+    from jamctl.solvers.critical import Reversal  # here: a layered run does not need it
+
     R = Reversal(rg, mu_s, coupling, s=s, a0=np.asarray(a0, float), tol=tol, shape=shape)
     tau_abs = level * tau_scale
     ratio = tau_abs / R.tau_s

@@ -11,21 +11,46 @@ from __future__ import annotations
 import shutil
 import tempfile
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
-from functools import cache
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from jamctl.errors import InputError
-from jamctl.io import plots
 from jamctl.letter import LETTER
 from jamctl.model import equations
 from jamctl.results import CaseResult, SimulationResult, load_result
 
 if TYPE_CHECKING:
     from jamctl.io.scene import Scene
+    from jamctl.job_results import (
+        CriticalShear,
+        ExportResult,
+        JobResult,
+        PhaseDiagram,
+        ProtocolDesign,
+        WorkPrecisionResult,
+    )
+
+#: The result classes of the jobs other than simulation, defined in :mod:`jamctl.job_results`
+#: (imported when a job makes one) and reachable here too (``jamctl.api.CriticalShear``).
+_JOB_RESULTS = (
+    "CriticalShear",
+    "JobResult",
+    "ExportResult",
+    "WorkPrecisionResult",
+    "PhaseDiagram",
+    "ProtocolDesign",
+)
+
+
+def __getattr__(name: str):
+    if name in _JOB_RESULTS:
+        from jamctl import job_results
+
+        return getattr(job_results, name)
+    raise AttributeError(f"module 'jamctl.api' has no attribute {name!r}")
+
 
 __all__ = [
     "LETTER",
@@ -132,91 +157,6 @@ def _as_scene(scene: Scene | str | Path) -> Scene:
 
 
 # ---- strain space ------------------------------------------------------------------------------
-@dataclass(frozen=True, eq=False)
-class CriticalShear:
-    """Critical shear of one grain shape after a reversal from steady shear (strain space).
-
-    Ratios are ``tau_cr / tau_cr^s`` (Eq. 7 over its steady value); strains are after the
-    reversal. ``gamma_cr[level]`` is the first strain where ``tau_cr`` reaches ``level
-    tau_cr^s`` (``0.0``: jams at once; ``None``: never)."""
-
-    rg: float
-    tau_cr_max_ratio: float
-    gamma_at_max: float
-    tau_cr_min_ratio: float | None
-    gamma_at_min: float | None
-    tau_cr_0_ratio: float  #: just after the reversal (the pressure jump)
-    gamma_cr: dict[float, float | None]
-    steady_A: np.ndarray  #: steady orientation before the reversal, 3x3
-    steady_stable: bool
-    normal_stress_coupling: bool
-    mu_s: float
-    record: dict = field(repr=False)  #: the ``jamctl critical --json`` object
-    tol: float = 1e-12  #: relative tolerance of the strain-space solves
-    shape: tuple = equations.DEFAULT_SHAPE  #: the Eq. (5) shape vector (``SHAPE_VECTOR``)
-    #: exact derivatives ``{quantity: {parameter: value}}`` (``sensitivities=True``), else None
-    sensitivities: dict | None = None
-
-    @property
-    def _reversal(self):
-        """The strain path of this shape (built on first use: curves are not always wanted)."""
-        return _reversal(self.rg, self.mu_s, self.normal_stress_coupling, self.tol, self.shape)
-
-    def curve(self, gamma: Sequence[float] | np.ndarray) -> np.ndarray:
-        """``tau_cr / tau_cr^s`` at the strains ``gamma`` (>= 0), integrated by CVODES."""
-        g = np.atleast_1d(np.asarray(gamma, float))
-        if np.any(~np.isfinite(g)) or np.any(g < 0):
-            raise InputError("curve: gamma: allowed: finite strains >= 0")
-        R = self._reversal
-        out = np.empty_like(g)
-        order = np.argsort(g)
-        a, g_prev = R.a0, 0.0
-        for k in order:
-            a = R.state(g[k], a_from=a, gamma_from=g_prev)
-            g_prev = g[k]
-            out[k] = R.ratio(a)
-        return out
-
-    def curves(self, gamma_end: float = 20.0, points: int = 400):
-        """Figs. 2 and 3 for this shape: ``(gamma, tau_cr/tau_cr^s, A_p/A_p^s)`` on a uniform
-        strain grid (one CVODES path with dense output)."""
-        from jamctl.io import validate as v
-
-        v.number("gamma_end", gamma_end, v.POSITIVE)
-        v.number("points", points, v.Range(2, 10**6, integer=True))
-        gam, tau, ap, _ = self._reversal.curves(gamma_end, points)
-        return np.asarray(gam), np.asarray(tau), np.asarray(ap)
-
-    def plot(self, gamma_end: float = 20.0):
-        """Fig. 2-like: ``tau_cr / tau_cr^s`` against strain, with the levels and extrema."""
-        gam = np.linspace(0.0, gamma_end, 400)
-        fig, ax = plots.subplots(figsize=(7, 4.5))
-        ax.plot(gam, self.curve(gam), color="C0", label=f"r_g = {self.rg:g}")
-        ax.plot(
-            [self.gamma_at_max],
-            [self.tau_cr_max_ratio],
-            "v",
-            color="C3",
-            label=f"max {self.tau_cr_max_ratio:.4f}",
-        )
-        for (lv, g), st in zip(self.gamma_cr.items(), plots.styles()):
-            ax.axhline(lv, color="grey", ls=st["ls"], lw=0.8)
-            if g is not None:
-                ax.plot([g], [lv], "o", color=st["color"], label=f"gamma_cr({lv:g}) = {g:.4f}")
-        ax.set_xlabel(r"shear strain after the reversal $\gamma$")
-        ax.set_ylabel(r"critical shear $\tau_{cr}/\tau_{cr}^s$ (Eq. 7)")
-        ax.set_title(
-            plots.wrap(
-                f"r_g = {self.rg:g}, normal_stress_coupling = "
-                f"{str(self.normal_stress_coupling).lower()}"
-            ),
-            fontsize=9,
-        )
-        ax.legend(fontsize=8)
-        return fig
-
-    def to_dict(self) -> dict:
-        return dict(self.record)
 
 
 #: Keywords of the Eq. (5) model (scene keys of ``[parameters]``): its constants, lambda / psi /
@@ -251,6 +191,7 @@ def critical_shear(
     add their exact derivatives in rg, mu_s and every Eq. (5) entry (implicit-function
     theorem, :mod:`jamctl.solvers.sensitivity`)."""
     from jamctl.io import validate as v
+    from jamctl.job_results import CriticalShear, _reversal
     from jamctl.jobs.critical_record import critical_record, make_record
 
     many = not np.isscalar(rg)
@@ -302,209 +243,11 @@ def critical_shear(
     return tuple(out) if many else out[0]
 
 
-@cache
-def _reversal(rg: float, mu_s: float, coupling: bool, tol: float, shape: tuple):
-    from jamctl.solvers.critical import Reversal
+def _job(kind: str, run: Callable[[Path], dict], cls: str = "JobResult") -> JobResult:
+    """Run a file-writing job in a private folder and keep its files in memory, as the result
+    class ``cls`` of :mod:`jamctl.job_results`."""
+    from jamctl import job_results
 
-    return Reversal(rg, mu_s, coupling, tol=tol, shape=shape)
-
-
-# ---- jobs that write files ---------------------------------------------------------------------
-@dataclass(frozen=True, eq=False)
-class JobResult:
-    """The result of a job whose native output is a set of files (phase diagram, protocol,
-    export): ``data`` is its JSON summary, ``files`` the file contents by name."""
-
-    kind: str
-    data: dict
-    files: dict[str, bytes] = field(repr=False)
-
-    def __getitem__(self, key: str):
-        return self.data[key]
-
-    def to_dict(self) -> dict:
-        return dict(self.data)
-
-    def save(self, out: str | Path, overwrite: bool = False) -> Path:
-        """Write every file of the job into the directory ``out`` (the rule of
-        :mod:`jamctl.io.output`: replaced as a whole; a foreign directory needs ``overwrite``)."""
-        from jamctl.io.output import staged_output
-
-        with staged_output(out, overwrite, self.kind) as stage:
-            for name, blob in self.files.items():
-                (stage / name).write_bytes(blob)
-        return Path(out)
-
-    def table(self, name: str) -> dict[str, np.ndarray]:
-        """A CSV file of the job as columns (numbers as float arrays, empty cells as NaN)."""
-        import csv
-        import io
-
-        if name not in self.files:
-            csvs = [n for n in self.files if n.endswith(".csv")]
-            raise KeyError(f"no table {name!r}; tables: {', '.join(csvs)}")
-        rows = list(csv.reader(io.StringIO(self.files[name].decode())))
-        cols = {}
-        for k, head in enumerate(rows[0]):
-            vals = [r[k] for r in rows[1:]]
-            try:
-                cols[head] = np.array([float(x) if x != "" else np.nan for x in vals])
-            except ValueError:
-                cols[head] = np.array(vals)
-        return cols
-
-    def plot(self, name: str | None = None):
-        """The job's figure ``name`` (default: the first PNG) as a ``Figure``."""
-        import io
-
-        from matplotlib.image import imread
-
-        pngs = [n for n in self.files if n.endswith(".png")]
-        name = name or pngs[0]
-        if name not in self.files:
-            raise KeyError(f"no figure {name!r}; figures: {', '.join(pngs)}")
-        img = imread(io.BytesIO(self.files[name]), format="png")
-        h, w = img.shape[:2]
-        fig, ax = plots.subplots(figsize=(w / plots.DPI, h / plots.DPI))
-        ax.imshow(img)
-        ax.set_axis_off()
-        return fig
-
-
-@dataclass(frozen=True, eq=False)
-class ExportResult(JobResult):
-    """The exported functions (``data`` is ``manifest.json``): names, parameter orders, the
-    check report, and each function loadable as a CasADi Function."""
-
-    @property
-    def functions(self) -> list[str]:
-        return [f["name"] for f in self.data["functions"]]
-
-    @property
-    def parameter_order(self) -> dict:
-        return dict(self.data["parameter_order"])
-
-    @property
-    def check(self) -> dict | None:
-        """The finite-difference check report (``check=True``), else None."""
-        return self.data.get("check")
-
-    def function(self, name: str):
-        """The exported CasADi Function ``name`` (from its ``.casadi`` file)."""
-        import casadi as ca
-
-        key = f"{name}.casadi"
-        if key not in self.files:
-            raise KeyError(f"{name}: not exported; allowed: {', '.join(self.functions)}")
-        with tempfile.TemporaryDirectory() as d:  # CasADi loads its binary format from files
-            path = Path(d) / key
-            path.write_bytes(self.files[key])
-            return ca.Function.load(str(path))
-
-
-@dataclass(frozen=True, eq=False)
-class WorkPrecisionResult(JobResult):
-    """The work-precision study (``data`` is its summary.json): the runs as a table, the
-    ratios at equal error and the observed orders."""
-
-    @property
-    def runs(self) -> dict[str, np.ndarray]:
-        """``work_precision.csv`` as columns (study, method, knob, quantity, value, error,
-        time_s)."""
-        return self.table("work_precision.csv")
-
-    @property
-    def ratios_at_equal_error(self) -> dict:
-        return dict(self.data["ratios_at_equal_error"])
-
-
-@dataclass(frozen=True, eq=False)
-class PhaseDiagram(JobResult):
-    """Jam/flow over (r_g, level) and the pre-shear threshold, with their arrays."""
-
-    @property
-    def rg(self) -> np.ndarray:
-        return self.table("phase_boundary.csv")["rg"]
-
-    @property
-    def tau_cr_max_ratio(self) -> np.ndarray:
-        """The boundary: a reversal at a level below it jams (continuation in r_g)."""
-        return self.table("phase_boundary.csv")["tau_cr_max_ratio"]
-
-    @property
-    def gamma_at_max(self) -> np.ndarray:
-        return self.table("phase_boundary.csv")["gamma_at_max"]
-
-    @property
-    def levels(self) -> np.ndarray:
-        return np.unique(self.table("phase_map.csv")["tau_b_ratio"])
-
-    @property
-    def gamma_cr(self) -> np.ndarray:
-        """(levels, r_g): the strain at which a reversal jams, NaN where it flows."""
-        m = self.table("phase_map.csv")
-        return m["gamma_cr"].reshape(len(self.rg), len(self.levels)).T
-
-    def preshear(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """``(r_g, gamma_0, threshold (gamma_0, r_g))`` after a pre-shear from isotropy."""
-        t = self.table("preshear_threshold.csv")
-        rg, g0 = np.unique(t["rg"]), np.unique(t["gamma0"])
-        return rg, g0, t["threshold_ratio"].reshape(len(g0), len(rg))
-
-    def plot(self, name: str | None = None):
-        """The phase diagram (default) or ``"preshear_threshold.png"``, drawn from the arrays."""
-        if name in (None, "phase_diagram.png"):
-            return plots.phase_map(self.rg, self.levels, self.gamma_cr, self.tau_cr_max_ratio,
-                                   self.data["normal_stress_coupling"])  # fmt: skip
-        if name == "preshear_threshold.png":
-            return plots.preshear(*self.preshear())
-        return super().plot(name)
-
-
-@dataclass(frozen=True, eq=False)
-class ProtocolDesign(JobResult):
-    """A designed and verified traction schedule, with its simulated response."""
-
-    @property
-    def value(self) -> float:
-        return self.data["value"]
-
-    @property
-    def verified(self) -> bool:
-        return bool(self.data["verified"])
-
-    @property
-    def schedule(self) -> np.ndarray:
-        """(K + 1, 2): t_hat and the signed level tau_b/tau_cr^s at the nodes."""
-        return np.array(self.data["schedule"], float)
-
-    @property
-    def response(self) -> dict[str, np.ndarray]:
-        """The verification's simulated path (``protocol.csv`` columns)."""
-        return self.table("protocol.csv")
-
-    def plot(self, name: str | None = None):
-        """Schedule, simulated shear rate and tau_cr/|tau_b| against the margin bound (a robust
-        design: its stored figure, the schedules and every scenario's margin)."""
-        if name not in (None, "protocol.png") or "nominal" in self.data:
-            return super().plot(name or "protocol.png")
-        d, r = self.data, self.response
-        base = {k: b["level"] for k, b in d["baseline_details"].items()}
-        title = f"{d['scene']}: {d['objective']} = {d['value']:.5g}, verified = {d['verified']}"
-        return plots.protocol(
-            self.schedule[:, 0],
-            np.abs(self.schedule[:, 1]),
-            base,
-            r["t_hat"],
-            r["shear_rate"],
-            r["margin"],
-            d["margin"],
-            title,
-        )
-
-
-def _job(kind: str, run: Callable[[Path], dict], cls: type = JobResult) -> JobResult:
-    """Run a file-writing job in a private folder and keep its files in memory."""
     tmp = Path(tempfile.mkdtemp(prefix="jamctl-"))
     try:
         data = run(tmp)
@@ -515,7 +258,7 @@ def _job(kind: str, run: Callable[[Path], dict], cls: type = JobResult) -> JobRe
         }
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
-    return cls(kind=kind, data=data, files=files)
+    return getattr(job_results, cls)(kind=kind, data=data, files=files)
 
 
 def phase_diagram(
@@ -593,7 +336,7 @@ def phase_diagram(
             int(samples),
             int(seed),
         ),
-        PhaseDiagram,
+        "PhaseDiagram",
     )
 
 
@@ -608,7 +351,7 @@ def design_protocol(
         raise InputError(
             f'{scene.path}: kind: {scene.kind!r}; design_protocol needs kind = "protocol"'
         )
-    return _job("protocol", lambda out: run_protocol(scene, out, method, quiet), ProtocolDesign)
+    return _job("protocol", lambda out: run_protocol(scene, out, method, quiet), "ProtocolDesign")
 
 
 def calibrate(
@@ -643,7 +386,7 @@ def work_precision(
     from jamctl.io import validate as v
 
     v.number("repeats", repeats, v.Range(1, 100, integer=True))
-    return _job("bench", lambda out: run_bench(out, quick, repeats, quiet), WorkPrecisionResult)
+    return _job("bench", lambda out: run_bench(out, quick, repeats, quiet), "WorkPrecisionResult")
 
 
 def export(
@@ -666,7 +409,7 @@ def export(
     res = _job(
         "export",
         lambda d: run_export(scene, d, list(formats), check, model, orientation),
-        ExportResult,
+        "ExportResult",
     )
     if out is not None:
         res.save(out)

@@ -51,7 +51,12 @@ def directory() -> Path | None:
     env = os.environ.get(CACHE_DIR)
     if env is not None:
         return None if env.strip().lower() in ("", "off") else Path(env)
-    base = os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache"
+    base = os.environ.get("XDG_CACHE_HOME")
+    if not base:
+        try:
+            base = Path.home() / ".cache"
+        except RuntimeError:  # no home directory: no cache
+            return None
     return Path(base) / "jamctl"
 
 

@@ -17,13 +17,15 @@ so a stale file is never read (old files stay until the directory is removed).
 
 **Invalidated** by key only; a file that does not load back as the expected Function (truncated,
 corrupted, another CasADi) is rebuilt and replaced. Files are written atomically (a temporary file
-renamed into place), so concurrent processes never read half a file. Where the directory cannot
-be written, the Function is just built.
+per process and thread, renamed into place), so no reader ever sees half a file. Where the
+directory cannot be written, the Function is just built. Function names are unique within
+jamctl, so the name and the arguments identify a Function.
 """
 
 from __future__ import annotations
 
 import os
+import threading
 from collections.abc import Callable
 from contextlib import suppress
 from functools import cache, wraps
@@ -93,7 +95,7 @@ def function(name: str, args: tuple, build: Callable[[], ca.Function]) -> ca.Fun
     fn = build()
     if fn.name() != name:
         raise ValueError(f"diskcache: built {fn.name()!r} for {name!r}")
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.{threading.get_ident()}.tmp")
     try:
         where.mkdir(parents=True, exist_ok=True)
         tmp.write_text(fn.serialize())

@@ -16,7 +16,7 @@ from functools import cache, cached_property, lru_cache
 import casadi as ca
 import numpy as np
 
-from jamctl import diskcache
+from jamctl import buffers, diskcache
 from jamctl.errors import SolverError
 from jamctl.integrators import integrator
 from jamctl.model import equations as model
@@ -278,8 +278,7 @@ def _shape_factors() -> ca.Function:
 
 def _stacked_factors(q: np.ndarray) -> np.ndarray:
     """Eq. (5) ``(lambda, psi)`` (2, n) of the shapes ``q`` (Q_SIZE, n)."""
-    n = q.shape[1]
-    return np.array(_shape_factors().map(n)(q)).reshape(2, n)
+    return on_columns(_shape_factors(), q.shape[1], q)[0]
 
 
 def stacked_grid(a0, par, tol: float, npts: int, columns: int | None = None) -> np.ndarray:
@@ -303,7 +302,7 @@ def stacked_grid(a0, par, tol: float, npts: int, columns: int | None = None) -> 
         par = np.hstack([par, rest])
     F = _stacked_integrator(float(tol), int(npts), N)
     p = np.vstack([par[:2], _stacked_factors(par[2:])])
-    xf = np.array(F(x0=a0.ravel(order="F"), p=p.ravel(order="F"))["xf"])
+    xf = buffers.call(F, x0=a0.ravel(order="F"), p=p.ravel(order="F"))[0]
     return xf.reshape(3, N, npts, order="F")[:, :n]
 
 

@@ -219,7 +219,7 @@ QR_FROM_CELLS = 8
 
 
 class SegmentIntegrator:
-    """IDAS over one scaled segment sigma in [0, 1]; call like the CasADi integrator.
+    """IDAS over one scaled segment sigma in [0, 1], called on NumPy arrays (:meth:`outputs`).
 
     The Newton systems of layers are solved by CasADi's sparse QR (``linear_solver = "qr"``),
     whose column ordering (AMD) keeps the factors banded. CSparse's LU on the natural ordering
@@ -244,9 +244,6 @@ class SegmentIntegrator:
             quad_err_con=True,
         )  # fmt: skip
 
-    def __call__(self, **kw):
-        return self.F(**kw)
-
     def outputs(self, x0, z0, p) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """One call on NumPy inputs, its outputs at the ``grid`` times written by IDAS into NumPy
         arrays (:mod:`jamctl.buffers`, no DM conversions): states ``(nx, grid)``, algebraic
@@ -254,10 +251,9 @@ class SegmentIntegrator:
         X, Z, Q = buffers.call(self.F, x0=x0, z0=z0, p=p)[:3]
         return X, Z, Q.ravel()
 
-    def stats(self) -> dict:
-        """IDAS statistics of this thread's last :meth:`outputs` (else of the last plain call)."""
-        st = buffers.stats(self.F)
-        return self.F.stats() if st is None else st
+    def stats(self) -> dict | None:
+        """IDAS statistics of this thread's last :meth:`outputs` (None before the first)."""
+        return buffers.stats(self.F)
 
 
 @cache

@@ -211,15 +211,14 @@ class Simulator:
     def _step(self, x, ld: Loading, ta, tb):
         P, z0 = self._inputs(x, ld, ta, tb)
         try:
-            r = self.step_idas(x0=x[:-1], z0=z0, p=P)
+            X, Z, Q = self.step_idas.outputs(x[:-1], z0, P)
         except RuntimeError as err:
             interrupt.check(err)
             raise _StepFailed(str(err).splitlines()[-1][:200]) from None
-        xf = np.r_[np.array(r["xf"]).ravel(), x[-1] + float(r["qf"])]
-        zf = np.array(r["zf"]).ravel()
-        if not (np.all(np.isfinite(xf)) and np.all(np.isfinite(zf))):
+        xf, zf = np.r_[X.ravel(), x[-1] + Q[0]], Z.ravel()
+        if not (np.isfinite(xf).all() and np.isfinite(zf).all()):
             raise _StepFailed("non-finite state")
-        omega = np.array(self.layer.rates(xf[:-1], zf, P, 1.0)[0]).ravel()
+        omega = buffers.call(self.layer.rates, xf[:-1], zf, P, 1.0)[0].ravel()
         return xf, omega
 
     def _chunk(self, x, ld: Loading, ta, tb):

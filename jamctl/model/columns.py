@@ -49,9 +49,6 @@ def on_columns(fn: ca.Function, n: int, *args) -> list[np.ndarray]:
     ]
     B = min(BLOCK, 1 << max(0, (n - 1).bit_length()))  # a power of two: few maps are built
     F = _mapped(fn, B, tuple(i for i, m in enumerate(mapped) if not m))
-    if B >= n:  # one block (the usual case): the outputs as they are
-        blk = [_block(a, 0, n, B) if m else a for a, m in zip(args, mapped)]
-        return [r[:, :n] for r in buffers.call(F, *blk)]
     outs = [np.empty((fn.size1_out(j), n)) for j in range(fn.n_out())]
     for i0 in range(0, n, B):
         k = min(B, n - i0)

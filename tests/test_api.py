@@ -1,7 +1,6 @@
-"""The public API: the README/issue example, result objects, save/load round trip, and the CLI
-outputs unchanged by the redesign (summaries of the pre-redesign CLI kept in tests/data)."""
+"""The public API: the README example, result objects and the save/load round trip (the
+committed reference outputs are checked in tests/test_references.py)."""
 
-import json
 import subprocess
 import sys
 from pathlib import Path
@@ -15,7 +14,6 @@ from jamctl.io.scene import PRESETS
 
 ROOT = Path(__file__).resolve().parents[1]
 PROBLEMS = ROOT / "problems"
-REFERENCE = Path(__file__).parent / "data" / "reference"
 
 
 def test_api_example(tmp_path):
@@ -72,92 +70,6 @@ def test_layered_fields_and_xarray(tmp_path):
     assert np.array_equal(back[0].y, case.y)
     assert (tmp_path / "b" / f"fields_{case.label}.nc").is_file()
     assert isinstance(case.plot_fields(), Figure)
-
-
-#: Fields left out of the comparison (wall times vary). The references were rewritten when
-#: jamming became decided by the stress (issue 13): the non-jamming cases (Fig. 5 1.25 and 1.3,
-#: the layered band) were then bit-identical to the former references; the jamming cases changed
-#: in t_jam, gamma_jam (now at the margin 1e-6) and what follows from them, by design. When Eq. (5)
-#: was opened (issue 14) only the new parameter keys were added: every number stayed bit-identical.
-#: The critical-shear reference was rewritten when the batch integrated all shapes as one CVODES
-#: system (issue 11): its answers moved by at most 1.6e-11 (relative); their largest error
-#: against the one-shape path at tol 1e-14 fell from 1.75e-11 to 9.1e-12 (test_critical.py
-#: checks both paths against that tight reference).
-NEW_FIELDS = {"wall_s"}
-
-
-def _without_walls(obj):
-    if isinstance(obj, dict):
-        return {k: _without_walls(v) for k, v in obj.items() if k not in NEW_FIELDS}
-    if isinstance(obj, list):
-        return [_without_walls(v) for v in obj]
-    return obj
-
-
-def _close(a, b, path=""):
-    if isinstance(a, dict):
-        assert set(a) == set(b), path
-        for k in a:
-            _close(a[k], b[k], f"{path}.{k}")
-    elif isinstance(a, list):
-        assert len(a) == len(b), path
-        for i, (x, y) in enumerate(zip(a, b)):
-            _close(x, y, f"{path}[{i}]")
-    elif isinstance(a, float) and isinstance(b, (int, float)):
-        assert abs(a - b) <= 1e-12 * max(1.0, abs(b)), (path, a, b)
-    else:
-        assert a == b, (path, a, b)
-
-
-@pytest.mark.parametrize(
-    "scene, ref, extra",
-    [
-        ("fig4_double_reversal", "fig4_double_reversal", []),
-        ("fig5_no_jam", "fig5_no_jam", []),
-        ("layered_disordered_band", "layered_band_16", ["--set", "cells=16"]),
-    ],
-)
-def test_cli_outputs_unchanged(tmp_path, scene, ref, extra):
-    out = tmp_path / "o"
-    r = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "jamctl.cli",
-            "run",
-            str(PROBLEMS / f"{scene}.toml"),
-            "--out",
-            str(out),
-            "--quiet",
-            *extra,
-        ],
-        capture_output=True,
-        text=True,
-    )
-    assert r.returncode == 0, r.stderr
-    new = _without_walls(json.loads((out / "summary.json").read_text()))
-    old = _without_walls(json.loads((REFERENCE / f"{ref}.json").read_text()))
-    _close(new, old)
-
-
-def test_critical_json_unchanged():
-    r = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "jamctl.cli",
-            "critical",
-            "--rg",
-            "0.6,-0.5",
-            "--levels",
-            "1.1,1.13",
-            "--json",
-        ],
-        capture_output=True,
-        text=True,
-    )
-    assert r.returncode == 0, r.stderr
-    _close(json.loads(r.stdout), json.loads((REFERENCE / "critical_0.6_-0.5.json").read_text()))
 
 
 def test_bench_scenes_are_the_bundled_ones():

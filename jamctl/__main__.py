@@ -1,0 +1,5 @@
+"""``python -m jamctl``: the ``jamctl`` command."""
+
+from jamctl.cli import run
+
+run()

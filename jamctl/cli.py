@@ -2,7 +2,8 @@
 
 Every flag is checked by the one validation layer (:mod:`jamctl.io.validate`) before any work;
 ``--out`` follows the rule of :mod:`jamctl.io.output`. Exit statuses: 0 success, 2 bad input or
-infeasible problem, 3 solver failure, 4 a check or verification failed, 130/143 interrupted
+infeasible problem, 3 solver failure, 4 a check or verification failed, 70 internal error (a
+bug; ``--debug`` or ``JAMCTL_DEBUG=1`` shows its traceback), 130/143 interrupted
 (SIGINT/SIGTERM).
 """
 
@@ -18,8 +19,8 @@ from jamctl.errors import InputError, JamctlError
 
 EPILOG = (
     "Exit status: 0 success; 2 bad input, refused --out, work bound or infeasible problem; "
-    "3 solver failure; 4 a check or verification failed; 130 interrupted (Ctrl-C), 143 "
-    "terminated (SIGTERM). --out: a new or empty directory, or one jamctl wrote, is replaced as "
+    "3 solver failure; 4 a check or verification failed; 70 internal error (a bug: please "
+    "report it with --debug); 130 interrupted (Ctrl-C), 143 terminated (SIGTERM). --out: a new or empty directory, or one jamctl wrote, is replaced as "
     "a whole on success; anything else needs --overwrite."
 )
 SET_HELP = (
@@ -28,11 +29,56 @@ SET_HELP = (
 )
 
 
+#: Exit status of an internal error (a bug): EX_SOFTWARE of sysexits.h.
+EX_SOFTWARE = 70
+#: Environment variable that shows the traceback of an internal error (as ``--debug``).
+DEBUG_ENV = "JAMCTL_DEBUG"
+
+
 class _Parser(argparse.ArgumentParser):
     """argparse with one-line errors (``jamctl: error: ...``, exit 2) instead of usage dumps."""
 
     def error(self, message: str):
-        self.exit(2, f"jamctl: error: {self.prog}: {message} (see {self.prog} --help)\n")
+        self.exit(2, f"jamctl: error: {message} (see {self.prog} --help)\n")
+
+
+def _version() -> str:
+    import platform
+
+    import casadi
+    import numpy
+
+    from jamctl import __version__
+
+    return (
+        f"jamctl {__version__} (CasADi {casadi.__version__}, NumPy {numpy.__version__}, "
+        f"Python {platform.python_version()})"
+    )
+
+
+class _Version(argparse.Action):
+    """``--version``: versions are read only when asked for (CasADi is not imported otherwise)."""
+
+    def __init__(self, option_strings, dest, **kw):
+        super().__init__(option_strings, dest, nargs=0, help="print the versions and exit")
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        print(_version())
+        parser.exit(0)
+
+
+DEBUG_HELP = (
+    f"show the traceback of an internal error (also {DEBUG_ENV}=1); without it an internal "
+    f"error is one line and exit status {EX_SOFTWARE}"
+)
+
+
+class _SubParser(_Parser):
+    """A command's parser: ``--debug`` is accepted after the command too."""
+
+    def __init__(self, *a, **kw):
+        super().__init__(*a, **kw)
+        self.add_argument("--debug", action="store_true", help=argparse.SUPPRESS)
 
 
 def _add_out(p: argparse.ArgumentParser, what: str) -> None:
@@ -78,7 +124,9 @@ def _parser() -> argparse.ArgumentParser:
         "t_hat = t sqrt(sigma_n/rho_s)/H, stresses are in units of sigma_n.",
         epilog=EPILOG,
     )
-    sub = ap.add_subparsers(dest="cmd", required=True)
+    ap.add_argument("--version", action=_Version)
+    ap.add_argument("--debug", action="store_true", help=DEBUG_HELP)
+    sub = ap.add_subparsers(dest="cmd", metavar="COMMAND", parser_class=_SubParser)
 
     r = sub.add_parser("run", help="run a scene file and write its result files", epilog=EPILOG)
     r.add_argument("scene", help="scene file (TOML), kind simulate, critical or protocol")
@@ -654,11 +702,34 @@ COMMANDS = {
 }
 
 
+def _parse(argv: list[str]) -> argparse.Namespace:
+    """Parse the command line; an unknown flag names its command's help and the nearest flag."""
+    import difflib
+
+    ap = _parser()
+    args, extra = ap.parse_known_args(_join_negative_values(argv))
+    if args.cmd is None:
+        ap.print_help()
+        ap.exit(0)
+    if extra:
+        sub = ap._subparsers._group_actions[0].choices[args.cmd]  # the command's parser
+        flags = [o for a in sub._actions for o in a.option_strings if a.help != argparse.SUPPRESS]
+        near = difflib.get_close_matches(extra[0].split("=")[0], flags, n=1)
+        hint = f"; did you mean {near[0]}?" if near else ""
+        sub.error(f"unrecognized argument {extra[0]}{hint}")
+    return args
+
+
 def main(argv: list[str] | None = None) -> int:
+    """The ``jamctl`` command line; returns the exit status. Every failure is one line on
+    stderr: a :class:`JamctlError` with its own status, anything else (a bug) as an internal
+    error, status 70, with the traceback under ``--debug`` or ``JAMCTL_DEBUG=1``."""
+    argv = sys.argv[1:] if argv is None else argv
     try:
-        args = _parser().parse_args(_join_negative_values(sys.argv[1:] if argv is None else argv))
-    except SystemExit as e:  # --help (0) or a one-line usage error (2)
+        args = _parse(argv)
+    except SystemExit as e:  # --help/--version (0) or a one-line usage error (2)
         return int(e.code or 0)
+    debug = args.debug or os.environ.get(DEBUG_ENV, "").strip() not in ("", "0")
     interrupt.install()
     from jamctl.io.progress import setup_cli_logging
 
@@ -675,6 +746,17 @@ def main(argv: list[str] | None = None) -> int:
         kind = {2: "error", 3: "solver failure", 4: "check failed"}.get(e.exit_status, "error")
         print(f"jamctl: {kind}: {_one_line(e)}", file=sys.stderr)
         return e.exit_status
+    except Exception as e:  # a bug: one line, never a traceback unless asked for
+        if debug:
+            import traceback
+
+            traceback.print_exc()
+        print(
+            f"jamctl: internal error: {type(e).__name__}: {_one_line(e)[:300]}; please report "
+            f"it with the output of --debug",
+            file=sys.stderr,
+        )
+        return EX_SOFTWARE
 
 
 def _one_line(e: Exception) -> str:

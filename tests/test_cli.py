@@ -151,3 +151,36 @@ def test_solver_failure_is_reported_not_hidden(tmp_path, write_scene):
     r = jamctl("run", p, "--out", tmp_path / "o", "--quiet")
     assert r.returncode == 3 and "IDAS" in r.stderr and "t_hat" in r.stderr
     assert not (tmp_path / "o").exists()
+
+
+def test_internal_error_is_one_line_exit_70_traceback_with_debug(monkeypatch, capsys):
+    """A bug (any exception that is not a JamctlError) never reaches the user as a traceback."""
+    from jamctl import cli
+
+    def broken(args):
+        raise ZeroDivisionError("float division by zero")
+
+    monkeypatch.setitem(cli.COMMANDS, "critical", broken)
+    monkeypatch.delenv(cli.DEBUG_ENV, raising=False)
+    assert cli.main(["critical", "--rg", "0.6"]) == cli.EX_SOFTWARE == 70
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "Traceback" not in err
+    assert err.startswith("jamctl: internal error: ZeroDivisionError: float division by zero")
+    assert cli.main(["critical", "--rg", "0.6", "--debug"]) == 70
+    assert "Traceback" in capsys.readouterr().err
+    monkeypatch.setenv(cli.DEBUG_ENV, "1")
+    assert cli.main(["--debug", "critical", "--rg", "0.6"]) == 70
+    assert "Traceback" in capsys.readouterr().err
+
+
+def test_conventions_version_usage_and_suggestions():
+    from jamctl import __version__
+
+    r = jamctl("--version")
+    assert r.returncode == 0 and r.stdout.startswith(f"jamctl {__version__} (CasADi ")
+    bare = subprocess.run([sys.executable, "-m", "jamctl"], capture_output=True, text=True)
+    assert bare.returncode == 0 and bare.stdout.startswith("usage: jamctl")
+    r = jamctl("critical", "--rg", "0.6", "--lvels", "1.1")
+    assert r.returncode == 2 and r.stderr.count("\n") == 1
+    assert r.stderr.startswith("jamctl: error: ") and "jamctl: error: jamctl" not in r.stderr
+    assert "did you mean --levels?" in r.stderr and "jamctl critical --help" in r.stderr

@@ -20,8 +20,9 @@ from jamctl.errors import InputError, JamctlError
 EPILOG = (
     "Exit status: 0 success; 2 bad input, refused --out, work bound or infeasible problem; "
     "3 solver failure; 4 a check or verification failed; 70 internal error (a bug: please "
-    "report it with --debug); 130 interrupted (Ctrl-C), 143 terminated (SIGTERM). --out: a new or empty directory, or one jamctl wrote, is replaced as "
-    "a whole on success; anything else needs --overwrite."
+    "report it with --debug); 130 interrupted (Ctrl-C), 143 terminated (SIGTERM). --out: a "
+    "new or empty directory, or one jamctl wrote, is replaced as a whole on success; anything "
+    "else needs --overwrite."
 )
 SET_HELP = (
     "override a [parameters] or [solver] key of the scene, e.g. rg=0.5, cells=128, "

@@ -135,7 +135,7 @@ class JobResult:
         :mod:`jamctl.io.output`: replaced as a whole; a foreign directory needs ``overwrite``)."""
         from jamctl.io.output import staged_output
 
-        with staged_output(out, overwrite, self.kind) as stage:
+        with staged_output(out, overwrite, self.kind, "save: out") as stage:
             for name, blob in self.files.items():
                 (stage / name).write_bytes(blob)
         return Path(out)

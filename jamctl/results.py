@@ -196,7 +196,7 @@ class SimulationResult:
         ``fields.csv`` (+ ``fields_<case>.nc`` where xarray is installed) and ``fields_<case>.png``
         into the directory ``out``, by the rule of :mod:`jamctl.io.output` (a new or empty
         directory, or one jamctl wrote, is replaced as a whole; else ``overwrite`` is needed)."""
-        with staged_output(out, overwrite, "simulate") as stage:
+        with staged_output(out, overwrite, "simulate", "save: out") as stage:
             self._write(stage)
         return Path(out)
 
@@ -256,16 +256,27 @@ def _safe(label: str) -> str:
 
 
 # ---- reading back -------------------------------------------------------------------------------
-def _read_csv(path: Path) -> tuple[list[str], list[list[str]]]:
+def _read_csv(path: Path, data: bytes | None) -> tuple[list[str], list[list[str]]]:
+    """Header and rows of a CSV file of a result (its bytes ``data``), checked: UTF-8, a header,
+    every row as long as the header."""
     import csv  # here: a run that does not read CSV does not import it
+    import io
 
-    with open(path, newline="") as fh:
-        rows = list(csv.reader(fh))
+    if data is None:
+        raise InputError(f"{path}: file: not found; allowed: a complete result directory")
+    try:
+        rows = [r for r in csv.reader(io.StringIO(data.decode("utf-8"), newline="")) if r]
+    except (UnicodeDecodeError, csv.Error) as e:
+        raise InputError(f"{path}: file: not a CSV file of jamctl's ({e})") from None
+    if not rows or any(len(r) != len(rows[0]) for r in rows):
+        raise InputError(f"{path}: rows: empty or ragged; allowed: a CSV file of jamctl's")
     return rows[0], rows[1:]
 
 
 def load_result(path: str | Path) -> SimulationResult:
     """Read a result directory written by ``SimulationResult.save`` (or ``jamctl run``)."""
+    from jamctl.io.output import read_consistent
+
     path = Path(path)
     summary_file = path / "summary.json"
     if not summary_file.is_file():
@@ -273,17 +284,47 @@ def load_result(path: str | Path) -> SimulationResult:
             f"{path}: summary.json: not found; allowed: a directory written by "
             "jamctl run or SimulationResult.save"
         )
-    summary = json.loads(summary_file.read_text())
-    if "cases" not in summary or "model" not in summary:
+    files = read_consistent(path, ["summary.json", "timeseries.csv", "fields.csv"])
+    try:
+        summary = json.loads(files["summary.json"].decode("utf-8"))
+    except (UnicodeDecodeError, ValueError):
+        raise InputError(f"{summary_file}: file: not valid JSON") from None
+    ok = isinstance(summary, dict) and isinstance(summary.get("cases"), list)
+    if (
+        not ok
+        or "model" not in summary
+        or not all(
+            isinstance(c, dict) and isinstance(c.get("label"), str) for c in summary["cases"]
+        )
+    ):
         raise InputError(
             f"{summary_file}: cases: not a simulation summary (load_result reads "
             "the output of simulate scenes)"
         )
-    head, rows = _read_csv(path / "timeseries.csv")
+    head, rows = _read_csv(path / "timeseries.csv", files["timeseries.csv"])
+    if list(head) != list(TIMESERIES):
+        raise InputError(f"{path / 'timeseries.csv'}: header: allowed: {', '.join(TIMESERIES)}")
+    try:
+        cases = _cases(path, summary, files, head, rows)
+        return SimulationResult(
+            scene=summary["scene"],
+            description=summary["description"],
+            model=summary["model"],
+            orientation=summary["orientation"],
+            model_reason=summary["model_reason"],
+            cases=tuple(cases),
+            summary=summary,
+        )
+    except (ValueError, KeyError, IndexError, TypeError) as e:
+        raise InputError(f"{path}: files: not a consistent jamctl result ({e!r:.120})") from None
+
+
+def _cases(path, summary, files, head, rows) -> list[CaseResult]:
+    """The cases of a result directory from its parsed files (:func:`load_result`)."""
     col = {h: i for i, h in enumerate(head)}
     fields: dict[str, list] = {}
     if summary["model"] == "layered":
-        _, frows = _read_csv(path / "fields.csv")
+        _, frows = _read_csv(path / "fields.csv", files["fields.csv"])
         for r in frows:
             fields.setdefault(r[0], []).append([float(v) for v in r[1:]])
     cases = []
@@ -316,12 +357,4 @@ def load_result(path: str | Path) -> SimulationResult:
                 **extra,
             )
         )
-    return SimulationResult(
-        scene=summary["scene"],
-        description=summary["description"],
-        model=summary["model"],
-        orientation=summary["orientation"],
-        model_reason=summary["model_reason"],
-        cases=tuple(cases),
-        summary=summary,
-    )
+    return cases

@@ -8,6 +8,12 @@ never stay mixed with new ones. The target is checked before any work starts; re
 written into a staging folder beside it and moved into place only on success. On failure or
 interruption the staging folder and any parent folders this call created are removed, and an
 earlier result at the target is untouched. Files and folders get the user's umask, not 0700.
+
+The target is checked again when the result is moved into place: a directory that appeared
+during the run, or changed hands, is never moved aside (the run fails with one line, and its
+staging folder is removed). A target that is a symbolic link to a directory is followed: the
+result replaces the link's target, the link stays. The marker holds a run id and the SHA-512 of
+every file, so that a reader (:func:`read_consistent`) never mixes files of two runs.
 """
 
 from __future__ import annotations
@@ -17,12 +23,21 @@ import os
 import shutil
 import tempfile
 import threading
+import time
 from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
 
 from jamctl.errors import InputError
+
+try:  # CPython's builtin SHA-512 (hashlib would load OpenSSL: 3 ms)
+    from _sha512 import sha512 as _sha
+except ImportError:  # pragma: no cover - CPython >= 3.12 names it _sha2
+    try:
+        from _sha2 import sha512 as _sha
+    except ImportError:
+        from hashlib import sha512 as _sha
 
 MARKER = ".jamctl-output"
 
@@ -33,18 +48,24 @@ _COMMIT = threading.Lock()
 _ABANDONED = False
 
 
-def check_target(out: str | Path, overwrite: bool = False) -> Path:
-    """Raise :class:`InputError` if ``out`` may not be (re)written; return it as a Path."""
+def check_target(out: str | Path, overwrite: bool = False, flag: str = "--out") -> Path:
+    """Raise :class:`InputError` if ``out`` may not be (re)written; return it as a Path.
+    ``flag``: how the caller names the target in messages (``--out``, or ``save: out``)."""
+    if not isinstance(overwrite, bool):
+        what = "--overwrite" if flag == "--out" else flag.replace("out", "overwrite")
+        raise InputError(f"{what}: {overwrite!r} is not allowed; allowed: True or False")
+    if not isinstance(out, (str, os.PathLike)):
+        raise InputError(f"{flag}: {out!r} is not allowed; allowed: a directory path")
     if not str(out).strip():
-        raise InputError("--out: '' is not allowed; allowed: a directory path")
+        raise InputError(f"{flag}: '' is not allowed; allowed: a directory path")
     out = Path(out)
     if out.exists() and not out.is_dir():
         raise InputError(
-            f"--out: {out}: is a file; allowed: a new or empty directory, or one that jamctl wrote"
+            f"{flag}: {out}: is a file; allowed: a new or empty directory, or one that jamctl wrote"
         )
     if out.is_dir() and not overwrite and any(out.iterdir()) and not (out / MARKER).exists():
         raise InputError(
-            f"--out: {out}: is a non-empty directory that jamctl did not write; "
+            f"{flag}: {out}: is a non-empty directory that jamctl did not write; "
             "allowed: a new or empty directory or one jamctl wrote (or pass "
             "--overwrite to replace it)"
         )
@@ -52,9 +73,9 @@ def check_target(out: str | Path, overwrite: bool = False) -> Path:
     while not anc.exists():
         anc = anc.parent
     if not anc.is_dir():
-        raise InputError(f"--out: {out}: {anc} is a file; allowed: a path under a directory")
+        raise InputError(f"{flag}: {out}: {anc} is a file; allowed: a path under a directory")
     if not os.access(anc, os.W_OK | os.X_OK):
-        raise InputError(f"--out: {out}: {anc} is not writable; allowed: a writable location")
+        raise InputError(f"{flag}: {out}: {anc} is not writable; allowed: a writable location")
     return out
 
 
@@ -65,9 +86,15 @@ def _umask() -> int:
 
 
 @contextmanager
-def staged_output(out: str | Path, overwrite: bool = False, job: str = "jamctl"):
-    """Yield a staging directory; on success it replaces ``out`` as a whole (see module doc)."""
-    out = check_target(out, overwrite).absolute()
+def staged_output(
+    out: str | Path, overwrite: bool = False, job: str = "jamctl", flag: str = "--out"
+):
+    """Yield a staging directory; on success it replaces ``out`` as a whole (see module doc).
+    ``flag``: the target's name in messages."""
+    out = check_target(out, overwrite, flag).absolute()
+    if out.is_symlink() and out.is_dir():  # write into the link's target; keep the link
+        out = Path(os.path.realpath(out))
+    before = _identity(out)
     created = []
     for parent in reversed(out.parents):
         if not parent.exists():
@@ -78,10 +105,11 @@ def staged_output(out: str | Path, overwrite: bool = False, job: str = "jamctl")
     try:
         stage.chmod(0o777 & ~_umask())
         yield stage
-        (stage / MARKER).write_text(json.dumps({"written_by": job}) + "\n")
+        write_marker(stage, job)
         with _COMMIT:
             if _ABANDONED:  # interrupted: the main thread has removed the staging folders
                 raise KeyboardInterrupt
+            _recheck(out, overwrite, before, flag)
             if out.exists():
                 old = Path(tempfile.mkdtemp(prefix=f".{out.name}.old-", dir=out.parent))
                 old.rmdir()
@@ -94,6 +122,72 @@ def staged_output(out: str | Path, overwrite: bool = False, job: str = "jamctl")
     except BaseException:
         _remove(stage, _ACTIVE.pop(stage, created))
         raise
+
+
+def _identity(out: Path) -> tuple | None:
+    """What ``out`` is now: None if absent, else (device, inode, jamctl's marker present)."""
+    try:
+        st = os.lstat(out)
+    except FileNotFoundError:
+        return None
+    return st.st_dev, st.st_ino, (out / MARKER).is_file()
+
+
+def _recheck(out: Path, overwrite: bool, before: tuple | None, flag: str) -> None:
+    """At commit, the rule again: ``out`` may be replaced if it is absent, an empty directory or
+    one of jamctl's results; with ``overwrite``, only if it is still what was checked at the
+    start (a directory that appeared or was swapped in during the run is never replaced)."""
+    now = _identity(out)
+    if now is None:
+        return
+    if overwrite:
+        if now == before:
+            return
+    elif out.is_dir() and not out.is_symlink() and (now[2] or not any(out.iterdir())):
+        return
+    raise InputError(
+        f"{flag}: {out}: appeared or changed during the run and is not a result of jamctl's; "
+        "it was left untouched and nothing was written (run again with a new --out)"
+    )
+
+
+def write_marker(stage: Path, job: str) -> None:
+    """The marker: who wrote the directory, a run id, and the SHA-512 of every file."""
+    files = {p.name: _sha(p.read_bytes()).hexdigest() for p in sorted(stage.iterdir())
+             if p.is_file() and p.name != MARKER}  # fmt: skip
+    run_id = f"{time.strftime('%Y%m%dT%H%M%S')}-{os.getpid()}-{os.urandom(4).hex()}"
+    (stage / MARKER).write_text(
+        json.dumps({"written_by": job, "run_id": run_id, "sha512": files}) + "\n"
+    )
+
+
+def read_consistent(path: Path, names: list[str], attempts: int = 5) -> dict[str, bytes]:
+    """The bytes of files ``names`` of result directory ``path``, all from one run: checked
+    against the marker's digests (read again if a writer replaced the directory meanwhile).
+    Files absent from the marker (directories written before it held digests) are read as
+    they are."""
+    for _ in range(attempts):
+        try:
+            marker = json.loads((path / MARKER).read_text())
+        except (OSError, ValueError):
+            marker = {}
+        sums = marker.get("sha512", {}) if isinstance(marker, dict) else {}
+        data = {}
+        for n in names:
+            try:
+                data[n] = (path / n).read_bytes()
+            except FileNotFoundError:
+                data[n] = None
+            except OSError as e:
+                raise InputError(f"{path / n}: file: cannot be read ({e.strerror})") from None
+        if all(n not in sums or (b is not None and _sha(b).hexdigest() == sums[n])
+               for n, b in data.items()):  # fmt: skip
+            return data
+        time.sleep(0.05)
+    raise InputError(
+        f"{path}: files: changed while being read, or do not match the marker ({MARKER}) of "
+        "the run that wrote them; allowed: a complete result"
+    )
 
 
 def _remove(stage: Path, created: list[Path]) -> None:

@@ -1,0 +1,86 @@
+"""Result directories: nothing lost, nothing mixed (jamctl/io/output.py, load_result)."""
+
+from __future__ import annotations
+
+import shutil
+
+import pytest
+from conftest import PROBLEMS
+
+import jamctl
+from jamctl.errors import InputError
+from jamctl.io.output import MARKER, staged_output
+
+
+def test_a_foreign_directory_appearing_during_the_run_is_never_replaced(tmp_path):
+    out = tmp_path / "out"
+    with pytest.raises(InputError, match="appeared or changed during the run"):
+        with staged_output(out) as stage:
+            (stage / "summary.json").write_text("{}")
+            out.mkdir()  # the user's thesis lands there meanwhile
+            (out / "thesis.tex").write_text("chapter 1")
+    assert (out / "thesis.tex").read_text() == "chapter 1"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["out"]  # no staging debris
+    # the same for a file dropped into a target that was empty at the start
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    with pytest.raises(InputError, match="appeared or changed"):
+        with staged_output(empty):
+            (empty / "notes.txt").write_text("mine")
+    assert (empty / "notes.txt").read_text() == "mine"
+
+
+def test_overwrite_replaces_only_what_was_checked(tmp_path):
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "old.txt").write_text("to be replaced")
+    with staged_output(out, overwrite=True) as stage:
+        (stage / "a.txt").write_text("new")
+    assert (out / "a.txt").is_file() and not (out / "old.txt").exists()
+    with pytest.raises(InputError, match="appeared or changed"):
+        with staged_output(out, overwrite=True):
+            shutil.rmtree(out)
+            out.mkdir()  # swapped for another directory during the run
+            (out / "other.txt").write_text("someone else's")
+    assert (out / "other.txt").is_file()
+
+
+def test_out_as_a_link_writes_into_its_target_and_keeps_the_link(tmp_path):
+    target = tmp_path / "real"
+    target.mkdir()
+    link = tmp_path / "link"
+    link.symlink_to(target)
+    res = jamctl.simulate(jamctl.load_scene(PROBLEMS / "fig4_double_reversal.toml",
+                                            accuracy="fast"))  # fmt: skip
+    res.save(link)
+    assert link.is_symlink() and (target / "summary.json").is_file()
+    assert (target / MARKER).is_file()
+    res.save(link)  # again: jamctl's own result behind the link is replaced
+    assert link.is_symlink()
+
+
+def test_a_reader_never_mixes_files_of_two_runs(tmp_path):
+    a = jamctl.simulate(jamctl.load_scene(PROBLEMS / "fig4_double_reversal.toml",
+                                          accuracy="fast"))  # fmt: skip
+    b = jamctl.simulate(jamctl.load_scene(PROBLEMS / "fig4_double_reversal.toml",
+                                          accuracy="fast", rg=0.5))  # fmt: skip
+    a.save(tmp_path / "a")
+    b.save(tmp_path / "b")
+    assert jamctl.load_result(tmp_path / "a").summary["parameters"]["rg"] == 0.6
+    shutil.copy(tmp_path / "b" / "timeseries.csv", tmp_path / "a" / "timeseries.csv")
+    with pytest.raises(InputError, match="do not match the marker"):
+        jamctl.load_result(tmp_path / "a")
+
+
+@pytest.mark.parametrize("bad", ["no", 1, None])
+def test_save_keywords_are_type_checked_and_speak_api(tmp_path, bad):
+    foreign = tmp_path / "foreign"
+    foreign.mkdir()
+    (foreign / "keep.txt").write_text("mine")
+    res = jamctl.simulate(jamctl.load_scene(PROBLEMS / "fig4_double_reversal.toml",
+                                            accuracy="fast"))  # fmt: skip
+    with pytest.raises(InputError, match=r"^save: overwrite: .* allowed: True or False"):
+        res.save(foreign, overwrite=bad)
+    assert (foreign / "keep.txt").read_text() == "mine"
+    with pytest.raises(InputError, match=r"^save: out: .*non-empty directory"):
+        res.save(foreign)

@@ -124,6 +124,8 @@ def simulate(
                 field_A_p=d["field_A_p"] if layered else None,
             )
         )
+    from jamctl import provenance
+
     P = scene.parameters
     summary = {
         "scene": scene.name,
@@ -138,6 +140,7 @@ def simulate(
         "steady_state": steady_info(scene, runs[0][0].schedule.pre),
         "jam_criterion": jam_criterion(scene.solver),
         "cases": [r[4] for r in runs],
+        "provenance": provenance.block(provenance.from_parameters(P), dict(scene.solver)),
     }
     return SimulationResult(
         scene=scene.name,
@@ -165,13 +168,15 @@ SHAPE_KEYS = ("lambda_k", "psi_c", "psi_k", "eta_c", "eta_k", "lam", "psi", "eta
 
 
 def shape_vector(where: str = "api", **keys) -> tuple:
-    """The Eq. (5) shape vector from ``SHAPE_KEYS`` keywords, validated as scene keys."""
+    """The Eq. (5) shape vector from ``SHAPE_KEYS`` keywords, validated as scene keys (at
+    r_g = 0, where every factor is admissible: the caller checks its own shapes with
+    :mod:`jamctl.model.admissible`)."""
     from jamctl.io.settings import Parameters
 
     bad = set(keys) - set(SHAPE_KEYS)
     if bad:
         raise InputError(f"{where}: {sorted(bad)[0]}: unknown; allowed: {', '.join(SHAPE_KEYS)}")
-    P = Parameters.from_table({**Parameters.defaults(), **keys}, where)
+    P = Parameters.from_table({**Parameters.defaults(), "rg": 0.0, **keys}, where)
     return tuple(P.shape_vector())
 
 
@@ -193,15 +198,18 @@ def critical_shear(
     from jamctl.io import validate as v
     from jamctl.job_results import CriticalShear, _reversal
     from jamctl.jobs.critical_record import critical_record, make_record
+    from jamctl.model import admissible
 
     many = not np.isscalar(rg)
     rgs = [v.number("rg", r, v.OPEN_UNIT) for r in (rg if many else [rg])]
-    levels = [v.number("levels", lv, v.POSITIVE) for lv in levels]
+    levels = [levels] if np.isscalar(levels) else list(levels)
+    levels = v.distinct_levels("levels", [v.number("levels", lv, v.POSITIVE) for lv in levels])
     mu_s = v.number("mu_s", mu_s, v.POSITIVE)
     tol = v.number("tol", tol, v.Range(1e-14, 1e-2))
     normal_stress_coupling = v.boolean("normal_stress_coupling", normal_stress_coupling)
     v.choice("method", method, ("newton", "nlp"))
     shape = shape_vector("critical_shear", **model_keys)
+    admissible.check_shapes(rgs, shape, "critical_shear")
     if many and method == "newton":  # shapes as a batch: every CasADi call mapped over them
         from jamctl.solvers.critical_batch import critical_records
 
@@ -223,6 +231,14 @@ def critical_shear(
             )
             for r in rgs
         ]
+    from jamctl import provenance
+
+    prov = provenance.block(
+        provenance.model(shape, mu_s, normal_stress_coupling),
+        {"tol": tol, "method": method, "strain_integrator": "cvodes"},
+    )
+    for rec in recs:
+        rec["provenance"] = prov
     if v.boolean("sensitivities", sensitivities):
         from jamctl.solvers.sensitivity import critical_sensitivities, q_vector
 
@@ -234,7 +250,7 @@ def critical_shear(
             rg=r, tau_cr_max_ratio=rec["tau_cr_max_ratio"], gamma_at_max=rec["gamma_at_max"],
             tau_cr_min_ratio=rec["tau_cr_min_ratio"], gamma_at_min=rec["gamma_at_min"],
             tau_cr_0_ratio=rec["tau_cr_0_ratio"],
-            gamma_cr={float(lv): rec["gamma_cr"][f"{lv:g}"] for lv in levels},
+            gamma_cr={float(lv): rec["gamma_cr"][v.level_key(lv)] for lv in levels},
             steady_A=np.array(rec["steady_A"]), steady_stable=rec["steady_stable"],
             normal_stress_coupling=normal_stress_coupling, mu_s=mu_s, record=rec, tol=tol,
             shape=shape, sensitivities=rec.get("sensitivities"))
@@ -288,6 +304,7 @@ def phase_diagram(
     draws (``phase_uncertainty.csv``/``.png``; :mod:`jamctl.solvers.uncertainty`)."""
     from jamctl.io import validate as v
     from jamctl.jobs.critical import phase_diagram as job
+    from jamctl.model import admissible
     from jamctl.solvers.phase import Settings
 
     a = v.phase_arguments(
@@ -307,6 +324,7 @@ def phase_diagram(
         v.boolean("normal_stress_coupling", normal_stress_coupling),
         shape=shape_vector("phase_diagram", **model_keys),
     )
+    admissible.check_range(a["rg_min"], a["rg_max"], st.shape, "phase_diagram")
     v.choice("executor", executor, ("serial", "processes", "dask"))
     unc = None
     if uncertainty is not None:

@@ -130,7 +130,8 @@ def _parser() -> argparse.ArgumentParser:
     sub = ap.add_subparsers(dest="cmd", metavar="COMMAND", parser_class=_SubParser)
 
     r = sub.add_parser("run", help="run a scene file and write its result files", epilog=EPILOG)
-    r.add_argument("scene", help="scene file (TOML), kind simulate, critical or protocol")
+    r.add_argument("scene", help="scene file (TOML) or a bundled scene's name (jamctl scenes), "
+                   "kind simulate, critical or protocol")  # fmt: skip
     _add_out(r, "summary.json, CSV and PNG files")
     r.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help=SET_HELP)
     _add_reduction(r)
@@ -299,6 +300,16 @@ def _parser() -> argparse.ArgumentParser:
     e.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help=SET_HELP)
     _add_reduction(e)
 
+    sc = sub.add_parser(
+        "scenes", help="list the bundled scenes, or copy one to edit", epilog=EPILOG,
+        description="jamctl scenes: list the bundled scenes; jamctl scenes copy NAME DIR: copy "
+        "one into DIR (a name also works wherever a scene file is expected: jamctl run NAME)",
+    )  # fmt: skip
+    sc.add_argument("action", nargs="?", choices=("list", "copy"), default="list",
+                    help="list (default) or copy")  # fmt: skip
+    sc.add_argument("name", nargs="?", help="with copy: the bundled scene's name")
+    sc.add_argument("dest", nargs="?", metavar="DIR", help="with copy: the target directory")
+
     b = sub.add_parser(
         "bench",
         help="measurements against SciPy baselines (medians, ratios): work-precision "
@@ -444,6 +455,7 @@ def _critical(args) -> int:
 
     rgs = v.number_list("--rg", args.rg, v.OPEN_UNIT)
     levels = [] if args.levels is None else v.number_list("--levels", args.levels, v.POSITIVE)
+    levels = v.distinct_levels("--levels", levels)
     tol = v.number("--tol", args.tol, v.Range(1e-14, 1e-2))
     mu_s, coupling, shape = _strain_settings(args.set)
     res = critical_shear(
@@ -692,7 +704,41 @@ def _bench(args) -> int:
     return 0
 
 
+def _scenes(args) -> int:
+    import shutil
+    from pathlib import Path
+
+    from jamctl.io.scene import bundled_scenes
+
+    scenes = bundled_scenes()
+    if args.action == "list":
+        if args.name or args.dest:
+            raise InputError(
+                "scenes: list takes no arguments; allowed: jamctl scenes copy NAME DIR"
+            )
+        width = max(map(len, scenes))
+        for name, (_, desc) in scenes.items():
+            print(f"{name:<{width}}  {desc}")
+        return 0
+    if args.name not in scenes or not args.dest:
+        raise InputError(
+            f"scenes copy: {args.name!r} is not a bundled scene; allowed: jamctl scenes copy "
+            f"NAME DIR with NAME one of {', '.join(scenes)}"
+        )
+    dest = Path(args.dest)
+    if dest.exists() and not dest.is_dir():
+        raise InputError(f"scenes copy: {dest}: is a file; allowed: a directory")
+    target = dest / f"{args.name}.toml"
+    if target.exists():
+        raise InputError(f"scenes copy: {target}: exists; allowed: a directory without it")
+    dest.mkdir(parents=True, exist_ok=True)
+    shutil.copyfile(scenes[args.name][0], target)
+    print(f"jamctl: copied {args.name} to {target}", file=sys.stderr)
+    return 0
+
+
 COMMANDS = {
+    "scenes": _scenes,
     "run": _run,
     "critical": _critical,
     "phase-diagram": _phase,
@@ -744,8 +790,7 @@ def main(argv: list[str] | None = None) -> int:
         print("jamctl: interrupted", file=sys.stderr)
         return 130
     except JamctlError as e:
-        kind = {2: "error", 3: "solver failure", 4: "check failed"}.get(e.exit_status, "error")
-        print(f"jamctl: {kind}: {_one_line(e)}", file=sys.stderr)
+        print(f"jamctl: {e.kind}: {_one_line(e)}", file=sys.stderr)
         return e.exit_status
     except Exception as e:  # a bug: one line, never a traceback unless asked for
         if debug:

@@ -8,9 +8,11 @@ from __future__ import annotations
 
 
 class JamctlError(Exception):
-    """Base class of jamctl's errors; ``exit_status`` is what the CLI returns."""
+    """Base class of jamctl's errors; ``exit_status`` is what the CLI returns, ``kind`` the word
+    after ``jamctl:`` in its one-line message."""
 
     exit_status = 1
+    kind = "error"
 
 
 class InputError(JamctlError, ValueError):
@@ -33,9 +35,18 @@ class SolverError(JamctlError, RuntimeError):
     """A numerical solve failed; the message says what was being solved: exit status 3."""
 
     exit_status = 3
+    kind = "solver failure"
+
+
+class InadmissibleError(SolverError):
+    """A computed state left the model's admissible set (``p <= 0`` or ``tau_cr <= 0`` along a
+    path; :mod:`jamctl.model.admissible`): exit status 3."""
+
+    kind = "inadmissible"
 
 
 class VerificationError(JamctlError):
     """A designed schedule or an export failed its independent check: exit status 4."""
 
     exit_status = 4
+    kind = "check failed"

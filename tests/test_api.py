@@ -72,10 +72,13 @@ def test_layered_fields_and_xarray(tmp_path):
     assert isinstance(case.plot_fields(), Figure)
 
 
-def test_bench_scenes_are_the_bundled_ones():
-    shipped = ROOT / "jamctl" / "bench" / "scenes"
-    for f in shipped.glob("*.toml"):
-        assert f.read_text() == (PROBLEMS / f.name).read_text(), f.name
+def test_bundled_scenes_are_the_problems_folder():
+    """The wheel ships ``problems/`` as ``jamctl/scenes`` (one set of files, no copies)."""
+    from jamctl.io.scene import BUNDLED, bundled_scenes
+
+    assert BUNDLED.resolve() == PROBLEMS.resolve()
+    assert set(bundled_scenes()) == {p.stem for p in PROBLEMS.glob("*.toml")}
+    assert all(desc for _, desc in bundled_scenes().values())
 
 
 def test_lint_and_format_clean():

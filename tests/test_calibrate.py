@@ -35,7 +35,7 @@ def write_data(tmp_path, noise=0.0, seed=0, n=40, coupling=False, name="curve.cs
 
 def scene(tmp_path, free=None, extra="", data=None, coupling=False, cal_opts=""):
     free = free or {"psi_c": [0.1, 0.85, 2.0], "lambda_k": [1.0, 5.5, 20.0],
-                    "eta_c": [0.1, 0.746, 0.9]}  # fmt: skip
+                    "eta_c": [0.1, 0.746, 0.8]}  # fmt: skip
     fr = "\n".join(f"{k} = {v}" for k, v in free.items())
     data = data or '[[data]]\nkind = "critical_curve"\nfile = "curve.csv"\n'
     p = tmp_path / "fit.toml"
@@ -105,7 +105,7 @@ def test_lambda_given_directly_hides_lambda_k(tmp_path):
 
 def test_bounds_and_multistart(tmp_path):
     write_data(tmp_path)
-    free = {"psi_c": [0.1, 0.85, 1.0], "lambda_k": [1.0, 5.5, 20.0], "eta_c": [0.1, 0.746, 0.9]}
+    free = {"psi_c": [0.1, 0.85, 1.0], "lambda_k": [1.0, 5.5, 20.0], "eta_c": [0.1, 0.746, 0.8]}
     res = jamctl.calibrate(scene(tmp_path, free, cal_opts="starts = 3\nseed = 1"))
     assert res["parameters"]["psi_c"]["value"] == 1.0 and res["parameters"]["psi_c"]["bound_active"]
     assert len(res["starts"]) == 3 and res["solver"]["starts"] == 3
@@ -117,7 +117,7 @@ def test_targets_fit_exactly(tmp_path):
     critical-shear solver at the fitted value)."""
     data = '[[data]]\nkind = "targets"\nrg = 0.6\ntau_cr_max_ratio = [1.19, 0.01]\n'
     data += '[[data]]\nkind = "targets"\nrg = 0.6\n"gamma_cr.1.1" = [0.62, 0.02]\n'
-    free = {"psi_c": [0.2, 0.85, 3.0], "eta_c": [0.2, 0.746, 0.9]}
+    free = {"psi_c": [0.2, 0.85, 3.0], "eta_c": [0.2, 0.746, 0.8]}
     res = jamctl.calibrate(scene(tmp_path, free, data=data))
     p = {k: v["value"] for k, v in res["parameters"].items()}
     c = jamctl.critical_shear(0.6, (1.1,), normal_stress_coupling=False, **p)
@@ -132,7 +132,8 @@ def test_residual_jacobian_is_exact(tmp_path):
     data = '[[data]]\nkind = "critical_curve"\nfile = "curve.csv"\n'
     data += '[[data]]\nkind = "targets"\nrg = 0.6\ntau_cr_max_ratio = [1.2, 0.01]\n'
     data += 'tau_cr_min_ratio = [0.98, 0.01]\n"gamma_cr.1.1" = [0.5, 0.02]\n'
-    free = {k: [0.01, v, 50.0] for k, v in
+    # the bounds do not enter the derivative at the start; they stay inside the admissible set
+    free = {k: [0.95 * v, v, 1.05 * v] for k, v in
             {"lambda_k": 5.0, "psi_c": 0.9, "psi_k": 3.5, "eta_c": 0.7, "eta_k": 4.0,
              "mu_s": 0.4}.items()}  # fmt: skip
     prob, _ = problem_from_scene(jamctl.load_scene(scene(tmp_path, free, data=data, coupling=True)))

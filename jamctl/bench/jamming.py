@@ -40,7 +40,9 @@ def mu_1_for(beta: float, mu_s: float = 0.38) -> float:
 
 
 def _problems() -> Path:
-    return Path(__file__).resolve().parent / "scenes"
+    from jamctl.io.scene import BUNDLED
+
+    return BUNDLED
 
 
 def _run_fig4_case(beta, mu_1, eps, t_end):

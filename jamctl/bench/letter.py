@@ -94,8 +94,7 @@ def evaluate_time(q, coupling: bool) -> dict:
     """Fig. 4 statements by the time DAE (default mu_1, jam_margin)."""
     import jamctl
 
-    here = Path(__file__).resolve().parent / "scenes" / "fig4_double_reversal.toml"
-    sc = jamctl.load_scene(here, normal_stress_coupling=coupling, **_keys(q))
+    sc = jamctl.load_scene("fig4_double_reversal", normal_stress_coupling=coupling, **_keys(q))
     res = jamctl.simulate(sc)
     a, b = res["1.1"], res["1.13"]
     rec = [None if c.t_recover is None else c.t_recover - 900.0 for c in (a, b)]

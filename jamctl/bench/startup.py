@@ -29,6 +29,7 @@ import time
 import numpy as np
 
 from jamctl.io.progress import log
+from jamctl.io.scene import BUNDLED
 
 PY = sys.executable
 #: The child processes' environment: as the caller's, but allowed to cache bytecode.
@@ -210,10 +211,8 @@ def run(out, repeats: int = 5, shapes: int = 200) -> dict:
                     "ratio_pair_quartiles": _pair_ratios(p["a_runs"], p["b_runs"]),
                 }
         # the CLI with its plots (what `jamctl run` costs), default tolerances
-        src = (
-            Path(__file__).resolve().parent
-            / "scenes"
-            / ("layered_disordered_band.toml" if scene == "band" else "fig4_double_reversal.toml")
+        src = BUNDLED / (
+            "layered_disordered_band.toml" if scene == "band" else "fig4_double_reversal.toml"
         )
         cli = []
         for _ in range(repeats + 1):  # the first run untimed (as in _pair)

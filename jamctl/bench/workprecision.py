@@ -28,9 +28,10 @@ from jamctl.solvers.simulate import Simulator
 
 
 def _problems() -> Path:
-    """The bench's scenes, shipped in the package (copies of ``problems/``; a test keeps them
-    identical), so ``jamctl bench`` works from an installed wheel."""
-    return Path(__file__).resolve().parent / "scenes"
+    """The bundled scenes (shipped in the package, so ``jamctl bench`` works from a wheel)."""
+    from jamctl.io.scene import BUNDLED
+
+    return BUNDLED
 
 
 #: SciPy peers: implicit BDF (with the Jacobian sparsity), LSODA, and explicit RK (DOP853),

@@ -64,7 +64,8 @@ def problem_from_scene(scene) -> tuple[Problem, dict]:
             raise InputError(f"{where}: {key}: unknown; allowed: {', '.join(FITTABLE)}")
         if not (isinstance(b, list) and len(b) == 3):
             raise InputError(f"{where}: {key}: allowed: [lower, start, upper]")
-        a, s0, c = (v.number(f"{key}[{i}]", x, v.Range(), where) for i, x in enumerate(b))
+        allowed = _field_range(name)
+        a, s0, c = (v.number(f"{key}[{i}]", x, allowed, where) for i, x in enumerate(b))
         if not a <= s0 <= c or a == c:
             raise InputError(
                 f"{where}: {key}: {b}; allowed: lower <= start <= upper, lower < upper"
@@ -102,12 +103,68 @@ def problem_from_scene(scene) -> tuple[Problem, dict]:
             f"{where}: calibrate.free: mu_1 and H_over_d enter time series only; allowed: "
             'with a [[data]] set of kind = "time_series"'
         )
+    _check_box(where, prob)
     if prob.n_points < len(names):
         raise InputError(
             f"{where}: data: {prob.n_points} points for {len(names)} free parameters; allowed: "
             "at least as many points as free parameters (more for intervals)"
         )
     return prob, {"starts": int(starts), "seed": int(seed)}
+
+
+def _field_range(name: str) -> v.Range:
+    """The allowed range of a fittable parameter: its scene key's (one source of truth)."""
+    from dataclasses import fields
+
+    from jamctl.io.settings import Parameters
+
+    allowed = {f.name: f.metadata["allowed"] for f in fields(Parameters)}[name]
+    if isinstance(allowed, v.Range):
+        return allowed
+    return {"lam": v.Range(-1, 1), "psi": v.NON_NEGATIVE, "eta": v.Range(0, 1, False, True)}[name]
+
+
+def _check_box(where: str, prob: Problem) -> None:
+    """Every corner of the bounds box is admissible (``jamctl.model.admissible``) for every shape
+    of the data: each Eq. (5) factor is monotone in each constant, so then the whole box is."""
+    import itertools
+
+    from jamctl.model import admissible
+
+    rgs = sorted({float(prob.q0[0])} | {float(x.rg) for x in (*prob.series, *prob.targets,
+                                                              *prob.runs)})  # fmt: skip
+
+    def bad(theta):
+        return next((w for rg in rgs if (w := admissible.violation(rg, prob.q(theta)[3:]))), None)
+
+    for corner in itertools.product(*zip(prob.lower, prob.upper)):
+        why = bad(np.array(corner))
+        if why:
+            at = ", ".join(f"{n} = {x:g}" for n, x in zip(prob.free, corner))
+            raise InputError(
+                f"{where}: calibrate.free: the bounds reach an inadmissible model at {at}: "
+                f"{why}; narrow the bounds{_narrower(prob, np.array(corner), bad)}"
+            )
+
+
+def _narrower(prob: Problem, corner: np.ndarray, bad) -> str:
+    """A hint: the first free parameter whose bound, moved towards its start (the others at
+    ``corner``), makes the corner admissible, found by bisection."""
+    if bad(prob.start):
+        return ""
+    for i, name in enumerate(prob.free):
+        lo, hi = float(prob.start[i]), float(corner[i])  # admissible .. not
+        trial = corner.copy()
+        trial[i] = lo
+        if bad(trial):
+            continue
+        for _ in range(60):
+            mid = 0.5 * (lo + hi)
+            trial[i] = mid
+            lo, hi = (lo, mid) if bad(trial) else (mid, hi)
+        side = "upper" if corner[i] >= prob.start[i] else "lower"
+        return f" (e.g. the {side} bound of {name} to {lo:.6g})"
+    return ""
 
 
 def _data_set(scene, k: int, d: dict) -> tuple[list[Series], list[Target]]:

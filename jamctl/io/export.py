@@ -19,7 +19,7 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
-from jamctl import __version__
+from jamctl import __version__, provenance
 from jamctl.discretise import layer as dae
 from jamctl.discretise.reduction import Choice
 from jamctl.model import equations as model
@@ -441,6 +441,12 @@ def run_export(
         f"{scene.name}: {choice.model}, {cells} cells, {choice.orientation}",
     )
     manifest["files"] = sorted(manifest["files"] + ["dae_jacobian_sparsity.png"])
+    manifest["provenance"] = provenance.block(
+        {**provenance.from_parameters(P), "note": "the scene's values; every exported function "
+         "takes them as inputs (parameter_order), except beta, compiled into dae_*"},
+        {"model": choice.model, "orientation": choice.orientation, "cells": cells,
+         "formats": list(formats), "check": bool(check)},
+    )  # fmt: skip
     if check:
         manifest["check"] = check_export(out, funcs, choice, cells, P["beta"], formats)
     (out / "manifest.json").write_text(json.dumps(manifest, indent=2, allow_nan=False) + "\n")

@@ -52,6 +52,30 @@ TABLES = {
 TOP_KEYS = {"description", "kind", "cases", "critical", "protocol", "calibrate", "data", *TABLES}
 KINDS = ("simulate", "critical", "protocol", "calibrate")
 MAX_SCENE_BYTES = 2**20  #: a scene file is settings, not data
+#: The bundled scenes (``problems/`` of the source tree, shipped in the wheel).
+BUNDLED = Path(__file__).resolve().parents[1] / "scenes"
+
+
+def bundled_scenes() -> dict[str, tuple[Path, str]]:
+    """``{name: (path, description)}`` of the bundled scenes, sorted by name."""
+    out = {}
+    for path in sorted(BUNDLED.glob("*.toml")):
+        try:
+            desc = tomllib.loads(path.read_text()).get("description", "")
+        except (OSError, tomllib.TOMLDecodeError):  # pragma: no cover - shipped files parse
+            desc = ""
+        out[path.stem] = (path, " ".join(str(desc).split()))
+    return out
+
+
+def resolve(scene: str | Path) -> Path:
+    """A scene file: ``scene`` itself if it exists (a path always wins), else the bundled scene
+    of that name (``fig4_double_reversal`` or ``fig4_double_reversal.toml``)."""
+    path = Path(scene)
+    if path.exists() or len(path.parts) != 1:
+        return path
+    named = BUNDLED / (path.name if path.suffix == ".toml" else f"{path.name}.toml")
+    return named if named.is_file() else path
 
 
 @dataclass
@@ -122,12 +146,15 @@ def merge_table(path, name, given, defaults):
 
 
 def load_scene(path: str | Path, overrides: list[tuple[str, Any]] = ()) -> Scene:
-    """Read, merge defaults, apply ``--set`` overrides and validate a scene file."""
-    path = Path(path)
+    """Read, merge defaults, apply ``--set`` overrides and validate a scene file (a path, or the
+    name of a bundled scene: :func:`resolve`)."""
+    path = resolve(path)
     if path.is_dir():
         raise SceneError(f"{path}: file: is a directory; allowed: a scene file (TOML)")
     if not path.is_file():
-        raise SceneError(f"{path}: file: no such scene file")
+        names = ", ".join(bundled_scenes())
+        raise SceneError(f"{path}: file: no such scene file; allowed: a scene file or a "
+                         f"bundled scene ({names}; jamctl scenes lists them)")  # fmt: skip
     if path.stat().st_size > MAX_SCENE_BYTES:
         raise SceneError(
             f"{path}: file: {path.stat().st_size} bytes; allowed: a scene file of "
@@ -179,6 +206,11 @@ def load_scene(path: str | Path, overrides: list[tuple[str, Any]] = ()) -> Scene
     parameters = Parameters.from_table(tables["parameters"], where)
     solver = SolverSettings.from_table(tables["solver"], where)
     initial = InitialState.from_table(tables["initial"], where)
+    if initial.band_rg is not None:
+        from jamctl.model import admissible
+
+        admissible.check_shapes([initial.band_rg], parameters.shape_vector(),
+                                f"{where}: initial.band_rg")  # fmt: skip
     cases = _cases(path, raw, tables["loading"]) if kind == "simulate" else []
     crit = raw.get("critical", {})
     prot = raw.get("protocol", {})
@@ -215,6 +247,7 @@ def _cases(path, raw, loading) -> list[Case]:
             raise _err(path, "loading.levels", "must be a non-empty list of |tau_b|/tau_cr^s")
         for k, v in enumerate(lv):
             _number(path, f"loading.levels[{k}]", v, 0, None, True)
+        validate.distinct_levels("loading.levels", lv, str(path))
         if not isinstance(times, list) or not times:
             raise _err(path, "loading.reversal_times", "must be a non-empty list of t_hat")
         for k, t in enumerate(times):
@@ -227,7 +260,7 @@ def _cases(path, raw, loading) -> list[Case]:
         for v in lv:
             cases.append(
                 Case(
-                    label=f"{v:g}",
+                    label=validate.level_key(v),
                     schedule=Schedule.reversals(float(v), [float(t) for t in times], float(t_end)),
                 )
             )

@@ -121,6 +121,11 @@ class Parameters(Settings):
         "letter", ("letter", "frobenius"), "D' = sqrt(2 D':D') (letter) or sqrt(D':D')"
     )
 
+    def check(self, where):
+        from jamctl.model import admissible
+
+        admissible.check_shapes([self.rg], self.shape_vector(), where or "parameters")
+
     def shape_vector(self) -> list[float]:
         """The Eq. (5) shape vector every solver carries (``model.SHAPE_VECTOR``)."""
         from jamctl.model.equations import shape_vector

@@ -101,6 +101,22 @@ def number_list(key: str, text: str, rng: Range = ANY) -> list[float]:
     return out
 
 
+def level_key(level: float) -> str:
+    """The key of a traction level in outputs: the shortest text that reads back to exactly
+    this value (``1.1``, ``1.2227781``; ``1`` for 1.0), so two levels never share a key."""
+    text = repr(float(level))
+    return text[:-2] if text.endswith(".0") else text
+
+
+def distinct_levels(key: str, levels, where: str | None = None) -> list[float]:
+    """``levels`` as floats, refused if two are the same number."""
+    out = [float(x) for x in levels]
+    if len(set(out)) != len(out):
+        dup = next(x for x in out if out.count(x) > 1)
+        raise _fail(where, key, f"{level_key(dup)} is given twice; allowed: distinct levels")
+    return out
+
+
 def out_dir(key: str, v: Any) -> str:
     """A non-empty output directory path."""
     if not isinstance(v, str) or not v.strip():

@@ -76,6 +76,7 @@ def run_calibration(
                    "time_series": len(prob.runs), "points": prob.n_points}  # fmt: skip
     res["checks"] = cal.evaluate_checks(prob, theta)
     res["scene"] = scene.name
+    res["provenance"] = _provenance(scene, prob, theta)
     _write_residuals(out / "residuals.csv", prob, vals, r)
     write_json(out / "calibration.json", res)
     _write_fitted(out / "fitted.toml", scene, prob, theta)
@@ -155,3 +156,22 @@ def _plot(prob, vals, r):
     if curves:
         ax[0].legend(fontsize=7)
     return fig
+
+
+def _provenance(scene, prob, theta) -> dict:
+    """The provenance block of a fit: the model at the optimum (free values in), which
+    parameters were free, and every fixed setting."""
+    from jamctl import provenance
+
+    q = prob.q(theta)
+    mu_1, H_over_d = prob.run_parameters(theta)
+    P = scene.parameters
+    flow = {"rg": P["rg"], "mu_1": float(mu_1), "beta": prob.beta, "H_over_d": float(H_over_d)}
+    model = provenance.model(q[3:], float(q[1]), bool(q[2]), flow)
+    model["free"] = list(prob.free)
+    return provenance.block(
+        model,
+        {"strain_tol": cal.TOL, "run_reltol": cal.RUN_TOL, "absolute_sigma": prob.absolute_sigma,
+         "bounds": {n: [float(a), float(b)] for n, a, b in zip(prob.free, prob.lower,
+                                                               prob.upper)}},
+    )  # fmt: skip

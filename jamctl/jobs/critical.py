@@ -6,6 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
+from jamctl import provenance
 from jamctl.io import plots
 from jamctl.io import validate as v
 from jamctl.io.output import write_csv, write_json
@@ -13,6 +14,7 @@ from jamctl.io.progress import log
 from jamctl.io.scene import Scene, SceneError, merge_table
 from jamctl.jobs.critical_record import critical_record
 from jamctl.letter import LETTER
+from jamctl.model import admissible
 from jamctl.solvers.critical import Reversal
 from jamctl.solvers.phase import Settings, boundary_chunk, preshear_chunk
 from jamctl.solvers.sweep import run_sweep
@@ -33,10 +35,12 @@ def _spec(scene: Scene) -> dict:
         raise SceneError(f"{where}: critical.rg: allowed: a non-empty list of numbers in (-1, 1)")
     for k, r in enumerate(spec["rg"]):
         v.number(f"critical.rg[{k}]", r, v.OPEN_UNIT, where)
+        admissible.check_shapes([r], scene.parameters.shape_vector(), f"{where}: critical.rg[{k}]")
     if not isinstance(spec["levels"], list):
         raise SceneError(f"{where}: critical.levels: allowed: a list of numbers > 0")
     for k, lv in enumerate(spec["levels"]):
         v.number(f"critical.levels[{k}]", lv, v.POSITIVE, where)
+    v.distinct_levels("critical.levels", spec["levels"], where)
     v.choice("critical.pressure", spec["pressure"], ("both", "coupled", "uncoupled"), where)
     v.number("critical.gamma_end", spec["gamma_end"], v.POSITIVE, where)
     v.number("critical.points", spec["points"], v.Range(10, 100000, integer=True), where)
@@ -90,6 +94,10 @@ def run_critical_scene(scene: Scene, out: Path, quiet: bool = False) -> dict:
         "parameters": {"mu_s": P["mu_s"]},
         "critical": records,
         "letter_comparison": comparison,
+        "provenance": provenance.block(
+            provenance.from_parameters(P, flow=False),
+            {**spec, "strain_tol": scene.solver["strain_tol"]},
+        ),
     }
     write_json(out / "summary.json", summary)
     return summary
@@ -195,6 +203,16 @@ def phase_diagram(
         "normal_stress_coupling": settings.coupling,
         "mu_s": settings.mu_s,
         "executor": executor,
+        "provenance": provenance.block(
+            provenance.model(settings.shape, settings.mu_s, settings.coupling),
+            {
+                "rg": [rg_min, rg_max, points],
+                "levels": [level_min, level_max, level_points],
+                "gamma0": [0.0, gamma0_max, gamma0_points],
+                "tol": settings.tol,
+                "executor": executor,
+            },
+        ),  # fmt: skip
     }
     if uncertainty is not None:
         summary["uncertainty"] = _uncertainty(out, bnd, settings, uncertainty, samples, seed,
@@ -235,6 +253,9 @@ def _uncertainty(out, bnd, st, unc, samples, seed, executor, scheduler, workers,
         "parameters": dict(zip(unc.names, unc.mean.tolist())),
         "covariance": unc.cov.tolist(),
         "samples": b["samples"],
+        "truncated_mass": b["truncated_mass"],
+        "truncation": "draws outside the admissible set (scene ranges, 0 <= eta < 1 over the "
+        "r_g range) are rejected: the normal distribution truncated to it",
         "failed_samples": b["failed_samples"],
         "max_rel_diff_sd_sampled_vs_linear": float(np.nanmax(np.abs(ratio - 1))),
         "seed": seed,

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from jamctl.io.validate import level_key
 from jamctl.model import equations as model
 from jamctl.model import strain
 from jamctl.solvers.critical import Reversal
@@ -37,7 +38,7 @@ def make_record(rg: float, c: dict, a_steady, eig, mu_s: float, coupling: bool) 
         "tau_cr_min_ratio": c["tau_cr_min_ratio"],
         "gamma_at_min": c["gamma_at_min"],
         "tau_cr_0_ratio": c["tau_cr_0_ratio"],
-        "gamma_cr": {f"{lv:g}": v for lv, v in c["gamma_cr"].items()},
+        "gamma_cr": {level_key(lv): v for lv, v in c["gamma_cr"].items()},
         "steady_A": A.tolist(),
         "steady_eigenvalues": [[float(e.real), float(e.imag)] for e in eig],
         "steady_stable": bool(np.all(np.real(eig) < 0)),

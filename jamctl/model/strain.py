@@ -322,6 +322,17 @@ def _q(rg: float, mu_s: float, coupling: bool, shape=model.DEFAULT_SHAPE) -> lis
     return [float(rg), float(mu_s), 1.0 if coupling else 0.0, *map(float, shape)]
 
 
+def q_context(q) -> str:
+    """The parameters of a q vector in words, for messages: ``rg=0.6, mu_s=100, eta=0.894,
+    normal_stress_coupling=true``."""
+    q = [float(x) for x in q]
+    eta = model.shape_functions(q[0], q[3:])[2]
+    return (
+        f"rg={q[0]:g}, mu_s={q[1]:g}, eta={float(eta):.4g}, "
+        f"normal_stress_coupling={'true' if q[2] else 'false'}"
+    )
+
+
 @cache
 @diskcache.stored("steady_state")
 def _steady_rootfinder(tol: float):

@@ -21,8 +21,8 @@ from functools import cached_property
 
 import numpy as np
 
+from jamctl.model import admissible, strain
 from jamctl.model import equations as model
-from jamctl.model import strain
 from jamctl.model.columns import on_columns
 from jamctl.model.strain import SolverError, strain_functions
 from jamctl.solvers.strain_roots import newton_roots
@@ -60,6 +60,8 @@ class Reversal:
         self.q = strain._q(self.rg, self.mu_s, self.coupling, self.shape)
         self.fn = strain_functions("planar")
         self.tau_s = float(self.fn.tau_cr(self.a_steady, -self.s, self.q))
+        admissible.check_critical_shear(self.tau_s, "steady critical shear tau_cr^s",
+                                        strain.q_context(self.q))  # fmt: skip
         self.Ap_s = float(self.a_steady[0] + self.a_steady[1])
         self._max_cache = {}
 

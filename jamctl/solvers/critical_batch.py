@@ -17,8 +17,8 @@ from __future__ import annotations
 import numpy as np
 
 from jamctl.errors import SolverError
+from jamctl.model import admissible, strain
 from jamctl.model import equations as model
-from jamctl.model import strain
 from jamctl.model.columns import on_columns
 from jamctl.solvers.critical import Reversal
 from jamctl.solvers.strain_roots import newton_roots
@@ -72,6 +72,9 @@ def critical_records(
     q = np.vstack([rgs, np.repeat(rest[:, None], M, 1)])
     a_ss = _steady_states(rgs, -s, min(tol, 1e-12), shape)
     tau_s = strain.on_shapes("tau_cr", a_ss.T, -s, rgs, rest).ravel()
+    for i in np.nonzero(~(tau_s > 0))[0][:1]:
+        admissible.check_critical_shear(tau_s[i], "steady critical shear tau_cr^s",
+                                        strain.q_context(q[:, i]))  # fmt: skip
     # the bracketing scan, chunk by chunk (one mapped call per chunk), each shape only as far as
     # it needs: until its minimum after the first maximum is bracketed (or SCAN_CHUNKS chunks)
     K = 1 + SCAN_CHUNKS * CHUNK_POINTS
@@ -100,6 +103,14 @@ def critical_records(
         Ds = strain.on_shapes("grid_values", Xs, s, np.repeat(rgs[todo], len(span)), rest)
         if not np.isfinite(Ds).all():
             raise SolverError("critical shear: non-finite values on the strain path")
+        for j in np.nonzero(~(Ds[0] > 0))[0][:1]:
+            i = todo[j // len(span)]
+            admissible.check_critical_shear(
+                Ds[0, j],
+                "critical shear after the reversal",
+                strain.q_context(q[:, i]),
+                gam[span[j % len(span)]],
+            )
         D[:, todo[:, None], span[None, :]] = Ds.reshape(2, n, len(span))
         still = []
         for i in todo:

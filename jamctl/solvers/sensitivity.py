@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from jamctl.io.validate import level_key
 from jamctl.model import equations as model
 from jamctl.model import strain
 from jamctl.solvers import calibration as cal
@@ -68,8 +69,8 @@ def critical_sensitivities(record: dict, q, levels) -> dict:
             out[gkey] = dict.fromkeys(names)
             notes[gkey] = "the maximum is the jump at the reversal (gamma = 0): no derivative"
     for lv in levels:
-        key = f"gamma_cr.{lv:g}"
-        g = record["gamma_cr"].get(f"{lv:g}")
+        key = f"gamma_cr.{level_key(lv)}"
+        g = record["gamma_cr"].get(level_key(lv))
         if g is None or g == 0.0:
             out[key] = dict.fromkeys(names)
             notes[key] = (

@@ -11,7 +11,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from jamctl.errors import SolverError
-from jamctl.model import strain
+from jamctl.model import admissible, strain
 from jamctl.model.columns import on_columns
 
 #: Strain per bracketing chunk and grid points per chunk.
@@ -75,6 +75,8 @@ class StrainScan:
             raise SolverError(
                 f"critical shear: non-finite values on the strain path (rg={self.q[0]})"
             )
+        admissible.check_critical_shear(D[:, 0], "critical shear after the reversal",
+                                        strain.q_context(self.q))  # fmt: skip
         return D
 
     def bracket_max(self) -> int | None:

@@ -41,25 +41,22 @@ def load(path: str | Path) -> Uncertainty:
     """Means and covariance from a ``calibration.json`` or an ``[uncertainty]`` TOML file."""
     path = Path(path)
     if not path.is_file():
-        raise InputError(f"{path}: file: no such uncertainty file")
+        raise InputError(f"{path}: file: no such uncertainty file; allowed: a regular file")
+    if path.stat().st_size > 2**20:
+        raise InputError(f"{path}: file: larger than 1 MiB; allowed: a calibration.json or TOML")
+    try:
+        text = path.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError):
+        raise InputError(
+            f"{path}: file: not UTF-8 text; allowed: a calibration.json or TOML"
+        ) from None
     if path.suffix == ".json":
-        try:
-            d = json.loads(path.read_text())["parameters"]
-        except (json.JSONDecodeError, KeyError, TypeError):
-            raise InputError(f"{path}: parameters: allowed: a calibration.json") from None
-        names = tuple(d)
-        corr = json.loads(path.read_text()).get("correlation")
-        sd = [d[n]["stderr"] for n in names]
-        if corr is None or any(s is None for s in sd):
-            raise InputError(f"{path}: stderr: the fit has no covariance (unidentifiable or no "
-                             "dof); allowed: a fit with intervals")  # fmt: skip
-        mean = np.array([d[n]["value"] for n in names])
-        cov = np.array(corr) * np.outer(sd, sd)
+        names, mean, cov = _from_calibration(path, text)
     else:
         try:
-            tab = tomllib.loads(path.read_text()).get("uncertainty")
+            tab = tomllib.loads(text).get("uncertainty")
         except tomllib.TOMLDecodeError as e:
-            raise InputError(f"{path}: file: not valid TOML ({e})") from None
+            raise InputError(f"{path}: file: not valid TOML ({' '.join(str(e).split())})") from None
         if not isinstance(tab, dict) or not tab:
             raise InputError(f"{path}: uncertainty: required, name = [mean, sd]")
         names = tuple(tab)
@@ -75,6 +72,87 @@ def load(path: str | Path) -> Uncertainty:
         if n not in NAMES:
             raise InputError(f"{path}: {n}: allowed parameters: {', '.join(NAMES)}")
     return Uncertainty(names, mean, cov, str(path))
+
+
+def _from_calibration(path: Path, text: str) -> tuple[tuple, np.ndarray, np.ndarray]:
+    """Names, means and covariance of a ``calibration.json``, each field checked: finite values,
+    finite stderr >= 0, a symmetric positive semi-definite correlation with unit diagonal."""
+    try:
+        doc = json.loads(text)
+    except json.JSONDecodeError:
+        raise InputError(f"{path}: file: not valid JSON; allowed: a calibration.json") from None
+    d = doc.get("parameters") if isinstance(doc, dict) else None
+    if not isinstance(d, dict) or not d or not all(isinstance(x, dict) for x in d.values()):
+        raise InputError(f"{path}: parameters: missing; allowed: a calibration.json")
+    names = tuple(d)
+    for n in names:
+        if n not in NAMES:
+            raise InputError(f"{path}: parameters.{n}: allowed parameters: {', '.join(NAMES)}")
+        for key in ("value", "stderr"):
+            if key not in d[n]:
+                raise InputError(f"{path}: parameters.{n}.{key}: missing")
+    if any(d[n]["stderr"] is None for n in names) or doc.get("correlation") is None:
+        raise InputError(f"{path}: stderr: the fit has no covariance (unidentifiable or no "
+                         "dof); allowed: a fit with intervals")  # fmt: skip
+    mean = np.array([v.number(f"parameters.{n}.value", d[n]["value"], v.ANY, str(path))
+                     for n in names], float)  # fmt: skip
+    sd = np.array([v.number(f"parameters.{n}.stderr", d[n]["stderr"], v.NON_NEGATIVE, str(path))
+                   for n in names], float)  # fmt: skip
+    corr = doc["correlation"]
+    shape_ok = (
+        isinstance(corr, list)
+        and len(corr) == len(names)
+        and all(isinstance(r, list) and len(r) == len(names) for r in corr)
+    )
+    if not shape_ok:
+        raise InputError(f"{path}: correlation: allowed: a {len(names)}x{len(names)} matrix")
+    for i, row in enumerate(corr):
+        for j, x in enumerate(row):
+            v.number(f"correlation[{i}][{j}]", x, v.Range(-1, 1), str(path))
+    C = np.array(corr, float)
+    if np.abs(C - C.T).max() > 1e-9 or np.abs(np.diag(C) - 1).max() > 1e-9:
+        raise InputError(f"{path}: correlation: allowed: symmetric with unit diagonal")
+    if np.linalg.eigvalsh(C).min() < -1e-9:
+        raise InputError(
+            f"{path}: correlation: not positive semi-definite; allowed: a correlation matrix"
+        )
+    return names, mean, C * np.outer(sd, sd)
+
+
+def admissible_draw(names, theta, base_q, rg_lo: float, rg_hi: float) -> bool:
+    """Whether parameters ``theta`` (named ``names``) are in their scene ranges and give an
+    admissible model over r_g in [rg_lo, rg_hi] (:mod:`jamctl.model.admissible`)."""
+    from dataclasses import fields
+
+    from jamctl.io.settings import Parameters
+    from jamctl.model import admissible
+
+    ranges = {f.name: f.metadata["allowed"] for f in fields(Parameters)}
+    if not all(ranges[n].contains(float(x)) for n, x in zip(names, theta)):
+        return False
+    q = _q(rg_lo, base_q, names, theta)
+    ends = [rg_lo, rg_hi] + ([0.0] if rg_lo < 0 < rg_hi else [])
+    return all(admissible.violation(r, q[3:]) is None for r in ends)
+
+
+def truncated_draws(unc: Uncertainty, base_q, rg_lo, rg_hi, samples: int, seed: int):
+    """``samples`` draws of the normal distribution truncated to the admissible set, and the
+    probability mass cut off (estimated by the rejected fraction). Refused when the mean is
+    inadmissible or more than half the mass lies outside."""
+    if not admissible_draw(unc.names, unc.mean, base_q, rg_lo, rg_hi):
+        raise InputError(f"{unc.source}: parameters: the mean is outside the admissible set "
+                         "(jamctl.model.admissible); allowed: admissible means")  # fmt: skip
+    rng = np.random.default_rng(seed)
+    kept, tried = [], 0
+    while len(kept) < samples and tried < 100 * samples:
+        batch = rng.multivariate_normal(unc.mean, unc.cov, size=samples)
+        tried += samples
+        kept += [th for th in batch if admissible_draw(unc.names, th, base_q, rg_lo, rg_hi)]
+    cut = 1.0 - len(kept) / tried
+    if cut > 0.5:
+        raise InputError(f"{unc.source}: the distribution puts {cut:.0%} of its mass outside the "
+                         "admissible set; allowed: at most 50 %")  # fmt: skip
+    return np.array(kept[:samples]), cut
 
 
 def _q(rg, base_q, names, theta) -> np.ndarray:
@@ -112,6 +190,7 @@ def boundary_band(
 
     rgs = [float(r) for r in rgs]
     q0 = _q(0.0, base_q, unc.names, unc.mean)
+    draws, cut = truncated_draws(unc, q0, min(rgs), max(rgs), samples, seed)
     recs = critical_records(rgs, (), float(q0[1]), bool(q0[2]), 1e-10, tuple(q0[3:]))
     nominal = np.array([r["tau_cr_max_ratio"] for r in recs])
     sd_lin = np.empty(len(rgs))
@@ -120,7 +199,6 @@ def boundary_band(
         s = critical_sensitivities(rec, _q(rg, base_q, unc.names, unc.mean), ())["tau_cr_max_ratio"]
         g = np.array([s[n] for n in unc.names])
         sd_lin[k] = float(np.sqrt(g @ unc.cov @ g))
-    draws = np.random.default_rng(seed).multivariate_normal(unc.mean, unc.cov, size=samples)
     items = [(rgs, q0.tolist(), unc.names, th.tolist()) for th in draws]
     res = run_sweep(sample_chunk, items, executor, scheduler, workers, chunk=10,
                     label="uncertainty samples", quiet=quiet)  # fmt: skip
@@ -136,6 +214,7 @@ def boundary_band(
         "sample_q025": np.quantile(S, 0.025, axis=0),
         "sample_q975": np.quantile(S, 0.975, axis=0),
         "samples": len(ok),
+        "truncated_mass": cut,
         "failed_samples": failed,
     }
 

@@ -7,21 +7,18 @@ SCENE is ``band`` (the layered band scene) or ``fig4`` (its homogeneous 1.1 case
 
 import json
 import sys
-from pathlib import Path
 
 import numpy as np
 
 import jamctl
 
-SCENES = Path(jamctl.__file__).resolve().parent / "bench" / "scenes"
-
 
 def main():
     name, cells, t_end, level = sys.argv[1], int(sys.argv[2]), float(sys.argv[3]), sys.argv[4]
     reltol, t_check = float(sys.argv[5]), float(sys.argv[6])
-    file = {"band": "layered_disordered_band.toml", "fig4": "fig4_double_reversal.toml"}[name]
+    file = {"band": "layered_disordered_band", "fig4": "fig4_double_reversal"}[name]
     scene = jamctl.load_scene(
-        SCENES / file,
+        file,
         {"loading.levels": [float(level)], "loading.reversal_times": [0.0],
          "loading.t_end": t_end},
         cells=cells, reltol=reltol, abstol=reltol * 1e-2,

@@ -83,6 +83,7 @@ def run_protocol(scene: Scene, out, method: str | None = None, quiet: bool = Fal
         },
         "start": "jammed" if prob.start_jammed else "steady",
         "direction": prob.s,
+        "provenance": _provenance(scene, prob.method),
     }
     write_json(out / "protocol.json", result)
     lv_sched = np.interp(ver["t"], res["times"], res["levels"])
@@ -178,6 +179,7 @@ def run_robust(scene: Scene, out, quiet: bool = False) -> dict:
             "nominal_iterations": nom["iterations"],
             "nominal_wall_s": round(nom["wall_s"], 3),
         },  # fmt: skip
+        "provenance": _provenance(scene, "multiple-shooting"),
     }
     write_json(out / "protocol.json", result)
     write_csv(out / "protocol.csv", ["t_hat", "robust_tau_b_ratio", "nominal_tau_b_ratio"],
@@ -210,3 +212,19 @@ def _plot_robust(path, scene, res, nom, ver_r, ver_n):
     ax[1].set(ylabel="min margin in verification", title="scenarios (* midpoints)")
     ax[1].legend(fontsize=8)
     plots.save(fig, path)
+
+
+def _provenance(scene: Scene, method: str) -> dict:
+    """The provenance block of a protocol design: the model run and every protocol setting."""
+    from jamctl import provenance
+    from jamctl.io.settings import ProtocolSettings
+    from jamctl.solvers.protocol.transcription import IPOPT_OPTIONS
+
+    settings = {k: v for k, v in scene.protocol.items() if k != "robust"}
+    defaults = ProtocolSettings.defaults()
+    ipopt = {k[6:]: v for k, v in IPOPT_OPTIONS.items() if k.startswith("ipopt.")}
+    return provenance.block(
+        provenance.from_parameters(scene.parameters),
+        {**defaults, **settings, "method": method, "ipopt": ipopt,
+         "verification": "adaptive IDAS simulation", **dict(scene.solver)},
+    )  # fmt: skip

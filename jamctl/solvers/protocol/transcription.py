@@ -135,20 +135,21 @@ def actuator(opti, prob: Problem, L, h, Tvar):
     return peak
 
 
+#: IPOPT's options for every protocol design (exact Hessian, IPOPT's default).
+IPOPT_OPTIONS = {
+    "print_time": False,
+    "ipopt.print_level": 0,
+    "show_eval_warnings": False,  # NaN trial points are IPOPT's to handle, not a flood
+    "ipopt.sb": "yes",
+    "ipopt.max_iter": 3000,
+    "ipopt.tol": 1e-8,
+}
+
+
 def solve_ipopt(opti):
     """IPOPT on an Opti problem: ``(solution or last iterate, status, stats, wall s)``; a
     failure is a status, never an exception (except an interruption)."""
-    opti.solver(
-        "ipopt",
-        {
-            "print_time": False,
-            "ipopt.print_level": 0,
-            "show_eval_warnings": False,  # NaN trial points are IPOPT's to handle, not a flood
-            "ipopt.sb": "yes",
-            "ipopt.max_iter": 3000,
-            "ipopt.tol": 1e-8,
-        },
-    )
+    opti.solver("ipopt", IPOPT_OPTIONS)
     t0 = time.perf_counter()
     try:
         sol = opti.solve()

@@ -1,0 +1,167 @@
+"""The admissible set (jamctl/model/admissible.py), checked on every path that takes parameters:
+scene files, --set, API keywords, calibration bounds, uncertainty draws; and along computed
+paths (p > 0, tau_cr > 0). Inside the set every output is finite and admissible; outside, one
+line and exit 2 (inputs) or 3 (a solve finds it), never exit 0 with an impossible number."""
+
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from conftest import PROBLEMS
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+import jamctl
+from jamctl.errors import InadmissibleError, InputError
+from jamctl.model import admissible
+from jamctl.model.equations import shape_vector
+
+
+def cli(*args):
+    return subprocess.run([sys.executable, "-m", "jamctl", *map(str, args)], capture_output=True,
+                          text=True, timeout=300)  # fmt: skip
+
+
+def one_line(r, status):
+    assert r.returncode == status, (r.returncode, r.stdout, r.stderr)
+    assert r.stderr.count("\n") == 1 and "Traceback" not in r.stderr, r.stderr
+    return r.stderr
+
+
+def test_factors_outside_the_set_are_named():
+    assert admissible.violation(0.6, shape_vector()) is None
+    why = admissible.violation(0.6, shape_vector({"eta_c": 1.5}))
+    assert why.startswith("eta = 1.79752") and "eta_c = 1.5" in why and "0 <= eta < 1" in why
+    assert "lam = -1.2 given" in admissible.violation(0.1, shape_vector(overrides={"lambda": -1.2}))
+    # over a range of shapes the largest |r_g| decides eta (monotone)
+    admissible.check_range(-0.5, 0.5, shape_vector({"eta_c": 0.8}), "x")
+    with pytest.raises(InputError, match="r_g = 0.95"):
+        admissible.check_range(0.05, 0.95, shape_vector({"eta_c": 0.8}), "x")
+
+
+def test_negative_pressure_after_the_reversal_is_exit_3():
+    """mu_s = 100: p_cr = 1/(1 + (2/3) eta mu_s s A_xy) < 0 right after the reversal; this
+    used to exit 0 with tau_cr^max/tau_cr^s = -1.35."""
+    for rgs in ("0.6", "0.6,0.5"):  # the one-shape and the batch path
+        err = one_line(cli("critical", "--rg", rgs, "--set", "mu_s=100"), 3)
+        assert err.startswith("jamctl: inadmissible: ") and "mu_s=100" in err
+    with pytest.raises(InadmissibleError, match="tau_cr = -"):
+        jamctl.critical_shear(0.6, mu_s=100.0)
+    # the uncoupled reading has p = sigma_n: admissible, finite
+    c = jamctl.critical_shear(0.6, mu_s=100.0, normal_stress_coupling=False)
+    assert 1 < c.tau_cr_max_ratio < 2
+
+
+def test_inadmissible_eta_is_refused_on_every_entry(write_scene):
+    err = one_line(cli("critical", "--rg", "0.6", "--set", "eta_c=1.5"), 2)
+    assert "eta = 1.79752" in err
+    one_line(cli("run", PROBLEMS / "fig4_double_reversal.toml", "--out", "never", "--set",
+                 "eta_c=1.5"), 2)  # fmt: skip
+    with pytest.raises(InputError, match="eta"):
+        jamctl.load_scene(PROBLEMS / "fig4_double_reversal.toml", eta_c=1.5)
+    with pytest.raises(InputError, match="phase_diagram: eta"):
+        jamctl.phase_diagram(rg_max=0.95, eta_c=0.9, points=3, level_points=2, gamma0_points=1)
+    band = write_scene('description = "b"\n[parameters]\neta_c = 0.8\n[initial]\nband_width = '
+                       "0.2\nband_rg = 0.95\n[loading]\nlevels = [1.3]\nreversal_times = [0.0]\n"
+                       "t_end = 10.0\n")  # fmt: skip
+    with pytest.raises(InputError, match="initial.band_rg: eta"):
+        jamctl.load_scene(band)
+
+
+@pytest.mark.parametrize(
+    "free, what",
+    [
+        ("{mu_s=[-1,-0.5,1]}", "calibrate.free.mu_s[0]: -1 is out of range"),
+        ("{lam=[-5,3,5]}", "calibrate.free.lam[0]: -5 is out of range"),
+        ("{eta_c=[0.1,2,5]}", "the bounds reach an inadmissible model at eta_c = 5"),
+    ],
+)
+def test_calibration_bounds_outside_the_set_are_refused(tmp_path, free, what):
+    r = cli("calibrate", PROBLEMS / "letter_fit.toml", "--out", tmp_path / "o", "--set",
+            f"calibrate.free={free}")  # fmt: skip
+    assert what in one_line(r, 2)
+    assert not (tmp_path / "o").exists()
+
+
+def test_uncertainty_is_truncated_to_the_set_and_the_cut_reported(tmp_path):
+    unc = tmp_path / "u.toml"
+    unc.write_text("[uncertainty]\neta_c = [0.746, 0.2]\nmu_s = [0.38, 0.2]\n")
+    pd = jamctl.phase_diagram(rg_min=0.3, rg_max=0.9, points=4, level_points=2, gamma0_points=1,
+                              uncertainty=unc, samples=30)  # fmt: skip
+    u = pd.data["uncertainty"]
+    assert u["samples"] == 30 and 0 < u["truncated_mass"] < 0.5
+    q = np.array(pd.table("phase_uncertainty.csv")["sample_q025"], float)
+    assert np.all(np.isfinite(q)) and np.all(q > 0)
+    unc.write_text("[uncertainty]\neta_c = [1.2, 0.01]\n")
+    with pytest.raises(InputError, match="the mean is outside the admissible set"):
+        jamctl.phase_diagram(points=3, level_points=2, gamma0_points=1, uncertainty=unc)
+
+
+@pytest.mark.parametrize(
+    "doc, what",
+    [
+        ({"parameters": {"psi_c": {"value": 0.8, "stderr": -0.1}}, "correlation": [[1.0]]},
+         "stderr: -0.1 is out of range"),
+        ({"parameters": {"psi_c": {"value": 0.8, "stderr": 0.1},
+                         "eta_c": {"value": 0.7, "stderr": 0.1}},
+          "correlation": [[1.0, 0.5], [0.4, 1.0]]}, "symmetric"),
+        ({"parameters": {"psi_c": {"value": 0.8, "stderr": 0.1},
+                         "eta_c": {"value": 0.7, "stderr": 0.1}},
+          "correlation": [[1.0, 1.0], [1.0, -1.0]]}, "unit diagonal"),
+        ({"parameters": {"psi_c": {"value": 0.8, "stderr": 0.1},
+                         "eta_c": {"value": 0.7, "stderr": 0.1},
+                         "mu_s": {"value": 0.4, "stderr": 0.1}},
+          "correlation": [[1, 0.9, -0.9], [0.9, 1, 0.9], [-0.9, 0.9, 1]]}, "semi-definite"),
+        ({"parameters": {"psi_c": {"value": 0.8}}, "correlation": [[1.0]]}, "stderr: missing"),
+        ({"nothing": 1}, "parameters: missing"),
+    ],
+)  # fmt: skip
+def test_calibration_json_is_validated_before_use(tmp_path, doc, what):
+    f = tmp_path / "calibration.json"
+    f.write_text(json.dumps(doc))
+    r = cli("phase-diagram", "--points", "3", "--level-points", "2", "--gamma0-points", "1",
+            "--uncertainty", f, "--out", tmp_path / "o")  # fmt: skip
+    assert what in one_line(r, 2)
+
+
+def test_binary_and_nan_uncertainty_files_are_refused(tmp_path):
+    f = tmp_path / "calibration.json"
+    f.write_bytes(b"\x89PNG\r\n\x1a\n\x00\xff\xfe")
+    assert "not UTF-8" in one_line(cli("phase-diagram", "--uncertainty", f, "--out", "x"), 2)
+    f.write_text('{"parameters": {"psi_c": {"value": NaN, "stderr": 0.1}}, "correlation": [[1]]}')
+    assert "value: nan is not allowed" in one_line(
+        cli("phase-diagram", "--uncertainty", f, "--out", tmp_path / "o"), 2
+    )
+
+
+# ---- property: inside the set finite and admissible, outside a one-line refusal ------------
+@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(
+    # |r_g| < ~1e-20 is flat to round-off (the response goes as r_g^2): no bracket, exit 3
+    rg=st.one_of(st.floats(-0.95, -1e-3), st.floats(1e-3, 0.95)),
+    mu_s=st.floats(0.05, 20.0),
+    eta_c=st.floats(0.0, 2.0),
+    psi_c=st.floats(0.05, 3.0),
+    coupling=st.booleans(),
+)
+def test_property_critical_shear_never_returns_an_impossible_number(rg, mu_s, eta_c, psi_c,
+                                                                    coupling):  # fmt: skip
+    keys = {"eta_c": eta_c, "psi_c": psi_c}
+    inside = admissible.violation(rg, shape_vector(keys)) is None
+    try:
+        c = jamctl.critical_shear(rg, (1.1,), mu_s=mu_s, normal_stress_coupling=coupling, **keys)
+    except InputError as e:
+        assert not inside and "eta" in str(e) and "\n" not in str(e)
+        return
+    except InadmissibleError as e:  # a path with p <= 0: only where the coupling allows it
+        assert inside and coupling and "\n" not in str(e)
+        return
+    assert inside
+    for x in (c.tau_cr_max_ratio, c.tau_cr_0_ratio, c.tau_cr_min_ratio):
+        assert x is None or (math.isfinite(x) and x > 0)
+    assert c.tau_cr_max_ratio >= c.tau_cr_0_ratio - 1e-9

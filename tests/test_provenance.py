@@ -1,0 +1,77 @@
+"""Every output says what produced it: one provenance block (versions, every model constant
+used, the solver settings), and level keys that keep their exact value."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import casadi
+import numpy
+import pytest
+from conftest import PROBLEMS
+
+import jamctl
+
+VERSIONS = {"jamctl": jamctl.__version__, "casadi": casadi.__version__,
+            "numpy": numpy.__version__}  # fmt: skip
+
+
+def _check(block, **model):
+    assert {k: block["produced_by"][k] for k in VERSIONS} == VERSIONS
+    m = block["model"]
+    assert set(m["eq5_constants"]) == {"lambda_k", "psi_c", "psi_k", "eta_c", "eta_k"}
+    assert m["pressure"].startswith(("coupled", "p = sigma_n")) and "rate_magnitude" in m
+    for key, value in model.items():
+        got = m["eq5_constants"].get(key, m.get(key))
+        assert got == pytest.approx(value), (key, got, value)
+    assert block["solver"]
+
+
+def test_simulation_and_critical_outputs_carry_their_model():
+    res = jamctl.simulate(jamctl.load_scene(PROBLEMS / "fig4_double_reversal.toml",
+                                            accuracy="fast", psi_c=0.8, mu_1=30.0))  # fmt: skip
+    _check(res.summary["provenance"], psi_c=0.8, mu_1=30.0, rg=0.6, beta=1.0)
+    assert res.summary["provenance"]["solver"]["accuracy"] == "fast"
+    crit = jamctl.critical_shear(0.6, (1.1,), mu_s=0.4, normal_stress_coupling=False, eta_k=4.0)
+    _check(crit.record["provenance"], mu_s=0.4, eta_k=4.0, normal_stress_coupling=False)
+    assert crit.record["provenance"]["solver"]["tol"] == 1e-12
+
+
+def test_phase_diagram_records_every_constant_it_used(tmp_path):
+    """--set psi_c=0.7 changes the boundary, so the output must say so (it recorded only mu_s
+    and the coupling)."""
+    r = subprocess.run([sys.executable, "-m", "jamctl", "phase-diagram", "--points", "3",
+                        "--level-points", "2", "--gamma0-points", "1", "--set", "psi_c=0.7",
+                        "--out", str(tmp_path / "pd"), "--quiet"],
+                       capture_output=True, text=True)  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    d = json.loads((tmp_path / "pd" / "phase_diagram.json").read_text())
+    _check(d["provenance"], psi_c=0.7, psi_k=4.0, mu_s=0.38)
+
+
+def test_calibration_protocol_and_export_outputs_carry_their_model(tmp_path):
+    fit = jamctl.calibrate(PROBLEMS / "letter_fit.toml")
+    prov = fit.data["provenance"]
+    _check(prov, normal_stress_coupling=False,
+           psi_c=fit.data["parameters"]["psi_c"]["value"])  # fmt: skip
+    assert prov["model"]["free"] == ["lambda_k", "psi_c", "eta_c"]
+    assert prov["solver"]["bounds"]["eta_c"] == [0.05, 0.76]
+    design = jamctl.design_protocol(PROBLEMS / "protocol_unjam.toml")
+    _check(design.data["provenance"], rg=0.6)
+    assert design.data["provenance"]["solver"]["ipopt"]["tol"] == 1e-8
+    ex = jamctl.export(PROBLEMS / "fig4_double_reversal.toml")
+    _check(ex.data["provenance"], rg=0.6)
+
+
+def test_levels_are_keyed_by_their_exact_value():
+    """1.222778 and 1.2227781 both used to become "1.22278": one result lost."""
+    c = jamctl.critical_shear(0.6, (1.222778, 1.2227781))
+    assert set(c.record["gamma_cr"]) == {"1.222778", "1.2227781"}
+    assert c.gamma_cr[1.222778] is not None and c.gamma_cr[1.2227781] is None
+    a = jamctl.critical_shear(0.6, (1.1, 1.1000001))
+    assert a.gamma_cr[1.1] < a.gamma_cr[1.1000001]  # not swapped
+    assert jamctl.critical_shear(0.6, levels=1.1).gamma_cr[1.1] == a.gamma_cr[1.1]
+    with pytest.raises(jamctl.InputError, match="given twice"):
+        jamctl.critical_shear(0.6, (1.1, 1.10))

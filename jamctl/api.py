@@ -415,18 +415,22 @@ def export(
     check: bool = False,
     model: str | None = None,
     orientation: str | None = None,
+    force: bool = False,
 ) -> ExportResult:
     """Export the model's functions and exact Jacobians (CasADi files, C, manifest); written
-    to ``out`` when given (``data`` is the manifest)."""
+    to ``out`` when given (``data`` is the manifest). ``force``: beyond the cell bound of
+    ``jamctl run``."""
+    from jamctl.io import validate as v
     from jamctl.io.export import FORMATS, run_export
 
     scene = _as_scene(scene)
+    check, force = v.boolean("check", check), v.boolean("force", force)
     bad = [f for f in formats if f not in FORMATS] or ([] if formats else ["(none)"])
     if bad:
         raise InputError(f"export: formats: {bad[0]!r}; allowed: {', '.join(FORMATS)}")
     res = _job(
         "export",
-        lambda d: run_export(scene, d, list(formats), check, model, orientation),
+        lambda d: run_export(scene, d, list(formats), check, model, orientation, force),
         "ExportResult",
     )
     if out is not None:

@@ -170,8 +170,9 @@ def _parser() -> argparse.ArgumentParser:
         action="append",
         default=[],
         metavar="KEY=VALUE",
-        help="mu_s (static friction, > 0; default 0.38) or normal_stress_coupling (true/false; "
-        "default true); other keys do not enter the strain-space answer and are refused",
+        help="mu_s (static friction, > 0; default 0.38), normal_stress_coupling (true/false; "
+        "default true) or an Eq. (5) key (lambda_k, psi_c, psi_k, eta_c, eta_k, lam, psi, eta, "
+        "rate_magnitude); other keys do not enter the strain-space answer and are refused",
     )
     c.add_argument(
         "--tol",
@@ -233,7 +234,7 @@ def _parser() -> argparse.ArgumentParser:
         action="append",
         default=[],
         metavar="KEY=VALUE",
-        help="mu_s or normal_stress_coupling, as for critical",
+        help="mu_s, normal_stress_coupling or an Eq. (5) key, as for critical",
     )
     p.add_argument(
         "--executor",
@@ -298,6 +299,8 @@ def _parser() -> argparse.ArgumentParser:
         "model and finite differences (exit 4 if it fails)",
     )
     e.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help=SET_HELP)
+    e.add_argument("--force", action="store_true",
+                   help="export more cells than jamctl run accepts (4096)")  # fmt: skip
     _add_reduction(e)
 
     sc = sub.add_parser(
@@ -453,6 +456,8 @@ def _critical(args) -> int:
     from jamctl.api import critical_shear
     from jamctl.io import validate as v
 
+    if args.sensitivities and not args.json:
+        raise InputError("--sensitivities: only with --json (the table has no room for them)")
     rgs = v.number_list("--rg", args.rg, v.OPEN_UNIT)
     levels = [] if args.levels is None else v.number_list("--levels", args.levels, v.POSITIVE)
     levels = v.distinct_levels("--levels", levels)
@@ -542,8 +547,17 @@ def _protocol_status(res: dict) -> int:
         print(f"jamctl: solver failure: IPOPT {res['solver']['status']}", file=sys.stderr)
         return 3
     if not res["verified"]:
+        if "scenarios" in res:  # robust: one line naming the scenarios that failed
+            bad = [s for s in res["scenarios"] if not s["verified"]]
+            what = ", ".join(f"{s['label']} (min margin {s['min_margin']:.4g}, jammed "
+                             f"{s['jammed']})" for s in bad[:4])  # fmt: skip
+            more = f" and {len(bad) - 4} more" if len(bad) > 4 else ""
+            print(f"jamctl: check failed: the robust schedule FAILED verification on "
+                  f"{len(bad)} of {len(res['scenarios'])} scenarios: {what}{more}",
+                  file=sys.stderr)  # fmt: skip
+            return 4
         print(
-            f"jamctl: the designed schedule FAILED verification (min margin "
+            f"jamctl: check failed: the designed schedule FAILED verification (min margin "
             f"{res['min_margin']:.4g}, jammed {res['jammed_in_verification']})",
             file=sys.stderr,
         )
@@ -597,8 +611,9 @@ def _export(args) -> int:
         )
     scene = load_scene(args.scene, _overrides(args.set))
     res = export(
-        scene, formats=fmts, check=args.check, model=args.model, orientation=args.orientation
-    )
+        scene, formats=fmts, check=args.check, model=args.model, orientation=args.orientation,
+        force=args.force,
+    )  # fmt: skip
     res.save(args.out, args.overwrite)
     man = res.data
     print(f"jamctl: exported {len(man['functions'])} functions to {args.out}", file=sys.stderr)

@@ -23,9 +23,45 @@ import sys
 import threading
 import time
 from collections.abc import Callable
+from contextlib import contextmanager, suppress
 
 GRACE = 1.0  #: seconds the worker gets to unwind after a signal
 _received: int | None = None
+#: Worker processes of running sweeps (process pools, local Dask clusters): a callable per
+#: sweep that lists their pids, killed with the parent when it is interrupted.
+_CHILDREN: dict[int, Callable[[], list[int]]] = {}
+
+
+@contextmanager
+def children(pids: Callable[[], list[int]]):
+    """Within the block, the processes that ``pids()`` lists die with an interrupted parent,
+    and with any exception that leaves the block (otherwise they would finish their chunk,
+    20-70 s, while the pool waits for them and they hold the parent's stderr)."""
+    key = id(pids)
+    _CHILDREN[key] = pids
+    try:
+        yield
+    except BaseException:
+        _kill(pids)
+        raise
+    finally:
+        _CHILDREN.pop(key, None)
+
+
+def _kill(pids: Callable[[], list[int]]) -> None:
+    try:
+        listed = list(pids())
+    except Exception:  # a pool half torn down: nothing left to list
+        return
+    for pid in listed:
+        with suppress(OSError):
+            os.kill(pid, signal.SIGKILL)
+
+
+def kill_children() -> None:
+    """SIGKILL every registered worker process (they hold no result worth saving)."""
+    for pids in list(_CHILDREN.values()):
+        _kill(pids)
 
 
 class Interrupted(KeyboardInterrupt):
@@ -92,6 +128,7 @@ def run_interruptible(fn: Callable[[], int]) -> int:
         deadline = time.monotonic() + GRACE
         while not done.is_set() and time.monotonic() < deadline:
             time.sleep(0.02)
+        kill_children()
         if not done.is_set():  # still inside a C call: clean up for it
             abandon_stages()
         print("jamctl: interrupted", file=sys.stderr, flush=True)

@@ -184,3 +184,59 @@ def test_conventions_version_usage_and_suggestions():
     assert r.returncode == 2 and r.stderr.count("\n") == 1
     assert r.stderr.startswith("jamctl: error: ") and "jamctl: error: jamctl" not in r.stderr
     assert "did you mean --levels?" in r.stderr and "jamctl critical --help" in r.stderr
+
+
+@pytest.mark.parametrize(
+    "args, what",
+    [
+        (["critical", "--rg", "0.6", "--sensitivities"], "--sensitivities: only with --json"),
+        (["run", PROBLEMS / "fig4_double_reversal.toml", "--out", "never", "--set",
+          "protocol.margin=0.1"], 'applies to kind = "protocol" scenes only'),
+        (["export", PROBLEMS / "fig4_double_reversal.toml", "--out", "never", "--model",
+          "layered", "--set", "cells=100000"], "work bound: 100000 cells"),
+        (["phase-diagram", "--executor", "processes", "--workers", "0", "--out", "never"],
+         "workers: 0 is out of range"),
+        (["critical", "--rg", "0.6", "--levels", "1.1,1.10"], "--levels: 1.1 is given twice"),
+    ],
+)  # fmt: skip
+def test_options_that_would_be_ignored_or_unbounded_are_refused(args, what):
+    r = jamctl(*args)
+    assert r.returncode == 2 and r.stderr.count("\n") == 1 and what in r.stderr, r.stderr
+
+
+def test_unreachable_dask_scheduler_is_one_line(tmp_path):
+    pytest.importorskip("dask.distributed")
+    r = jamctl(
+        "phase-diagram",
+        "--points",
+        "3",
+        "--level-points",
+        "2",
+        "--gamma0-points",
+        "1",
+        "--executor",
+        "dask",
+        "--scheduler",
+        "tcp://127.0.0.1:9",
+        "--out",
+        tmp_path / "o",
+    )
+    assert r.returncode == 2 and r.stderr.count("\n") == 1, r.stderr
+    assert "--scheduler tcp://127.0.0.1:9: cannot be reached" in r.stderr
+
+
+def test_a_robust_design_that_fails_verification_is_exit_4_in_one_line(capsys):
+    """Its protocol.json has per-scenario verification only (it used to raise KeyError)."""
+    from jamctl.cli import _protocol_status
+
+    res = {
+        "solver": {"status": "Solve_Succeeded"},
+        "verified": False,
+        "scenarios": [
+            {"label": "rg=0.5", "verified": False, "min_margin": -0.01, "jammed": True},
+            {"label": "rg=0.6", "verified": True, "min_margin": 0.02, "jammed": False},
+        ],
+    }
+    assert _protocol_status(res) == 4
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "on 1 of 2 scenarios: rg=0.5 (min margin -0.01" in err

@@ -401,15 +401,18 @@ def plot_sparsity(path: Path, funcs, title: str) -> None:
 
 
 def run_export(
-    scene, out: Path, formats=FORMATS, check: bool = False, force_model=None, force_orientation=None
-) -> dict:
+    scene, out: Path, formats=FORMATS, check: bool = False, force_model=None,
+    force_orientation=None, force: bool = False,
+) -> dict:  # fmt: skip
     """``jamctl export``: write the functions, the manifest (with the check report) and the
-    sparsity picture into ``out``."""
+    sparsity picture into ``out``. The grid has the bound of ``jamctl run`` (``force``)."""
     from jamctl.discretise.reduction import choose
+    from jamctl.io import bounds
 
     choice = choose(scene, force_model, force_orientation)
     P = scene.parameters
     cells = 1 if choice.model == "homogeneous" else P["cells"]
+    bounds.grid(scene, cells, force)
     funcs = all_functions(choice, cells, P["beta"])
     order = {
         "dae_residual.params": [f"flow_{i}" for i in range(cells)]

@@ -180,6 +180,11 @@ def load_scene(path: str | Path, overrides: list[tuple[str, Any]] = ()) -> Scene
         if not dot:
             plain.append((key, value))
         elif table in {*TABLES, "critical", "protocol", "calibrate"} and sub and "." not in sub:
+            if table in KINDS and table != kind:
+                raise SceneError(
+                    f'{path}: --set {key}: applies to kind = "{table}" scenes only; this scene '
+                    f'is kind = "{kind}" (an option the scene ignores is refused)'
+                )
             tab = raw.setdefault(table, {})
             if not isinstance(tab, dict):
                 raise _err(path, table, "must be a table")
@@ -223,6 +228,9 @@ def load_scene(path: str | Path, overrides: list[tuple[str, Any]] = ()) -> Scene
         raise _err(path, "data", "must be an array of tables ([[data]])")
     if (cal or data) and kind != "calibrate":
         raise _err(path, "calibrate" if cal else "data", 'applies to kind = "calibrate" only')
+    for name, tab in (("critical", crit), ("protocol", prot)):
+        if tab and kind != name:
+            raise _err(path, name, f'applies to kind = "{name}" only (this scene: "{kind}")')
     return Scene(
         path=path,
         name=path.stem,

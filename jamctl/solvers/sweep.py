@@ -45,11 +45,14 @@ def run_sweep(
         from concurrent.futures import ProcessPoolExecutor, as_completed
         from multiprocessing import get_context
 
+        from jamctl import interrupt
+
         with ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn")) as pool:
-            futs = {pool.submit(func, c): k for k, c in enumerate(chunks)}
-            for f in as_completed(futs):
-                out[futs[f]] = f.result()
-                bar.update()
+            with interrupt.children(lambda: list((pool._processes or {}).keys())):
+                futs = {pool.submit(func, c): k for k, c in enumerate(chunks)}
+                for f in as_completed(futs):
+                    out[futs[f]] = f.result()
+                    bar.update()
     else:
         out = _run_dask(func, chunks, scheduler, workers, bar)
     bar.close()
@@ -64,7 +67,10 @@ def _run_dask(func, chunks, scheduler, workers, bar):
         raise ExecutorError("--executor dask needs Dask: pip install 'jamctl[dask]'") from None
     cluster = None
     if scheduler:
-        client = Client(scheduler, timeout="20s")
+        try:
+            client = Client(scheduler, timeout="10s")
+        except (OSError, TimeoutError, ValueError) as e:
+            raise ExecutorError(f"--scheduler {scheduler}: cannot be reached ({e})") from None
     else:
         cluster = LocalCluster(
             n_workers=workers or 2,
@@ -74,13 +80,20 @@ def _run_dask(func, chunks, scheduler, workers, bar):
             dashboard_address=None,
         )
         client = Client(cluster)
+    from jamctl import interrupt
+
+    def pids():  # the local cluster's worker processes (a remote cluster is not ours to kill)
+        return [] if cluster is None else [w.process.pid for w in cluster.workers.values()
+                                           if getattr(w, "process", None)]  # fmt: skip
+
     try:
-        futs = client.map(func, chunks, pure=False)
-        index = {f.key: k for k, f in enumerate(futs)}
-        out = [None] * len(chunks)
-        for f in dask_completed(futs):
-            out[index[f.key]] = f.result()
-            bar.update()
+        with interrupt.children(pids):
+            futs = client.map(func, chunks, pure=False)
+            index = {f.key: k for k, f in enumerate(futs)}
+            out = [None] * len(chunks)
+            for f in dask_completed(futs):
+                out[index[f.key]] = f.result()
+                bar.update()
         return out
     finally:
         client.close()

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import shutil
 import tempfile
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -379,16 +379,26 @@ def calibrate(
     workers: int | None = None,
     scheduler: str | None = None,
     quiet: bool = True,
+    data: Sequence[Mapping[str, Any]] | None = None,
 ) -> JobResult:
     """Fit the model to the data of a ``kind = "calibrate"`` scene (``data`` is
     ``calibration.json``; files: ``residuals.csv``, ``fit.png``, ``fitted.toml``). Starts run
-    through the sweep ``executor`` (serial, processes, dask)."""
+    through the sweep ``executor`` (serial, processes, dask). ``data``: the data sets from
+    Python instead of the scene's ``[[data]]``, each a mapping as a ``[[data]]`` table with its
+    columns as sequences, e.g. ``{"kind": "critical_curve", "rg": 0.6, "gamma": g,
+    "tau_cr_ratio": y}`` (``sigma`` optional: without it every point weighs 1)."""
+    import dataclasses
+
     from jamctl.io import validate as v
     from jamctl.jobs.calibrate import run_calibration
 
     scene = _as_scene(scene)
     if scene.kind != "calibrate":
         raise InputError(f'{scene.path}: kind: {scene.kind!r}; calibrate needs kind = "calibrate"')
+    if data is not None:
+        if isinstance(data, Mapping) or not all(isinstance(d, Mapping) for d in data):
+            raise InputError("calibrate: data: allowed: a list of mappings (one per data set)")
+        scene = dataclasses.replace(scene, data=[dict(d) for d in data])
     v.choice("executor", executor, ("serial", "processes", "dask"))
     return _job(
         "calibrate",

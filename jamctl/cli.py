@@ -592,6 +592,12 @@ def _calibrate(args) -> int:
     res = calibrate(scene, executor=args.executor, workers=args.workers,
                     scheduler=args.scheduler, quiet=args.quiet)  # fmt: skip
     res.save(args.out, args.overwrite)
+    status = res.data["status"]
+    if status.startswith("lack of fit"):
+        print(f"jamctl: check failed: {status}; files written to {args.out}", file=sys.stderr)
+        return 4
+    if status != "ok" and not args.quiet:
+        print(f"jamctl: note: {status}", file=sys.stderr)
     return 0
 
 

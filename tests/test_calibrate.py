@@ -3,6 +3,7 @@ NumPy/SciPy baseline, intervals that cover the truth, identifiability, bounds, m
 targets, exact derivatives, bad data."""
 
 import json
+import os
 import subprocess
 import sys
 
@@ -263,3 +264,127 @@ def test_steady_orientation_data_and_argmax_check(tmp_path):
     chk = res["checks"]["data[1]:argmax_rg"]
     tm = chk["tau_cr_max_ratio"]
     assert chk["model"] == max(tm, key=tm.get) and chk["reproduced"] == (chk["model"] == 0.6)
+
+
+# ---- statistics that cannot mislead ------------------------------------------------------------
+def test_sigma_is_optional_and_relative_weights_do_not_change_the_answer(tmp_path):
+    """Without sigma every point weighs 1 and s^2 comes from the residuals (curve_fit's
+    convention); a constant sigma with relative weights must give the same optimum and
+    intervals (the covariance is invariant to a common scale of the weights)."""
+    write_data(tmp_path, noise=2e-3, seed=3)
+    lines = (tmp_path / "curve.csv").read_text().splitlines()
+    (tmp_path / "nosig.csv").write_text(
+        "\n".join([",".join(lines[0].split(",")[:3])] + [",".join(r.split(",")[:3])
+                                                          for r in lines[1:]]) + "\n"
+    )  # fmt: skip
+    free = {"psi_c": [0.1, 0.85, 2.0], "eta_c": [0.1, 0.746, 0.8]}
+    a = jamctl.calibrate(
+        scene(
+            tmp_path,
+            free,
+            "lambda_k = 4.2",
+            data='[[data]]\nkind = "critical_curve"\nfile = "nosig.csv"\n',
+        )
+    )
+    b = jamctl.calibrate(scene(tmp_path, free, "lambda_k = 4.2",
+                               data='[[data]]\nkind = "critical_curve"\nfile = "nosig.csv"\n'
+                               "sigma = 0.37\n"))  # fmt: skip
+    for k in free:
+        pa, pb = a["parameters"][k], b["parameters"][k]
+        assert pa["value"] == pytest.approx(pb["value"], rel=1e-8)
+        assert pa["stderr"] == pytest.approx(pb["stderr"], rel=1e-6) and pa["stderr"] > 0
+    assert a["status"] == "ok" and a["p_value"] is None  # relative weights: no chi^2 test
+    with pytest.raises(jamctl.InputError, match="has no sigma"):
+        jamctl.calibrate(
+            scene(
+                tmp_path,
+                free,
+                "lambda_k = 4.2",
+                cal_opts="absolute_sigma = true",
+                data='[[data]]\nkind = "critical_curve"\nfile = "nosig.csv"\n',
+            )
+        )
+
+
+def test_impossible_data_are_a_lack_of_fit_exit_4(tmp_path):
+    """A flat curve at 1.5 with absolute sigmas was reported "converged" with a tight interval
+    at a residual RMS of 164 sigma."""
+    g = np.linspace(0.1, 6.0, 150)
+    (tmp_path / "flat.csv").write_text("gamma,tau_cr_ratio,rg,sigma\n"
+                                       + "".join(f"{x},1.5,0.6,0.01\n" for x in g))  # fmt: skip
+    p = scene(tmp_path, {"psi_c": [0.1, 0.85, 2.0]}, cal_opts="absolute_sigma = true",
+              data='[[data]]\nkind = "critical_curve"\nfile = "flat.csv"\n')  # fmt: skip
+    r = subprocess.run([sys.executable, "-m", "jamctl", "calibrate", str(p), "--out",
+                        str(tmp_path / "o")], capture_output=True, text=True)  # fmt: skip
+    assert r.returncode == 4 and "lack of fit: the data contradict the model" in r.stderr
+    res = json.loads((tmp_path / "o" / "calibration.json").read_text())
+    assert res["status"].startswith("lack of fit") and res["p_value"] < 1e-3
+    assert res["reduced_chi2"] > 100
+
+
+def test_only_the_unidentifiable_parameters_lose_their_intervals(tmp_path):
+    write_data(tmp_path, noise=1e-3)
+    free = {"psi_c": [0.1, 0.85, 2.0], "mu_s": [0.1, 0.5, 1.0]}  # mu_s cancels with p = sigma_n
+    res = jamctl.calibrate(scene(tmp_path, free, "lambda_k = 4.2\neta_c = 0.7"))
+    assert res["parameters"]["mu_s"]["stderr"] is None
+    ps = res["parameters"]["psi_c"]
+    assert ps["stderr"] > 0 and ps["ci95"][0] < TRUTH["psi_c"] < ps["ci95"][1]
+    assert res["status"].startswith("unidentifiable: mu_s")
+    assert res["correlation"][0][0] == pytest.approx(1.0) and res["correlation"][1][1] is None
+
+
+def test_few_degrees_of_freedom_and_intervals_beyond_the_bounds_are_flagged():
+    res = jamctl.calibrate("letter_fit")  # 3 constants, 4 numbers: 1 dof
+    assert res["dof"] == 1 and any("1 degree(s) of freedom" in n for n in res["notes"])
+    wide = [k for k, p in res["parameters"].items() if p["ci95_outside_bounds"]]
+    assert wide and all(any(k in n for n in res["notes"]) for k in wide)
+
+
+def test_data_from_python_and_inline_columns(tmp_path):
+    g = np.linspace(0.0, 6.0, 40)
+    y, _ = baselines.reversal_curves(0.6, g, TRUTH, coupling=False)
+    free = {"psi_c": [0.1, 0.85, 2.0], "eta_c": [0.1, 0.746, 0.8]}
+    res = jamctl.calibrate(scene(tmp_path, free, "lambda_k = 4.2"),
+                           data=[{"kind": "critical_curve", "rg": 0.6, "gamma": g,
+                                  "tau_cr_ratio": y}])  # fmt: skip
+    assert res["parameters"]["psi_c"]["value"] == pytest.approx(TRUTH["psi_c"], rel=1e-6)
+    inline = ('[[data]]\nkind = "critical_curve"\nrg = 0.6\ngamma = '
+              f"{g.tolist()}\ntau_cr_ratio = {y.tolist()}\n")  # fmt: skip
+    res2 = jamctl.calibrate(scene(tmp_path, free, "lambda_k = 4.2", data=inline))
+    assert res2["parameters"]["psi_c"]["value"] == pytest.approx(
+        res["parameters"]["psi_c"]["value"], rel=1e-12
+    )
+
+
+@pytest.mark.parametrize(
+    "content, what",
+    [
+        ("gamma,tau_cr_ratio,rg,sigma\n0.0,1.05,0.6,0.01\n", "every point of rg = 0.6 is at"),
+        ("gamma,tau_cr_ratio,rg,sigma\n0.5,-1.0,0.6,0.01\n1.0,1.1,0.6,0.01\n", "ratios > 0"),
+        ("gamma,gamma,tau_cr_ratio,rg,sigma\n0.5,0.5,1.1,0.6,0.01\n", "the column appears twice"),
+        ("gamma,tau_cr_ratio,rg,sigma\n0.5,1.1,0.6,0.01\n".encode("utf-16"), "not UTF-8"),
+        ("gamma,tau_cr_ratio,rg,sigma\n0.5,1.1,0.6,0.01\n1.0,x" + "9" * 140000 + ",0.6,0.1\n",
+         "not a CSV file"),
+    ],
+)  # fmt: skip
+def test_bad_data_files_are_one_line(tmp_path, content, what):
+    f = tmp_path / "curve.csv"
+    f.write_bytes(content if isinstance(content, bytes) else content.encode())
+    with pytest.raises(jamctl.InputError, match=what):
+        jamctl.calibrate(scene(tmp_path, {"psi_c": [0.1, 0.85, 2.0]}))
+
+
+def test_data_files_with_bom_and_blank_tail_read_fine_dirs_and_fifos_refused(tmp_path):
+    g = np.linspace(0.1, 6.0, 20)
+    y, _ = baselines.reversal_curves(0.6, g, TRUTH, coupling=False)
+    body = "gamma,tau_cr_ratio,rg,sigma\n" + "".join(f"{a},{b},0.6,0.01\n" for a, b in zip(g, y))
+    (tmp_path / "curve.csv").write_bytes(b"\xef\xbb\xbf" + body.encode() + b"\n\n")
+    jamctl.calibrate(scene(tmp_path, {"psi_c": [0.1, 0.85, 2.0]}, "lambda_k = 4.2\neta_c = 0.7"))
+    (tmp_path / "curve.csv").unlink()
+    (tmp_path / "curve.csv").mkdir()
+    with pytest.raises(jamctl.InputError, match="not a regular file"):
+        jamctl.calibrate(scene(tmp_path, {"psi_c": [0.1, 0.85, 2.0]}))
+    (tmp_path / "curve.csv").rmdir()
+    os.mkfifo(tmp_path / "curve.csv")
+    with pytest.raises(jamctl.InputError, match="not a regular file"):
+        jamctl.calibrate(scene(tmp_path, {"psi_c": [0.1, 0.85, 2.0]}))

@@ -5,7 +5,10 @@
 default 1: the given start), ``absolute_sigma`` (default false), ``seed``. ``[[data]]`` sets:
 
 * ``kind = "critical_curve"``: CSV ``file`` (relative to the scene) with columns ``gamma,
-  tau_cr_ratio`` and optional ``rg``, ``sigma`` (else the set's ``rg`` and ``sigma`` keys);
+  tau_cr_ratio`` and optional ``rg``, ``sigma`` (else the set's ``rg`` and ``sigma`` keys); or
+  the columns given inline, as lists (``gamma = [...]``, ``tau_cr_ratio = [...]``: TOML arrays
+  or, from Python, any sequence). Without a sigma the points weigh 1 and the variance is
+  estimated from the residuals (as ``scipy.optimize.curve_fit``);
 * ``kind = "orientation_curve"``: columns ``gamma, A_p_ratio`` (same optional columns), or the
   steady state: columns ``rg, A_xx, A_yy, A_xy`` (steady shear in +x; optional ``sigma``);
 * ``kind = "targets"``: inline ``name = [value, tolerance]`` for ``tau_cr_max_ratio``,
@@ -104,6 +107,12 @@ def problem_from_scene(scene) -> tuple[Problem, dict]:
             'with a [[data]] set of kind = "time_series"'
         )
     _check_box(where, prob)
+    unweighted = [x.label for x in (*prob.series, *prob.runs) if not x.weighted]
+    if absolute and unweighted:
+        raise InputError(
+            f"{where}: calibrate.absolute_sigma: true, but {unweighted[0]} has no sigma; allowed: "
+            "absolute sigmas only with a sigma for every point (else leave it false)"
+        )
     if prob.n_points < len(names):
         raise InputError(
             f"{where}: data: {prob.n_points} points for {len(names)} free parameters; allowed: "
@@ -175,16 +184,21 @@ def _data_set(scene, k: int, d: dict) -> tuple[list[Series], list[Target]]:
         rg_default = v.number(f"{key}.rg", rg_default, v.OPEN_UNIT, where)
     if kind == "targets":
         return [], _targets(where, key, d, rg_default)
-    extra = sorted(set(d) - {"kind", "file", "rg", "sigma", "label"})
-    if extra:
-        raise InputError(f"{where}: {key}.{extra[0]}: unknown; allowed: file, rg, sigma, label")
-    if "file" not in d:
-        raise InputError(f"{where}: {key}.file: required (a CSV file, relative to the scene)")
-    path = (Path(scene.path).parent / str(d["file"])).resolve()
-    if kind == "orientation_curve" and _header(path) >= {"rg", *STEADY}:
-        return [], _steady_targets(path, key, d)
     ycol = CURVES[kind]
-    cols = _read_csv(path, ("gamma", ycol), ("rg", "sigma"))
+    names = {"gamma", ycol, "rg", "sigma", *(STEADY if kind == "orientation_curve" else ())}
+    extra = sorted(set(d) - {"kind", "file", "label"} - names)
+    if extra:
+        raise InputError(f"{where}: {key}.{extra[0]}: unknown; allowed: file (or the columns "
+                         f"inline: {', '.join(sorted(names))}), rg, sigma, label")  # fmt: skip
+    steady = kind == "orientation_curve" and (
+        _header(_data_path(scene, key, d)) >= {"rg", *STEADY} if "file" in d
+        else set(d) >= set(STEADY)
+    )  # fmt: skip
+    if steady:
+        return [], _steady_targets(scene, key, d)
+    path, cols = _columns(scene, key, d, ("gamma", ycol), ("rg", "sigma"))
+    if np.any(cols[ycol] <= 0):
+        raise InputError(f"{path}: {ycol}: allowed: ratios > 0 (tau_cr and A_p are positive)")
     sig_set = d.get("sigma")
     if sig_set is not None:
         sig_set = v.number(f"{key}.sigma", sig_set, v.POSITIVE, where)
@@ -195,10 +209,9 @@ def _data_set(scene, k: int, d: dict) -> tuple[list[Series], list[Target]]:
             raise InputError(f"{path}: rg: no rg column and no {key}.rg; allowed: either")
         rg = np.full(n, rg_default)
     sigma = cols.get("sigma")
+    weighted = sigma is not None or sig_set is not None
     if sigma is None:
-        if sig_set is None:
-            raise InputError(f"{path}: sigma: no sigma column and no {key}.sigma; allowed: either")
-        sigma = np.full(n, sig_set)
+        sigma = np.full(n, 1.0 if sig_set is None else sig_set)
     if np.any(sigma <= 0):
         raise InputError(f"{path}: sigma: allowed: positive numbers")
     if np.any(np.abs(rg) >= 1):
@@ -206,7 +219,7 @@ def _data_set(scene, k: int, d: dict) -> tuple[list[Series], list[Target]]:
     if np.any(cols["gamma"] < 0):
         raise InputError(f"{path}: gamma: allowed: strains >= 0 after the reversal")
     out = []
-    label = str(d.get("label", f"{key}:{path.name}"))
+    label = str(d.get("label", key))
     for r in dict.fromkeys(rg.tolist()):
         m = rg == r
         g = cols["gamma"][m]
@@ -215,29 +228,67 @@ def _data_set(scene, k: int, d: dict) -> tuple[list[Series], list[Target]]:
                 f"{path}: gamma: not increasing for rg = {r:g}; allowed: strictly increasing "
                 "strains per shape"
             )
-        out.append(Series(f"{label}:rg={r:g}", float(r), ycol, g, cols[ycol][m], sigma[m]))
+        if g[-1] <= 0:
+            raise InputError(f"{path}: gamma: every point of rg = {r:g} is at gamma = 0; "
+                             "allowed: at least one strain > 0 after the reversal")  # fmt: skip
+        out.append(Series(f"{label}:rg={r:g}", float(r), ycol, g, cols[ycol][m], sigma[m],
+                          weighted))  # fmt: skip
     return out, []
 
 
+def _data_path(scene, key: str, d: dict) -> Path:
+    return (Path(scene.path).parent / str(d["file"])).resolve()
+
+
+def _columns(scene, key: str, d: dict, required: tuple, optional: tuple):
+    """``(where, {column: values})`` of a data set: its CSV ``file`` or its inline columns."""
+    if "file" in d:
+        if any(c in d for c in (*required, *optional) if c not in ("rg", "sigma")):
+            raise InputError(f"{scene.path}: {key}: both a file and inline columns; allowed: one")
+        path = _data_path(scene, key, d)
+        return path, _read_csv(path, required, optional)
+    where = f"{scene.path}: {key}"
+    missing = [c for c in required if c not in d]
+    if missing:
+        raise InputError(f"{where}.file: required, or the columns inline ({', '.join(required)})")
+    cols = {}
+    for c in (*required, *optional):
+        if c not in d or (c in ("rg", "sigma") and np.isscalar(d[c])):
+            continue  # a scalar rg / sigma is the set's value, not a column
+        vals = d[c]
+        if isinstance(vals, (str, bytes)) or not hasattr(vals, "__len__"):
+            raise InputError(f"{where}.{c}: allowed: a list of numbers")
+        cols[c] = np.array([v.number(f"{key}.{c}[{i}]", x.item() if isinstance(x, np.generic)
+                                     else x, v.ANY, str(scene.path))
+                            for i, x in enumerate(vals)], float)  # fmt: skip
+    n = {len(x) for x in cols.values()}
+    if len(n) != 1 or 0 in n:
+        raise InputError(f"{where}: columns: allowed: non-empty lists of one length")
+    if n.pop() > MAX_POINTS:
+        raise InputError(f"{where}: columns: allowed: at most {MAX_POINTS} points")
+    return where, cols
+
+
 def _header(path: Path) -> set:
-    if not path.is_file():
-        raise InputError(f"{path}: file: no such data file")
-    with path.open(newline="") as f:
-        row = next(csv.reader(f), [])
-    return {h.strip() for h in row}
+    return set(_read_rows(path)[0])
 
 
-def _steady_targets(path: Path, key: str, d: dict) -> list[Target]:
+def _steady_targets(scene, key: str, d: dict) -> list[Target]:
     """Steady-state orientation rows ``rg, A_xx, A_yy, A_xy`` as targets (one per component)."""
-    cols = _read_csv(path, ("rg", *STEADY), ("sigma",))
+    path, cols = _columns(scene, key, d, ("rg", *STEADY), ("sigma",))
     n = len(cols["rg"])
     sigma = cols.get("sigma")
     if sigma is None:
         if "sigma" not in d:
-            raise InputError(f"{path}: sigma: no sigma column and no {key}.sigma; allowed: either")
-        sigma = np.full(n, v.number(f"{key}.sigma", d["sigma"], v.POSITIVE, str(path)))
+            raise InputError(f"{path}: sigma: no sigma column and no {key}.sigma; allowed: either "
+                             "(a steady state needs its tolerance)")  # fmt: skip
+        sigma = np.full(n, v.number(f"{key}.sigma", d["sigma"], v.POSITIVE, str(scene.path)))
     if np.any(np.abs(cols["rg"]) >= 1) or np.any(sigma <= 0):
         raise InputError(f"{path}: rg: allowed: numbers in (-1, 1), with sigma > 0")
+    for c, (lo, hi) in {"A_xx": (0, 1), "A_yy": (0, 1), "A_xy": (-0.5, 0.5)}.items():
+        if np.any(cols[c] < lo) or np.any(cols[c] > hi):
+            raise InputError(f"{path}: {c}: allowed: values in [{lo:g}, {hi:g}] (an orientation "
+                             "tensor has trace 1 and is positive semi-definite)")  # fmt: skip
     return [Target(f"{key}:{c}@rg={r:g}", float(r), c, float(cols[c][i]), float(sigma[i]))
             for i, r in enumerate(cols["rg"]) for c in STEADY]  # fmt: skip
 
@@ -255,32 +306,35 @@ def _argmax(where: str, key: str, val) -> Check:
 
 def _time_series(scene, k: int, d: dict) -> TimeSeries:
     where, key = str(scene.path), f"data[{k}]"
-    extra = sorted(set(d) - {"kind", "file", "rg", "sigma", "label", "level"})
+    extra = sorted(set(d) - {"kind", "file", "rg", "sigma", "label", "level", "t_hat",
+                             "shear_rate", "gamma"})  # fmt: skip
     if extra:
-        raise InputError(f"{where}: {key}.{extra[0]}: unknown; allowed: file, rg, level, sigma, "
+        raise InputError(f"{where}: {key}.{extra[0]}: unknown; allowed: file (or the columns "
+                         "inline: t_hat, shear_rate or gamma), rg, level, sigma, "
                          "label")  # fmt: skip
-    for req in ("file", "level", "rg"):
+    for req in ("level", "rg"):
         if req not in d:
             raise InputError(f"{where}: {key}.{req}: required for a time series")
     rg = v.number(f"{key}.rg", d["rg"], v.OPEN_UNIT, where)
     level = v.number(f"{key}.level", d["level"], v.Range(1, None, True), where)
-    path = (Path(scene.path).parent / str(d["file"])).resolve()
-    cols = _read_csv(path, ("t_hat",), ("shear_rate", "gamma", "sigma"))
+    path, cols = _columns(scene, key, d, ("t_hat",), ("shear_rate", "gamma", "sigma"))
     what = [c for c in ("shear_rate", "gamma") if c in cols]
     if len(what) != 1:
         raise InputError(f"{path}: shear_rate: allowed: one of the columns shear_rate, gamma")
     t = cols["t_hat"]
     if np.any(t <= 0) or np.any(np.diff(t) <= 0):
         raise InputError(f"{path}: t_hat: allowed: strictly increasing times > 0")
+    if np.any(cols[what[0]] < 0):
+        raise InputError(f"{path}: {what[0]}: allowed: values >= 0 (in the traction's direction)")
     sigma = cols.get("sigma")
+    weighted = sigma is not None or "sigma" in d
     if sigma is None:
-        if "sigma" not in d:
-            raise InputError(f"{path}: sigma: no sigma column and no {key}.sigma; allowed: either")
-        sigma = np.full(len(t), v.number(f"{key}.sigma", d["sigma"], v.POSITIVE, where))
+        s0 = 1.0 if "sigma" not in d else v.number(f"{key}.sigma", d["sigma"], v.POSITIVE, where)
+        sigma = np.full(len(t), s0)
     if np.any(sigma <= 0):
         raise InputError(f"{path}: sigma: allowed: positive numbers")
-    label = str(d.get("label", f"{key}:{path.name}"))
-    return TimeSeries(label, rg, level, what[0], t, cols[what[0]], sigma)
+    label = str(d.get("label", key))
+    return TimeSeries(label, rg, level, what[0], t, cols[what[0]], sigma, weighted)
 
 
 def _targets(where: str, key: str, d: dict, rg) -> list[Target]:
@@ -318,15 +372,40 @@ def _level(where, key, name) -> float:
         ) from None
 
 
-def _read_csv(path: Path, required: tuple, optional: tuple) -> dict[str, np.ndarray]:
-    """Numeric columns of a CSV file (header row), checked: required present, all finite."""
-    if not path.is_file():
-        raise InputError(f"{path}: file: no such data file")
-    with path.open(newline="") as f:
-        rows = list(csv.reader(f))
+def _read_rows(path: Path) -> list[list[str]]:
+    """The rows of a data CSV (header first), read strictly: a regular UTF-8 file (a BOM is
+    allowed), no blank rows (trailing ones are dropped), fields of at most 128 kB, unique column
+    names."""
+    import stat
+
+    try:
+        st = path.stat()
+    except OSError:
+        raise InputError(f"{path}: file: no such data file") from None
+    if not stat.S_ISREG(st.st_mode):
+        raise InputError(f"{path}: file: not a regular file; allowed: a CSV file")
+    try:
+        with path.open(newline="", encoding="utf-8-sig") as f:
+            rows = list(csv.reader(f))
+    except UnicodeDecodeError:
+        raise InputError(f"{path}: file: not UTF-8 text; allowed: a UTF-8 CSV file") from None
+    except csv.Error as e:
+        raise InputError(f"{path}: file: not a CSV file ({e})") from None
+    while rows and not any(x.strip() for x in rows[-1]):
+        rows.pop()
     if not rows:
         raise InputError(f"{path}: file: empty; allowed: a header row and data rows")
     head = [h.strip() for h in rows[0]]
+    dup = next((h for h in head if head.count(h) > 1), None)
+    if dup is not None:
+        raise InputError(f"{path}: {dup}: the column appears twice; allowed: unique columns")
+    return [head, *rows[1:]]
+
+
+def _read_csv(path: Path, required: tuple, optional: tuple) -> dict[str, np.ndarray]:
+    """Numeric columns of a CSV file (header row), checked: required present, all finite."""
+    rows = _read_rows(path)
+    head = rows[0]
     missing = [c for c in required if c not in head]
     if missing:
         raise InputError(f"{path}: {missing[0]}: missing column; required: {', '.join(required)}")

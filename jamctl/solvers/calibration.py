@@ -61,6 +61,7 @@ class Series:
     gamma: np.ndarray
     y: np.ndarray
     sigma: np.ndarray
+    weighted: bool = True  # False: no sigma given, every point weighs 1
 
 
 @dataclass(frozen=True)
@@ -76,6 +77,7 @@ class TimeSeries:
     t: np.ndarray
     y: np.ndarray
     sigma: np.ndarray
+    weighted: bool = True  # False: no sigma given, every point weighs 1
 
 
 @dataclass(frozen=True)
@@ -431,18 +433,33 @@ def levenberg_marquardt(prob: Problem, start, max_iter: int = 100) -> Fit:
     return Fit(th, cost, "max_iter", max_iter, r, J)
 
 
+#: p-value of the chi-square test below which the data are said to contradict the model.
+LACK_OF_FIT_P = 1e-3
+
+
 def statistics(prob: Problem, fit: Fit) -> dict:
-    """Standard errors, 95 % intervals, correlations and identifiability at the optimum."""
-    from scipy.stats import t as student
+    """Standard errors, 95 % intervals, correlations, identifiability and the goodness of fit
+    at the optimum.
+
+    The covariance is ``s^2 (J^T J)^+`` on the identifiable subspace (a pseudo-inverse through
+    the SVD of J scaled by the parameter values): only the parameters that take part in an
+    unidentifiable direction lose their intervals. With ``absolute_sigma`` the weighted sum of
+    squares is a chi-square of ``dof`` degrees of freedom under the model: its p-value tests the
+    fit (``status`` says when the data contradict the model); else ``s^2`` comes from the
+    residuals and only the reduced chi-square is reported.
+    """
+    from scipy.special import chdtrc, stdtrit
 
     J, r, th = fit.J, fit.r, fit.theta
     m, n = J.shape
     dof = m - n
-    s2 = 1.0 if prob.absolute_sigma else (float(r @ r) / dof if dof > 0 else np.nan)
+    chi2 = float(r @ r)
+    s2 = 1.0 if prob.absolute_sigma else (chi2 / dof if dof > 0 else np.nan)
     scale = np.where(np.abs(th) > 0, np.abs(th), 1.0)
     U, sv, Vt = np.linalg.svd(J * scale, full_matrices=False)
     rel = sv / sv[0] if sv[0] > 0 else np.zeros_like(sv)
     weak = [k for k in range(n) if rel[k] < IDENTIFIABILITY_TOL]
+    strong = [k for k in range(n) if k not in weak]
     combos = []
     for k in weak:
         v = Vt[k] / np.max(np.abs(Vt[k]))
@@ -454,27 +471,53 @@ def statistics(prob: Problem, fit: Fit) -> dict:
         )
     involved = {name for c in combos for name in c["direction"]}
     cov = None
-    if not weak and dof > 0:
-        cov = s2 * np.linalg.inv(J.T @ J)
-    tq = float(student.ppf(0.975, dof)) if dof > 0 else np.nan
-    params = {}
+    if dof > 0 and strong:
+        Vs = Vt[strong].T / sv[strong]
+        cov = s2 * (scale[:, None] * (Vs @ Vs.T) * scale[None, :])
+    tq = float(stdtrit(dof, 0.975)) if dof > 0 else np.nan
+    params, flags = {}, []
     for i, name in enumerate(prob.free):
         se = None if cov is None or name in involved else float(np.sqrt(cov[i, i]))
+        ci = None if se is None else [float(th[i] - tq * se), float(th[i] + tq * se)]
+        outside = ci is not None and (ci[0] < prob.lower[i] or ci[1] > prob.upper[i])
+        if outside:
+            flags.append(f"the 95 % interval of {name} leaves its bounds "
+                         f"[{prob.lower[i]:g}, {prob.upper[i]:g}]")  # fmt: skip
         params[name] = {
             "value": float(th[i]),
             "stderr": se,
-            "ci95": None if se is None else [float(th[i] - tq * se), float(th[i] + tq * se)],
+            "ci95": ci,
+            "ci95_outside_bounds": bool(outside),
             "start": None,
             "bound_active": bool(th[i] <= prob.lower[i] or th[i] >= prob.upper[i]),
         }
     corr = None
     if cov is not None:
+        keep = [i for i, name in enumerate(prob.free) if name not in involved]
         d = np.sqrt(np.diag(cov))
-        corr = (cov / np.outer(d, d)).tolist()
+        corr = [[float(cov[i, j] / (d[i] * d[j])) if i in keep and j in keep else None
+                 for j in range(n)] for i in range(n)]  # fmt: skip
+    p_value = float(chdtrc(dof, chi2)) if prob.absolute_sigma and dof > 0 else None
+    if dof <= 0:
+        status = "no degrees of freedom: the fit passes through the data; no intervals"
+    elif p_value is not None and p_value < LACK_OF_FIT_P:
+        status = (f"lack of fit: the data contradict the model (chi^2 = {chi2:.4g} on {dof} "
+                  f"dof, p = {p_value:.2g})")  # fmt: skip
+    elif combos:
+        status = "unidentifiable: " + ", ".join(sorted(involved)) + " have no intervals"
+    else:
+        status = "ok"
+    if 0 < dof < 3:
+        flags.append(f"only {dof} degree(s) of freedom: the intervals rest on few residuals")
     return {
         "parameters": params,
+        "status": status,
+        "notes": flags,
         "cost": float(fit.cost),
         "residual_rms": float(np.sqrt(np.mean(r**2))),
+        "chi2": chi2,
+        "reduced_chi2": chi2 / dof if dof > 0 else None,
+        "p_value": p_value,
         "dof": int(dof),
         "sigma_scale": "absolute" if prob.absolute_sigma else "estimated from the residuals",
         "residual_variance": float(s2) if np.isfinite(s2) else None,

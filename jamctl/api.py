@@ -296,6 +296,7 @@ def phase_diagram(
     uncertainty: str | Path | None = None,
     samples: int = 200,
     seed: int = 0,
+    force: bool = False,
     **model_keys,
 ) -> PhaseDiagram:
     """Jam/flow phase diagram over (r_g, level) and the pre-shear threshold (CSV, PNG, JSON).
@@ -330,8 +331,12 @@ def phase_diagram(
     if uncertainty is not None:
         from jamctl.solvers.uncertainty import load
 
-        unc = load(uncertainty)
+        from jamctl.io import bounds
+
         samples = v.number("samples", samples, v.Range(10, 100000, integer=True))
+        bounds.count("phase_diagram", "samples", samples, 5000, "samples (--samples)",
+                     v.boolean("force", force))  # fmt: skip
+        unc = load(uncertainty)
         seed = v.number("seed", seed, v.Range(0, 2**31, integer=True))
     return _job(
         "phase_diagram",
@@ -359,17 +364,23 @@ def phase_diagram(
 
 
 def design_protocol(
-    scene: Scene | str | Path, *, method: str | None = None, quiet: bool = True
-) -> ProtocolDesign:
-    """Design and verify a traction protocol for a ``kind = "protocol"`` scene."""
+    scene: Scene | str | Path, *, method: str | None = None, quiet: bool = True,
+    force: bool = False,
+) -> ProtocolDesign:  # fmt: skip
+    """Design and verify a traction protocol for a ``kind = "protocol"`` scene. ``force``: a
+    robust design beyond the scenario bound."""
+    from jamctl.io import validate as v
     from jamctl.solvers.protocol import run_protocol
 
+    force = v.boolean("force", force)
     scene = _as_scene(scene)
     if scene.kind != "protocol":
         raise InputError(
             f'{scene.path}: kind: {scene.kind!r}; design_protocol needs kind = "protocol"'
         )
-    return _job("protocol", lambda out: run_protocol(scene, out, method, quiet), "ProtocolDesign")
+    return _job(
+        "protocol", lambda out: run_protocol(scene, out, method, quiet, force), "ProtocolDesign"
+    )
 
 
 def calibrate(
@@ -380,13 +391,15 @@ def calibrate(
     scheduler: str | None = None,
     quiet: bool = True,
     data: Sequence[Mapping[str, Any]] | None = None,
+    force: bool = False,
 ) -> JobResult:
     """Fit the model to the data of a ``kind = "calibrate"`` scene (``data`` is
     ``calibration.json``; files: ``residuals.csv``, ``fit.png``, ``fitted.toml``). Starts run
     through the sweep ``executor`` (serial, processes, dask). ``data``: the data sets from
     Python instead of the scene's ``[[data]]``, each a mapping as a ``[[data]]`` table with its
     columns as sequences, e.g. ``{"kind": "critical_curve", "rg": 0.6, "gamma": g,
-    "tau_cr_ratio": y}`` (``sigma`` optional: without it every point weighs 1)."""
+    "tau_cr_ratio": y}`` (``sigma`` optional: without it every point weighs 1). ``force``: more
+    starts than the work bound (64)."""
     import dataclasses
 
     from jamctl.io import validate as v
@@ -402,7 +415,9 @@ def calibrate(
     v.choice("executor", executor, ("serial", "processes", "dask"))
     return _job(
         "calibrate",
-        lambda out: run_calibration(scene, out, executor, workers, scheduler, quiet),
+        lambda out: run_calibration(
+            scene, out, executor, workers, scheduler, quiet, v.boolean("force", force)
+        ),  # fmt: skip
     )
 
 

@@ -255,7 +255,7 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--force",
         action="store_true",
-        help="run even if the sweep exceeds the work bound (1e5 solves)",
+        help="run even if the sweep exceeds the work bounds (1e5 solves, 5000 samples)",
     )
     _add_quiet(p)
 
@@ -271,6 +271,8 @@ def _parser() -> argparse.ArgumentParser:
         help="transcription (default: the scene's protocol.method, else collocation)",
     )
     pr.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help=SET_HELP)
+    pr.add_argument("--force", action="store_true",
+                    help="a robust design with more than 25 scenarios")  # fmt: skip
     _add_quiet(pr)
 
     c = sub.add_parser(
@@ -284,6 +286,7 @@ def _parser() -> argparse.ArgumentParser:
     c.add_argument("--workers", type=int, default=None, help="processes or Dask workers")
     c.add_argument("--scheduler", default=None, help="Dask scheduler address")
     c.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help=SET_HELP)
+    c.add_argument("--force", action="store_true", help="more than 64 starts")
     _add_quiet(c)
 
     e = sub.add_parser(
@@ -536,6 +539,7 @@ def _phase(args) -> int:
         uncertainty=args.uncertainty,
         samples=args.samples,
         seed=args.seed,
+        force=args.force,
         **shape,
     )
     res.save(args.out, args.overwrite)
@@ -576,7 +580,7 @@ def _protocol(args) -> int:
         raise InputError(
             f'{args.scene}: kind: {scene.kind!r}; jamctl protocol needs kind = "protocol"'
         )
-    res = design_protocol(scene, method=args.method, quiet=args.quiet)
+    res = design_protocol(scene, method=args.method, quiet=args.quiet, force=args.force)
     res.save(args.out, args.overwrite)
     return _protocol_status(res.data)
 
@@ -590,7 +594,7 @@ def _calibrate(args) -> int:
     _check_executor_flags(args)
     scene = load_scene(args.scene, _overrides(args.set))
     res = calibrate(scene, executor=args.executor, workers=args.workers,
-                    scheduler=args.scheduler, quiet=args.quiet)  # fmt: skip
+                    scheduler=args.scheduler, quiet=args.quiet, force=args.force)  # fmt: skip
     res.save(args.out, args.overwrite)
     status = res.data["status"]
     if status.startswith("lack of fit"):

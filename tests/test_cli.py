@@ -197,6 +197,12 @@ def test_conventions_version_usage_and_suggestions():
         (["phase-diagram", "--executor", "processes", "--workers", "0", "--out", "never"],
          "workers: 0 is out of range"),
         (["critical", "--rg", "0.6", "--levels", "1.1,1.10"], "--levels: 1.1 is given twice"),
+        (["calibrate", "letter_fit", "--out", "never", "--set", "calibrate.starts=500"],
+         "work bound: calibrate.starts = 500 (at most 64)"),
+        (["protocol", "protocol_robust", "--out", "never", "--set",
+          "protocol.robust={rg_range=[0.5,0.7,40]}"], "robust scenarios = 40 (at most 25)"),
+        (["phase-diagram", "--uncertainty", PROBLEMS / "letter_fit.toml", "--samples", "9000",
+          "--out", "never"], "samples = 9e+03 (at most 5e+03)"),
     ],
 )  # fmt: skip
 def test_options_that_would_be_ignored_or_unbounded_are_refused(args, what):

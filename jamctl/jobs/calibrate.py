@@ -43,11 +43,20 @@ def fit_chunk(job: list) -> list[dict]:
     return out
 
 
+#: Starts of a multi-start fit accepted without ``force``.
+MAX_STARTS = 64
+
+
 def run_calibration(
-    scene, out: Path, executor: str = "serial", workers=None, scheduler=None, quiet=False
-) -> dict:
+    scene, out: Path, executor: str = "serial", workers=None, scheduler=None, quiet=False,
+    force: bool = False,
+) -> dict:  # fmt: skip
     """The whole job (files into ``out``); returns the ``calibration.json`` object."""
+    from jamctl.io import bounds
+
     prob, opts = problem_from_scene(scene)
+    bounds.count(str(scene.path), "calibrate.starts", opts["starts"], MAX_STARTS,
+                 "calibrate.starts", force)  # fmt: skip
     t0 = time.perf_counter()
     starts = start_points(prob, opts["starts"], opts["seed"])
     runs = run_sweep(fit_chunk, [(prob, s) for s in starts], executor, scheduler, workers,

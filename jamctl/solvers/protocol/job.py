@@ -13,17 +13,23 @@ from jamctl.solvers.protocol.problem import baselines, problem_from_scene
 from jamctl.solvers.protocol.transcription import solve
 from jamctl.solvers.protocol.verification import verify
 
-
 # --------------------------------------------------------------------------------------------
 # the job: solve, verify, compare, write
 # --------------------------------------------------------------------------------------------
-def run_protocol(scene: Scene, out, method: str | None = None, quiet: bool = False) -> dict:
-    """``jamctl protocol``: protocol.json, protocol.csv (schedule + simulated response), PNG."""
+#: Scenarios of a robust design accepted without ``force`` (each is one more OCP in the NLP).
+MAX_SCENARIOS = 25
+
+
+def run_protocol(
+    scene: Scene, out, method: str | None = None, quiet: bool = False, force: bool = False
+) -> dict:
+    """``jamctl protocol``: protocol.json, protocol.csv (schedule + simulated response), PNG.
+    ``force``: a robust design with more than :data:`MAX_SCENARIOS` scenarios."""
 
     from jamctl.io.output import write_csv, write_json
 
     if "robust" in scene.protocol:
-        return run_robust(scene, out, quiet)
+        return run_robust(scene, out, quiet, force)
     prob = problem_from_scene(scene, method)
     res = solve(prob)
     fallback = None
@@ -123,7 +129,7 @@ def _plot(path, prob, res, ver, base, scene):
     plots.save(fig, path)
 
 
-def run_robust(scene: Scene, out, quiet: bool = False) -> dict:
+def run_robust(scene: Scene, out, quiet: bool = False, force: bool = False) -> dict:
     """A ``[protocol.robust]`` design (:mod:`.robust`): the robust schedule and the nominal one,
     both verified on every scenario and midpoint; protocol.json, protocol.csv, protocol.png."""
     from jamctl.errors import InputError
@@ -136,6 +142,10 @@ def run_robust(scene: Scene, out, quiet: bool = False) -> dict:
         raise InputError(f"{where}: protocol.robust: must be a table")
     agg = robust.aggregate_of(spec, where)
     scen, mids = robust.scenarios(scene, spec)
+    from jamctl.io import bounds
+
+    bounds.count(where, "robust scenarios", len(scen), MAX_SCENARIOS,
+                 "protocol.robust (rg, rg_range, sets)", force)  # fmt: skip
     nominal = problem_from_scene(scene, "multiple-shooting")
     probs = [robust.scenario_problem(scene, over) for _, over in scen]
     mprobs = [robust.scenario_problem(scene, over) for _, over in mids]

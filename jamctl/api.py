@@ -329,9 +329,8 @@ def phase_diagram(
     v.choice("executor", executor, ("serial", "processes", "dask"))
     unc = None
     if uncertainty is not None:
-        from jamctl.solvers.uncertainty import load
-
         from jamctl.io import bounds
+        from jamctl.solvers.uncertainty import load
 
         samples = v.number("samples", samples, v.Range(10, 100000, integer=True))
         bounds.count("phase_diagram", "samples", samples, 5000, "samples (--samples)",

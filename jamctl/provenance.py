@@ -73,3 +73,16 @@ def from_parameters(P: Mapping[str, Any], flow: bool = True) -> dict[str, Any]:
 def block(model_constants: Mapping[str, Any], solver: Mapping[str, Any]) -> dict[str, Any]:
     """The ``provenance`` block: versions, the model constants and the solver settings."""
     return {"produced_by": versions(), "model": dict(model_constants), "solver": dict(solver)}
+
+
+def scene_keys(model_block: Mapping[str, Any]) -> dict[str, Any]:
+    """The scene keys of a ``model`` block (for titles built from what was run)."""
+    given = {("lam" if k == "lambda" else k): v
+             for k, v in model_block["eq5_given_directly"].items()}  # fmt: skip
+    out = {**model_block["eq5_constants"], **given, "mu_s": model_block["mu_s"],
+           "normal_stress_coupling": model_block["normal_stress_coupling"],
+           "rate_magnitude": model_block["rate_magnitude"]}  # fmt: skip
+    for k in ("rg", "mu_1", "beta"):
+        if k in model_block:
+            out[k] = model_block[k]
+    return out

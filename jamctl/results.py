@@ -185,8 +185,12 @@ class SimulationResult:
         return [c.label for c in self.cases]
 
     def plot(self):
-        """Fig. 4-like: every case's shear rate and strain against t_hat."""
-        return plots.rate_strain(self.cases, f"{self.scene}: {self.description}")
+        """Fig. 4-like: every case's shear rate and strain against t_hat, titled by the
+        parameters run."""
+        P = self.summary["parameters"]
+        model = f"{self.model} model" + (f", {self.summary['cells']} cells"
+                                         if self.model == "layered" else "")  # fmt: skip
+        return plots.rate_strain(self.cases, f"{plots.parameter_title(P)}; {model}")
 
     def to_dict(self) -> dict:
         return json.loads(json.dumps(self.summary))

@@ -55,6 +55,7 @@ def run_critical_scene(scene: Scene, out: Path, quiet: bool = False) -> dict:
     records, rows = [], []
     fig2, ax2 = plots.subplots(1, len(readings), figsize=(6 * len(readings), 4.5), squeeze=False)
     fig3, ax3 = plots.subplots(1, len(readings), figsize=(6 * len(readings), 4.5), squeeze=False)
+    colours = dict(zip(spec["rg"], plots.ordered_colours(spec["rg"])))
     for j, coupling in enumerate(readings):
         for rg in spec["rg"]:
             tol = scene.solver["strain_tol"]
@@ -63,23 +64,29 @@ def run_critical_scene(scene: Scene, out: Path, quiet: bool = False) -> dict:
             rec = critical_record(float(rg), spec["levels"], P["mu_s"], coupling, tol, reversal=R)
             records.append(rec)
             rows += [[rg, coupling, float(g), float(t), float(a)] for g, t, a in zip(gam, tau, Ap)]
-            ax2[0, j].plot(gam, tau, label=f"r_g = {rg:g}")
-            ax3[0, j].plot(gam, Ap, label=f"r_g = {rg:g}")
+            ax2[0, j].plot(gam, tau, color=colours[rg], label=rf"$r_g$ = {rg:g}")
+            ax3[0, j].plot(gam, Ap, color=colours[rg], label=rf"$r_g$ = {rg:g}")
             if not quiet:
                 log.info(
                     f"  rg={rg:g} coupling={coupling}: tau_cr^max/tau_cr^s = "
                     f"{rec['tau_cr_max_ratio']:.4f} at gamma = {rec['gamma_at_max']:.4f}"
                 )
         for ax, lab in ((ax2[0, j], r"$\tau_{cr}/\tau_{cr}^s$"), (ax3[0, j], r"$A_p/A_p^s$")):
-            ax.set_xlabel(r"$\gamma$")
+            ax.set_xlabel(r"shear strain $\gamma$ after the reversal")
             ax.set_ylabel(lab)
-            ax.set_title(f"normal_stress_coupling = {str(coupling).lower()}", fontsize=9)
+            ax.set_title(plots.pressure_words(coupling), fontsize=9)
             ax.axhline(1.0, color="k", lw=0.5)
-            ax.legend(fontsize=7)
+            ax.legend(fontsize=7, ncols=2)
         for lv in spec["levels"]:
             ax2[0, j].axhline(lv, color="grey", ls=":", lw=0.8)
-    for fig, name in ((fig2, "fig2_tau_cr.png"), (fig3, "fig3_A_p.png")):
-        fig.suptitle(plots.wrap(f"{scene.name}: {scene.description}", 110), fontsize=9)
+            ax2[0, j].annotate(f"{lv:g}", (spec["gamma_end"], lv), fontsize=7, color="grey",
+                               ha="right", va="bottom")  # fmt: skip
+    base = {k: v for k, v in dict(P).items() if k != "normal_stress_coupling"}
+    for fig, name, what in ((fig2, "fig2_tau_cr.png", r"critical shear $\tau_{cr}/\tau_{cr}^s$"),
+                            (fig3, "fig3_A_p.png", r"shear ordering $A_p/A_p^s$")):  # fmt: skip
+        extra = plots.parameter_title({k: v for k, v in base.items() if k != "rg"}, flow=False)
+        fig.suptitle(plots.wrap(f"{what} after a reversal" + (f"; {extra}" if extra else ""),
+                                110), fontsize=9)  # fmt: skip
         plots.save(fig, out / name)
     write_csv(
         out / "curves.csv",
@@ -266,6 +273,15 @@ def _plot_phase(out, bnd, levels, pre, g0s, rg2, st):
     rg = np.array([b["rg"] for b in bnd])
     G = np.array([[np.nan if g is None else g for g in b["gamma_cr"]] for b in bnd]).T
     tau_max = [b["tau_cr_max_ratio"] for b in bnd]
-    plots.save(plots.phase_map(rg, levels, G, tau_max, st.coupling), out / "phase_diagram.png")
+    title = plots.parameter_title(_settings_keys(st), flow=False)
+    plots.save(plots.phase_map(rg, levels, G, tau_max, st.coupling, title),
+               out / "phase_diagram.png")  # fmt: skip
     T = np.array([p["threshold_ratio"] for p in pre]).reshape(len(g0s), len(rg2))
     plots.save(plots.preshear(rg2, g0s, T), out / "preshear_threshold.png")
+
+
+def _settings_keys(st: Settings) -> dict:
+    """The scene keys of strain-space settings (for titles): mu_s, the coupling, Eq. (5)."""
+    from jamctl.provenance import model, scene_keys
+
+    return scene_keys(model(st.shape, st.mu_s, st.coupling))

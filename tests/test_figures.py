@@ -1,0 +1,64 @@
+"""Figures are titled by the parameters run (never by a scene's description), in mathtext,
+without code identifiers, and jamctl's house style never changes the user's rcParams."""
+
+from __future__ import annotations
+
+import matplotlib
+import numpy as np
+
+import jamctl
+from jamctl.io import plots
+
+CODE_WORDS = ("normal_stress_coupling", "rate_magnitude", "_", "tau_cr^")
+
+
+def _texts(fig) -> list[str]:
+    out = [fig._suptitle.get_text()] if fig._suptitle is not None else []
+    for ax in fig.axes:
+        out += [ax.get_title(), ax.get_xlabel(), ax.get_ylabel()]
+        leg = ax.get_legend()
+        if leg is not None:
+            out += [t.get_text() for t in leg.get_texts()]
+    return [t for t in out if t]
+
+
+def _no_code(texts):
+    import re
+
+    for t in texts:
+        plain = re.sub(r"\$[^$]*\$", " ", t)  # mathtext is notation, not code
+        words = [w for w in plain.split() if "_" in w and not w.startswith("\\")]
+        assert not [w for w in words if w.strip(",;()").isidentifier()], t
+
+
+def test_simulation_plot_is_titled_by_the_parameters_run():
+    before = dict(matplotlib.rcParams)
+    res = jamctl.simulate(jamctl.load_scene("fig4_double_reversal", rg=0.5, accuracy="fast",
+                                            psi_c=0.8))  # fmt: skip
+    fig = res.plot()
+    title = fig.axes[0].get_title()
+    assert "$r_g$ = 0.5" in title and r"$\psi_c$ = 0.8" in title and "0.6" not in title
+    assert "Letter Fig. 4" not in title  # the scene's description says r_g = 0.6
+    _no_code(_texts(fig))
+    assert dict(matplotlib.rcParams) == before  # the house style is local to jamctl's figures
+
+
+def test_strain_space_and_phase_figures_name_the_pressure_reading(tmp_path):
+    assert plots.parameter_title({"rg": 0.6, "normal_stress_coupling": False}) == (
+        r"$r_g$ = 0.6, $p = \sigma_n$"
+    )
+    pd = jamctl.phase_diagram(rg_min=0.3, rg_max=0.8, points=4, level_points=3, gamma0_points=1,
+                              psi_c=0.7, normal_stress_coupling=False)  # fmt: skip
+    fig = pd.plot()
+    title = fig.axes[0].get_title()
+    assert r"$\psi_c$ = 0.7" in title and r"$p = \sigma_n$" in title
+    _no_code(_texts(fig))
+
+
+def test_ordered_parameter_gets_an_ordered_colormap():
+    c = plots.ordered_colours([0.2, 0.5, 0.9])
+    from matplotlib import colormaps
+
+    assert np.allclose(c[0], colormaps["viridis"](0.0)) and np.allclose(
+        c[-1], colormaps["viridis"](0.9)
+    )

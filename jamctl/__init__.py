@@ -12,7 +12,7 @@ The public API (imported lazily, so ``import jamctl`` is cheap)::
 
 from __future__ import annotations
 
-__version__ = "0.2.0"
+__version__ = "0.3.0"
 
 from jamctl import teardown as _teardown
 

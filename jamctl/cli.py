@@ -706,6 +706,9 @@ def _bench(args) -> int:
                 import shutil
 
                 shutil.rmtree(f)
+            from jamctl.provenance import machine
+
+            res["measured_on"] = machine()
             write_json(stage / "time_to_answer.json", res)
         print(json.dumps(res, indent=1))
         return 0
@@ -713,6 +716,9 @@ def _bench(args) -> int:
 
     v.number("--shapes", args.shapes, v.Range(2, 100000, integer=True))
     res = bench_critical(args.shapes, args.repeats, quiet=args.quiet)
+    from jamctl.provenance import machine
+
+    res["measured_on"] = machine()
     with staged_output(args.out, args.overwrite, "bench") as stage:
         write_json(stage / "bench_critical.json", res)
     m = res["median_s"]

@@ -293,7 +293,7 @@ class ProtocolDesign(JobResult):
         return self.table("protocol.csv")
 
     def plot(self, name: str | None = None):
-        """Schedule, simulated shear rate and tau_cr/|tau_b| against the margin bound (a robust
+        """Schedule, simulated shear rate and ``tau_cr/|tau_b|`` against the margin bound (a robust
         design: its stored figure, the schedules and every scenario's margin)."""
         if name not in (None, "protocol.png") or "nominal" in self.data:
             return super().plot(name or "protocol.png")

@@ -86,3 +86,17 @@ def scene_keys(model_block: Mapping[str, Any]) -> dict[str, Any]:
         if k in model_block:
             out[k] = model_block[k]
     return out
+
+
+def machine() -> dict[str, Any]:
+    """Where a measurement ran: the date (UTC), the machine and the versions."""
+    import os
+    import time
+
+    return {
+        "date": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+        "machine": f"{platform.system()} {platform.machine()}, {os.cpu_count()} cores",
+        "processor": platform.processor() or platform.machine(),
+        "python_implementation": platform.python_implementation(),
+        **versions(),
+    }

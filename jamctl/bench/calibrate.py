@@ -111,6 +111,9 @@ def run(out: Path, repeats: int = 3, quiet: bool = False) -> dict:
         say(f"calibrate: jamctl {statistics.median(jt):.2f} s (cost {f.cost:.6g}), SciPy "
             f"rtol {rtol:g} {tm:.2f} s (cost {runs[-1][2]:.6g})")  # fmt: skip
     res["time_series"] = time_series_case(repeats, say)
+    from jamctl.provenance import machine
+
+    res["measured_on"] = machine()
     write_json(out / "bench_calibrate.json", res)
     return res
 

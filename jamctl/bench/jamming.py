@@ -155,6 +155,9 @@ def run(out: Path, quiet: bool = False) -> dict:
     res = {"margin_dependence": fits, "band": {"level": BAND_LEVEL, **band}}
     diffs = [r[7] for r in mrows if r[7] is not None]
     res["idas_vs_strain_space_max_rel_diff"] = max(diffs) if diffs else None
+    from jamctl.provenance import machine
+
+    res["measured_on"] = machine()
     write_json(out / "jamming.json", res)
     _plot(out / "jamming.png", mrows, brows)
     return res

@@ -189,5 +189,8 @@ def run(out: Path, quiet: bool = False) -> dict:
     write_csv(out / "letter_readings.csv", ["reading", "weighted_rms", "reproduced", "of",
               "fitted", *ranked[0]["reproduced"].keys()], rows)  # fmt: skip
     res = {"tolerance": TOL, "letter": LETTER, "readings": readings, "best": best["reading"]}
+    from jamctl.provenance import machine
+
+    res["measured_on"] = machine()
     write_json(out / "letter_study.json", res)
     return res

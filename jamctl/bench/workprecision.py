@@ -552,6 +552,9 @@ def run_bench(out: Path, quick: bool = False, repeats: int = 3, quiet: bool = Fa
                     rows, f"idas-N{N}", f"scipy-{m}-N{N}", "layered-tol", "A_field"
                 )
             )
+    from jamctl.provenance import machine
+
+    summary["measured_on"] = machine()
     write_json(out / "summary.json", summary)
     _plot(out, rows)
     return summary

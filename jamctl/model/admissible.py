@@ -83,7 +83,7 @@ def check_shapes(rgs: Iterable[float], shape: Sequence[float], where: str) -> No
 
 def check_range(rg_lo: float, rg_hi: float, shape: Sequence[float], where: str) -> None:
     """:func:`check_shapes` over an interval of r_g: each factor of Eq. (5) is monotone in r_g
-    or |r_g| (the constants are non-negative), so the ends and r_g = 0 (inside) suffice."""
+    or ``|r_g|`` (the constants are non-negative), so the ends and r_g = 0 (inside) suffice."""
     inside = [0.0] if rg_lo < 0.0 < rg_hi else []
     check_shapes([rg_lo, rg_hi, *inside], shape, where)
 

@@ -56,7 +56,7 @@ DEFAULT_SHAPE = tuple(shape_vector())
 
 
 def shape_functions(rg, k=DEFAULT_SHAPE):
-    """Eq. (5): ``(lambda, psi, eta)`` for aspect ratio ``rg = (l - d)/(l + d)`` in (-1, 1):
+    """Eq. (5): ``(lambda, psi, eta)`` for aspect ratio ``rg = (l - d)/(l + d)`` in (-1, 1)::
 
         lambda = (2/pi) atan(lambda_k rg),  psi = psi_c exp(-psi_k rg^2),
         eta = eta_c atan(eta_k |rg|),
@@ -64,7 +64,7 @@ def shape_functions(rg, k=DEFAULT_SHAPE):
     with the constants, overrides and rate factor of the shape vector ``k`` (``SHAPE_VECTOR``;
     default: the Letter's printed constants). ``psi`` is returned times the rate factor c (it
     multiplies D' in Eq. 2). ``lambda`` (alignment) is odd in rg (oblate grains, rg < 0, have
-    lambda < 0); ``psi`` and ``eta`` (uses |rg|) are even. Works on floats and CasADi
+    lambda < 0); ``psi`` and ``eta`` (uses ``|rg|``) are even. Works on floats and CasADi
     expressions; every factor is differentiable in every entry of ``k``. ``eta``'s derivative at
     rg = 0 is the zero subgradient (CasADi's ``fabs'(0) = sign(0) = 0``), never NaN.
     """

@@ -287,8 +287,8 @@ def phase_diagram(
     level_points: int = 31,
     gamma0_max: float = 8.0,
     gamma0_points: int = 17,
-    mu_s: float = 0.38,
-    normal_stress_coupling: bool = True,
+    mu_s: float | None = None,
+    normal_stress_coupling: bool | None = None,
     executor: str = "serial",
     scheduler: str | None = None,
     workers: int | None = None,
@@ -302,12 +302,31 @@ def phase_diagram(
     """Jam/flow phase diagram over (r_g, level) and the pre-shear threshold (CSV, PNG, JSON).
     ``model_keys``: the Eq. (5) keys (``SHAPE_KEYS``). ``uncertainty``: a ``calibration.json``
     or an ``[uncertainty]`` TOML file: the boundary's band, linearised and by ``samples``
-    draws (``phase_uncertainty.csv``/``.png``; :mod:`jamctl.solvers.uncertainty`)."""
+    draws (``phase_uncertainty.csv``/``.png``; :mod:`jamctl.solvers.uncertainty`). One model
+    for the whole output: with a ``calibration.json`` the boundary is drawn with the fit's model
+    (its pressure reading, mu_s and Eq. (5) constants, fitted ones at their values), and a
+    keyword that contradicts it is refused; unset, ``mu_s`` is 0.38 and the coupling on."""
     from jamctl.io import validate as v
     from jamctl.jobs.critical import phase_diagram as job
     from jamctl.model import admissible
     from jamctl.solvers.phase import Settings
 
+    unc = None
+    if uncertainty is not None:
+        from jamctl.io import bounds
+        from jamctl.solvers.uncertainty import load
+
+        samples = v.number("samples", samples, v.Range(10, 100000, integer=True))
+        bounds.count("phase_diagram", "samples", samples, 5000, "samples (--samples)",
+                     v.boolean("force", force))  # fmt: skip
+        unc = load(uncertainty)
+        seed = v.number("seed", seed, v.Range(0, 2**31, integer=True))
+        if unc.model is not None:
+            mu_s, normal_stress_coupling, model_keys = _calibrated_model(
+                unc, mu_s, normal_stress_coupling, model_keys
+            )
+    mu_s = 0.38 if mu_s is None else mu_s
+    normal_stress_coupling = True if normal_stress_coupling is None else normal_stress_coupling
     a = v.phase_arguments(
         rg_min=rg_min,
         rg_max=rg_max,
@@ -327,16 +346,6 @@ def phase_diagram(
     )
     admissible.check_range(a["rg_min"], a["rg_max"], st.shape, "phase_diagram")
     v.choice("executor", executor, ("serial", "processes", "dask"))
-    unc = None
-    if uncertainty is not None:
-        from jamctl.io import bounds
-        from jamctl.solvers.uncertainty import load
-
-        samples = v.number("samples", samples, v.Range(10, 100000, integer=True))
-        bounds.count("phase_diagram", "samples", samples, 5000, "samples (--samples)",
-                     v.boolean("force", force))  # fmt: skip
-        unc = load(uncertainty)
-        seed = v.number("seed", seed, v.Range(0, 2**31, integer=True))
     return _job(
         "phase_diagram",
         lambda out: job(
@@ -360,6 +369,29 @@ def phase_diagram(
         ),
         "PhaseDiagram",
     )
+
+
+def _calibrated_model(unc, mu_s, coupling, model_keys: dict):
+    """``(mu_s, coupling, Eq. 5 keys)`` of a calibration's model, refusing given values that
+    contradict it (one model per output)."""
+    m = unc.model
+    fitted = dict(zip(unc.names, unc.mean.tolist()))
+    given = {("lam" if k == "lambda" else k): v for k, v in m["eq5_given_directly"].items()
+             if v is not None}  # fmt: skip
+    theirs = {**m["eq5_constants"], **given, "rate_magnitude": m["rate_magnitude"], **fitted}
+    theirs_mu = fitted.get("mu_s", m["mu_s"])
+    wanted = {"mu_s": (mu_s, theirs_mu),
+              "normal_stress_coupling": (coupling, m["normal_stress_coupling"]),
+              **{k: (val, theirs.get(k)) for k, val in model_keys.items()}}  # fmt: skip
+    for key, (mine, cal) in wanted.items():
+        if mine is not None and mine != cal:
+            raise InputError(
+                f"phase_diagram: {key}: {mine!r} contradicts the calibration's {cal!r} "
+                f"({unc.source}); allowed: the calibration's model (leave it unset), so that "
+                "boundary and band come from one model"
+            )
+    keys = {k: v for k, v in theirs.items() if k not in ("mu_s",) and k in SHAPE_KEYS}
+    return theirs_mu, m["normal_stress_coupling"], keys
 
 
 def design_protocol(

@@ -404,13 +404,13 @@ def _overrides(sets: list[str]) -> list[tuple[str, object]]:
     return [parse_override(s) for s in sets]
 
 
-def _strain_settings(sets: list[str]) -> tuple[float, bool, dict]:
-    """mu_s, normal_stress_coupling and the Eq. (5) keys from --set; any other key is refused
-    (it does not enter the strain-space answer)."""
+def _strain_settings(sets: list[str]) -> tuple[float | None, bool | None, dict]:
+    """mu_s, normal_stress_coupling (None: not given) and the Eq. (5) keys from --set; any
+    other key is refused (it does not enter the strain-space answer)."""
     from jamctl.api import SHAPE_KEYS
     from jamctl.io import validate as v
 
-    mu_s, coupling, shape = 0.38, True, {}
+    mu_s, coupling, shape = None, None, {}
     for key, value in _overrides(sets):
         if key == "mu_s":
             mu_s = v.number("--set mu_s", value, v.POSITIVE)
@@ -466,6 +466,8 @@ def _critical(args) -> int:
     levels = v.distinct_levels("--levels", levels)
     tol = v.number("--tol", args.tol, v.Range(1e-14, 1e-2))
     mu_s, coupling, shape = _strain_settings(args.set)
+    mu_s = 0.38 if mu_s is None else mu_s
+    coupling = True if coupling is None else coupling
     res = critical_shear(
         rgs, levels, mu_s=mu_s, normal_stress_coupling=coupling, tol=tol, method=args.method,
         sensitivities=args.sensitivities, **shape,

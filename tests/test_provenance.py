@@ -75,3 +75,22 @@ def test_levels_are_keyed_by_their_exact_value():
     assert jamctl.critical_shear(0.6, levels=1.1).gamma_cr[1.1] == a.gamma_cr[1.1]
     with pytest.raises(jamctl.InputError, match="given twice"):
         jamctl.critical_shear(0.6, (1.1, 1.10))
+
+
+def test_a_calibration_band_and_its_boundary_come_from_one_model(tmp_path):
+    """phase_diagram(uncertainty=calibration.json) drew the boundary with the printed constants
+    (peak 1.2452) and the band around the fitted ones (1.2606), under another pressure reading."""
+    fit = jamctl.calibrate("letter_fit")  # p = sigma_n, three Eq. (5) constants fitted
+    fit.save(tmp_path / "fit")
+    cal = tmp_path / "fit" / "calibration.json"
+    pd = jamctl.phase_diagram(rg_min=0.4, rg_max=0.8, points=5, level_points=2, gamma0_points=1,
+                              uncertainty=cal, samples=20)  # fmt: skip
+    m = pd.data["provenance"]["model"]
+    assert m["normal_stress_coupling"] is False
+    for k, p in fit.data["parameters"].items():
+        assert m["eq5_constants"][k] == pytest.approx(p["value"], rel=1e-12), k
+    band = pd.table("phase_uncertainty.csv")
+    assert list(band["tau_cr_max_ratio"]) == pytest.approx(list(pd.tau_cr_max_ratio), rel=1e-8)
+    with pytest.raises(jamctl.InputError, match="contradicts the calibration's"):
+        jamctl.phase_diagram(points=3, level_points=2, gamma0_points=1, uncertainty=cal,
+                             normal_stress_coupling=True)  # fmt: skip

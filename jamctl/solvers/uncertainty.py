@@ -35,6 +35,9 @@ class Uncertainty:
     mean: np.ndarray
     cov: np.ndarray
     source: str
+    #: a calibration's model (its provenance ``model`` block: the fixed constants, the pressure
+    #: reading), which the boundary must then be drawn with too; None for a TOML spread
+    model: dict | None = None
 
 
 def load(path: str | Path) -> Uncertainty:
@@ -50,8 +53,9 @@ def load(path: str | Path) -> Uncertainty:
         raise InputError(
             f"{path}: file: not UTF-8 text; allowed: a calibration.json or TOML"
         ) from None
+    model = None
     if path.suffix == ".json":
-        names, mean, cov = _from_calibration(path, text)
+        names, mean, cov, model = _from_calibration(path, text)
     else:
         try:
             tab = tomllib.loads(text).get("uncertainty")
@@ -71,12 +75,13 @@ def load(path: str | Path) -> Uncertainty:
     for n in names:
         if n not in NAMES:
             raise InputError(f"{path}: {n}: allowed parameters: {', '.join(NAMES)}")
-    return Uncertainty(names, mean, cov, str(path))
+    return Uncertainty(names, mean, cov, str(path), model)
 
 
-def _from_calibration(path: Path, text: str) -> tuple[tuple, np.ndarray, np.ndarray]:
-    """Names, means and covariance of a ``calibration.json``, each field checked: finite values,
-    finite stderr >= 0, a symmetric positive semi-definite correlation with unit diagonal."""
+def _from_calibration(path: Path, text: str) -> tuple[tuple, np.ndarray, np.ndarray, dict | None]:
+    """Names, means, covariance and model of a ``calibration.json``, each field checked: finite
+    values, finite stderr >= 0, a symmetric positive semi-definite correlation with unit
+    diagonal; the model is its provenance block's (None in files written before it existed)."""
     try:
         doc = json.loads(text)
     except json.JSONDecodeError:
@@ -108,7 +113,7 @@ def _from_calibration(path: Path, text: str) -> tuple[tuple, np.ndarray, np.ndar
         raise InputError(f"{path}: correlation: allowed: a {len(names)}x{len(names)} matrix")
     for i, row in enumerate(corr):
         for j, x in enumerate(row):
-            v.number(f"correlation[{i}][{j}]", x, v.Range(-1, 1), str(path))
+            v.number(f"correlation[{i}][{j}]", x, v.Range(-1 - 1e-9, 1 + 1e-9), str(path))
     C = np.array(corr, float)
     if np.abs(C - C.T).max() > 1e-9 or np.abs(np.diag(C) - 1).max() > 1e-9:
         raise InputError(f"{path}: correlation: allowed: symmetric with unit diagonal")
@@ -116,7 +121,15 @@ def _from_calibration(path: Path, text: str) -> tuple[tuple, np.ndarray, np.ndar
         raise InputError(
             f"{path}: correlation: not positive semi-definite; allowed: a correlation matrix"
         )
-    return names, mean, C * np.outer(sd, sd)
+    prov = doc.get("provenance")
+    model = prov.get("model") if isinstance(prov, dict) else None
+    if model is not None:
+        ok = isinstance(model, dict) and isinstance(model.get("eq5_constants"), dict)
+        if not ok or not isinstance(model.get("normal_stress_coupling"), bool):
+            raise InputError(
+                f"{path}: provenance.model: allowed: the block jamctl calibrate writes"
+            )
+    return names, mean, C * np.outer(sd, sd), model
 
 
 def admissible_draw(names, theta, base_q, rg_lo: float, rg_hi: float) -> bool:

@@ -13,6 +13,7 @@ import argparse
 import os
 import re
 import sys
+import time
 
 from jamctl import interrupt
 from jamctl.errors import InputError, JamctlError
@@ -478,11 +479,15 @@ def _critical(args) -> int:
         # 200 shapes)
         print(json.dumps(recs, indent=1 if sys.stdout.isatty() else None, allow_nan=False))
         return 0
+    reading = ("p from sigma_yy = -sigma_n (normal_stress_coupling = true)" if coupling
+               else "p = sigma_n (normal_stress_coupling = false)")  # fmt: skip
+    print(f"# tau_cr/tau_cr^s after a reversal; pressure: {reading}; gamma_cr: strain where the "
+          "level is reached")  # fmt: skip
     print(f"{'rg':>7} {'tau_max':>9} {'g_max':>8} {'tau_min':>9} {'g_min':>8}  gamma_cr")
     for r in recs:
-        f = lambda x: "    null" if x is None else f"{x:8.5f}"
+        f = lambda x: "     n/a" if x is None else f"{x:8.5f}"
         gc = ", ".join(
-            f"{k}: {'null' if x is None else f'{x:.5f}'}" for k, x in r["gamma_cr"].items()
+            f"{k}: {'not reached' if x is None else f'{x:.5f}'}" for k, x in r["gamma_cr"].items()
         )
         print(
             f"{r['rg']:7.3f} {f(r['tau_cr_max_ratio'])} {f(r['gamma_at_max'])} "
@@ -545,6 +550,17 @@ def _phase(args) -> int:
         **shape,
     )
     res.save(args.out, args.overwrite)
+    if not args.quiet:
+        t, r = res.tau_cr_max_ratio, res.rg
+        k = int(t.argmax())
+        print(f"jamming boundary tau_cr^max/tau_cr^s over r_g in [{r[0]:g}, {r[-1]:g}]: "
+              f"{t.min():.4f} to {t[k]:.4f} (peak at r_g = {r[k]:.4g}); a reversal below it "
+              "jams", file=sys.stderr)  # fmt: skip
+        unc = res.data.get("uncertainty")
+        if unc:
+            print(f"uncertainty: {unc['samples']} draws, {unc['truncated_mass']:.1%} of the mass "
+                  f"outside the admissible set cut off, {len(unc['failed_samples'])} failed",
+                  file=sys.stderr)  # fmt: skip
     return 0
 
 
@@ -814,8 +830,11 @@ def main(argv: list[str] | None = None) -> int:
     from jamctl.io.progress import setup_cli_logging
 
     setup_cli_logging(getattr(args, "quiet", False))
+    t0 = time.perf_counter()
     try:
-        return interrupt.run_interruptible(lambda: COMMANDS[args.cmd](args))
+        rc = interrupt.run_interruptible(lambda: COMMANDS[args.cmd](args))
+        _say_where(args, rc, time.perf_counter() - t0)
+        return rc
     except interrupt.Interrupted as e:
         print("jamctl: interrupted", file=sys.stderr)
         return e.exit_status
@@ -836,6 +855,22 @@ def main(argv: list[str] | None = None) -> int:
             file=sys.stderr,
         )
         return EX_SOFTWARE
+
+
+def _say_where(args, rc: int, seconds: float) -> None:
+    """One line on stderr: where a command wrote its files and how long it took."""
+    out = getattr(args, "out", None)
+    if out is None or rc not in (0, 4) or getattr(args, "quiet", False):
+        return
+    from pathlib import Path
+
+    from jamctl.io.output import MARKER
+
+    target = Path(out)
+    if (target / MARKER).is_file():
+        files = sorted(p.name for p in target.iterdir() if p.is_file() and p.name != MARKER)
+        shown = ", ".join(files[:6]) + (f" and {len(files) - 6} more" if len(files) > 6 else "")
+        print(f"jamctl: wrote {target}/ ({shown}) in {seconds:.1f} s", file=sys.stderr)
 
 
 def _one_line(e: Exception) -> str:

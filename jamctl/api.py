@@ -133,7 +133,7 @@ def simulate(
         "model": choice.model,
         "orientation": choice.orientation,
         "model_reason": choice.reason,
-        "cells": runs[0][1].cells,
+        "model_cells": runs[0][1].cells,
         "parameters": {k: P[k] for k in SUMMARY_KEYS},
         "solver": dict(scene.solver),
         "tau_cr_s": runs[0][1].tau_scale,

@@ -188,7 +188,7 @@ class SimulationResult:
         """Fig. 4-like: every case's shear rate and strain against t_hat, titled by the
         parameters run."""
         P = self.summary["parameters"]
-        model = f"{self.model} model" + (f", {self.summary['cells']} cells"
+        model = f"{self.model} model" + (f", {self.summary['model_cells']} cells"
                                          if self.model == "layered" else "")  # fmt: skip
         return plots.rate_strain(self.cases, f"{plots.parameter_title(P)}; {model}")
 

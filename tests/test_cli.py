@@ -44,7 +44,7 @@ def test_run_writes_summary_csv_and_plots(tmp_path):
     )
     assert r.returncode == 0, r.stderr
     summ = json.loads((out / "summary.json").read_text())
-    assert summ["model"] == "homogeneous" and summ["cells"] == 1
+    assert summ["model"] == "homogeneous" and summ["model_cells"] == 1
     assert set(summ["parameters"]) == {
         "rg",
         "mu_s",
@@ -94,7 +94,7 @@ def test_set_overrides_and_model_forcing(tmp_path, write_scene):
     )
     assert r.returncode == 0, r.stderr
     summ = json.loads((out / "summary.json").read_text())
-    assert summ["model"] == "layered" and summ["cells"] == 4
+    assert summ["model"] == "layered" and summ["model_cells"] == 4
     assert summ["parameters"]["normal_stress_coupling"] is False
     assert (out / "fields.csv").exists()
 

@@ -10,8 +10,6 @@ The public API (imported lazily, so ``import jamctl`` is cheap)::
     jamctl.load_result("out/fig4")
 """
 
-from __future__ import annotations
-
 __version__ = "0.3.0"
 
 from jamctl import teardown as _teardown
@@ -28,6 +26,7 @@ _API = {
     "SHAPE_KEYS": "jamctl.api",
     "export": "jamctl.api",
     "CriticalShear": "jamctl.job_results",
+    "CalibrationResult": "jamctl.job_results",
     "JobResult": "jamctl.job_results",
     "PhaseDiagram": "jamctl.job_results",
     "ExportResult": "jamctl.job_results",
@@ -58,4 +57,4 @@ def __getattr__(name: str):
 
 
 def __dir__():
-    return sorted(list(globals()) + __all__)
+    return sorted(["__version__", *__all__])

@@ -24,6 +24,7 @@ from jamctl.results import CaseResult, SimulationResult, load_result
 if TYPE_CHECKING:
     from jamctl.io.scene import Scene
     from jamctl.job_results import (
+        CalibrationResult,
         CriticalShear,
         ExportResult,
         JobResult,
@@ -36,6 +37,7 @@ if TYPE_CHECKING:
 #: (imported when a job makes one) and reachable here too (``jamctl.api.CriticalShear``).
 _JOB_RESULTS = (
     "CriticalShear",
+    "CalibrationResult",
     "JobResult",
     "ExportResult",
     "WorkPrecisionResult",
@@ -423,7 +425,7 @@ def calibrate(
     quiet: bool = True,
     data: Sequence[Mapping[str, Any]] | None = None,
     force: bool = False,
-) -> JobResult:
+) -> CalibrationResult:
     """Fit the model to the data of a ``kind = "calibrate"`` scene (``data`` is
     ``calibration.json``; files: ``residuals.csv``, ``fit.png``, ``fitted.toml``). Starts run
     through the sweep ``executor`` (serial, processes, dask). ``data``: the data sets from
@@ -449,6 +451,7 @@ def calibrate(
         lambda out: run_calibration(
             scene, out, executor, workers, scheduler, quiet, v.boolean("force", force)
         ),  # fmt: skip
+        "CalibrationResult",
     )
 
 

@@ -79,7 +79,7 @@ class CriticalShear:
         """Fig. 2-like: ``tau_cr / tau_cr^s`` against strain, with the levels and extrema."""
         gam = np.linspace(0.0, gamma_end, 400)
         fig, ax = plots.subplots(figsize=(7, 4.5))
-        ax.plot(gam, self.curve(gam), color="C0", label=f"r_g = {self.rg:g}")
+        ax.plot(gam, self.curve(gam), color="C0", label=rf"$r_g$ = {self.rg:g}")
         ax.plot(
             [self.gamma_at_max],
             [self.tau_cr_max_ratio],
@@ -90,21 +90,29 @@ class CriticalShear:
         for (lv, g), st in zip(self.gamma_cr.items(), plots.styles()):
             ax.axhline(lv, color="grey", ls=st["ls"], lw=0.8)
             if g is not None:
-                ax.plot([g], [lv], "o", color=st["color"], label=f"gamma_cr({lv:g}) = {g:.4f}")
+                ax.plot([g], [lv], "o", color=st["color"],
+                        label=rf"$\gamma_{{cr}}$({lv:g}) = {g:.4f}")  # fmt: skip
         ax.set_xlabel(r"shear strain after the reversal $\gamma$")
         ax.set_ylabel(r"critical shear $\tau_{cr}/\tau_{cr}^s$ (Eq. 7)")
-        ax.set_title(
-            plots.wrap(
-                f"r_g = {self.rg:g}, normal_stress_coupling = "
-                f"{str(self.normal_stress_coupling).lower()}"
-            ),
-            fontsize=9,
-        )
+        from jamctl.provenance import scene_keys
+
+        keys = {**scene_keys(self.record["provenance"]["model"]), "rg": self.rg}
+        ax.set_title(plots.wrap(plots.parameter_title(keys, flow=False)), fontsize=9)
         ax.legend(fontsize=8)
         return fig
 
     def to_dict(self) -> dict:
         return dict(self.record)
+
+    def save(self, out: str | Path, overwrite: bool = False) -> Path:
+        """Write ``critical.json`` (this record, as ``jamctl critical --json`` prints it) and
+        ``tau_cr.png`` into ``out`` (the rule of :mod:`jamctl.io.output`)."""
+        from jamctl.io.output import staged_output, write_json
+
+        with staged_output(out, overwrite, "critical", "save: out") as stage:
+            write_json(stage / "critical.json", self.record)
+            plots.save(self.plot(), stage / "tau_cr.png")
+        return Path(out)
 
 
 @cache
@@ -256,6 +264,14 @@ class PhaseDiagram(JobResult):
         rg, g0 = np.unique(t["rg"]), np.unique(t["gamma0"])
         return rg, g0, t["threshold_ratio"].reshape(len(g0), len(rg))
 
+    @property
+    def band(self) -> dict[str, np.ndarray] | None:
+        """With ``uncertainty``: the boundary's band as arrays (``rg``, ``tau_cr_max_ratio`` at
+        the mean, ``linear_sd``, ``sample_sd``, ``sample_q025``, ``sample_q975``, ...)."""
+        if "phase_uncertainty.csv" not in self.files:
+            return None
+        return self.table("phase_uncertainty.csv")
+
     def plot(self, name: str | None = None):
         """The phase diagram (default) or ``"preshear_threshold.png"``, drawn from the arrays."""
         if name in (None, "phase_diagram.png"):
@@ -310,3 +326,42 @@ class ProtocolDesign(JobResult):
             d["margin"],
             title,
         )
+
+
+@dataclass(frozen=True, eq=False)
+class CalibrationResult(JobResult):
+    """A fit of the model to data: ``calibration.json`` as ``data``, and its pieces by name."""
+
+    @property
+    def parameters(self) -> dict[str, dict]:
+        """``{name: {value, stderr, ci95, ci95_outside_bounds, start, bound_active}}``."""
+        return self.data["parameters"]
+
+    @property
+    def values(self) -> dict[str, float]:
+        return {k: p["value"] for k, p in self.parameters.items()}
+
+    @property
+    def status(self) -> str:
+        """``ok``, ``lack of fit: ...``, ``unidentifiable: ...`` or ``no degrees of freedom``."""
+        return self.data["status"]
+
+    @property
+    def correlation(self) -> np.ndarray | None:
+        """The correlation matrix (NaN where a parameter is unidentifiable), or None."""
+        c = self.data["correlation"]
+        return None if c is None else np.array([[np.nan if x is None else x for x in row]
+                                                for row in c], float)  # fmt: skip
+
+    @property
+    def identifiability(self) -> dict:
+        return self.data["identifiability"]
+
+    def fitted_scene(self):
+        """The ``kind = "critical"`` scene of the fitted model (``fitted.toml``), loaded."""
+        from jamctl.io.scene import load_scene
+
+        with tempfile.TemporaryDirectory(prefix="jamctl-fit-") as d:
+            path = Path(d) / "fitted.toml"
+            path.write_bytes(self.files["fitted.toml"])
+            return load_scene(path)

@@ -1,6 +1,7 @@
 """The public API: the README example, result objects and the save/load round trip (the
 committed reference outputs are checked in tests/test_references.py)."""
 
+import json
 import subprocess
 import sys
 from pathlib import Path
@@ -152,3 +153,21 @@ def test_typed_export_result():
     assert val == pytest.approx(strain.critical_shear(a, 1.0, 0.6, 0.38, True) * 1000, rel=1e-14)
     with pytest.raises(KeyError, match="not exported"):
         res.function("nope")
+
+
+def test_result_objects_are_uniform(tmp_path):
+    fit = jamctl.calibrate("letter_fit")
+    assert isinstance(fit, jamctl.CalibrationResult) and isinstance(fit, jamctl.JobResult)
+    assert set(fit.values) == set(fit.parameters) == {"lambda_k", "psi_c", "eta_c"}
+    assert fit.correlation.shape == (3, 3) and fit.status == "ok"
+    assert fit.fitted_scene().kind == "critical" and isinstance(fit.plot(), Figure)
+    c = jamctl.critical_shear(0.6, 1.1)  # a scalar level
+    c.save(tmp_path / "c")
+    assert json.loads((tmp_path / "c" / "critical.json").read_text())["rg"] == 0.6
+    unc = tmp_path / "u.toml"
+    unc.write_text("[uncertainty]\npsi_c = [0.85, 0.02]\n")
+    pd = jamctl.phase_diagram(rg_min=0.4, rg_max=0.8, points=4, level_points=2, gamma0_points=1,
+                              uncertainty=unc, samples=12)  # fmt: skip
+    assert pd.band["sample_sd"].shape == (4,) and np.all(pd.band["linear_sd"] > 0)
+    assert jamctl.phase_diagram(points=3, level_points=2, gamma0_points=1).band is None
+    assert not {"annotations", "teardown"} & set(dir(jamctl))

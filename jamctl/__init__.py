@@ -19,6 +19,7 @@ _teardown.register()  # caches are kept, not freed, at exit (jamctl/teardown.py)
 _API = {
     "load_scene": "jamctl.api",
     "simulate": "jamctl.api",
+    "run_scene": "jamctl.api",
     "critical_shear": "jamctl.api",
     "phase_diagram": "jamctl.api",
     "design_protocol": "jamctl.api",
@@ -32,7 +33,7 @@ _API = {
     "ExportResult": "jamctl.job_results",
     "WorkPrecisionResult": "jamctl.job_results",
     "ProtocolDesign": "jamctl.job_results",
-    "work_precision": "jamctl.api",
+    "work_precision": "jamctl.bench.workprecision",
     "LETTER": "jamctl.api",
     "load_result": "jamctl.results",
     "SimulationResult": "jamctl.results",

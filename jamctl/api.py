@@ -30,7 +30,6 @@ if TYPE_CHECKING:
         JobResult,
         PhaseDiagram,
         ProtocolDesign,
-        WorkPrecisionResult,
     )
 
 #: The result classes of the jobs other than simulation, defined in :mod:`jamctl.job_results`
@@ -56,7 +55,7 @@ def __getattr__(name: str):
 
 __all__ = [
     "LETTER",
-    "work_precision",
+    "run_scene",
     "load_scene",
     "simulate",
     "critical_shear",
@@ -373,6 +372,36 @@ def phase_diagram(
     )
 
 
+def run_scene(
+    scene: Scene | str | Path,
+    *,
+    model: str | None = None,
+    orientation: str | None = None,
+    quiet: bool = True,
+    force: bool = False,
+):
+    """Run a scene of any kind, as ``jamctl run`` does: a ``SimulationResult`` (simulate), a
+    ``ProtocolDesign`` (protocol), a ``CalibrationResult`` (calibrate) or a ``JobResult`` with
+    Figs. 2-3 and the Letter comparison (critical). ``model``, ``orientation`` and ``force``
+    apply to simulations only."""
+    scene = _as_scene(scene)
+    if scene.kind == "simulate":
+        return simulate(scene, model=model, orientation=orientation, quiet=quiet, force=force)
+    for key, val in (("model", model), ("orientation", orientation), ("force", force or None)):
+        if val is not None:
+            raise InputError(
+                f'{scene.path}: {key}: does not apply to a kind = "{scene.kind}" scene; allowed: '
+                'only with kind = "simulate"'
+            )
+    if scene.kind == "protocol":
+        return design_protocol(scene, quiet=quiet)
+    if scene.kind == "calibrate":
+        return calibrate(scene, quiet=quiet)
+    from jamctl.jobs.critical import run_critical_scene
+
+    return _job("critical", lambda out: run_critical_scene(scene, out, quiet=quiet))
+
+
 def _calibrated_model(unc, mu_s, coupling, model_keys: dict):
     """``(mu_s, coupling, Eq. 5 keys)`` of a calibration's model, refusing given values that
     contradict it (one model per output)."""
@@ -453,17 +482,6 @@ def calibrate(
         ),  # fmt: skip
         "CalibrationResult",
     )
-
-
-def work_precision(
-    *, quick: bool = True, repeats: int = 1, quiet: bool = True
-) -> WorkPrecisionResult:
-    """The work-precision study of ``jamctl bench`` (``data`` is its summary.json)."""
-    from jamctl.bench.workprecision import run_bench
-    from jamctl.io import validate as v
-
-    v.number("repeats", repeats, v.Range(1, 100, integer=True))
-    return _job("bench", lambda out: run_bench(out, quick, repeats, quiet), "WorkPrecisionResult")
 
 
 def export(

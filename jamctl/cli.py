@@ -428,9 +428,9 @@ def _strain_settings(sets: list[str]) -> tuple[float | None, bool | None, dict]:
 
 
 def _run(args) -> int:
+    from jamctl.api import run_scene
     from jamctl.io.output import check_target
     from jamctl.io.scene import load_scene
-    from jamctl.jobs.simulate import run_scene
 
     check_target(args.out, args.overwrite)
     sets = _overrides(args.set)
@@ -446,11 +446,23 @@ def _run(args) -> int:
                 )
         if args.force:
             raise InputError(f'{args.scene}: --force: applies to kind = "simulate" only')
-    summary = run_scene(
-        scene, args.out, args.model, args.orientation, args.quiet, args.overwrite, args.force
-    )
+    if scene.kind == "simulate":
+        res = run_scene(scene, model=args.model, orientation=args.orientation, quiet=args.quiet,
+                        force=args.force)  # fmt: skip
+    else:
+        res = run_scene(scene, quiet=args.quiet)
+    res.save(args.out, args.overwrite)
     if scene.kind == "protocol":
-        return _protocol_status(summary)
+        return _protocol_status(res.data)
+    if scene.kind == "calibrate":
+        return _fit_status(res, args)
+    if scene.kind == "simulate" and not args.quiet:
+        for c in res.summary["cases"]:
+            f = lambda v: "     —" if v is None else f"{v:6.4g}"  # noqa: E731
+            print(f"  {c['label']:>8}: jammed={c['jammed']!s:5} t_jam={f(c['t_jam'])} "
+                  f"gamma_jam={f(c['gamma_jam'])} gamma_cr={f(c['gamma_cr'])} "
+                  f"t_unjam={f(c['t_unjam'])} t_recover={f(c['t_recover'])} "
+                  f"({c['wall_s']:.2f} s)", file=sys.stderr)  # fmt: skip
     return 0
 
 
@@ -614,6 +626,11 @@ def _calibrate(args) -> int:
     res = calibrate(scene, executor=args.executor, workers=args.workers,
                     scheduler=args.scheduler, quiet=args.quiet, force=args.force)  # fmt: skip
     res.save(args.out, args.overwrite)
+    return _fit_status(res, args)
+
+
+def _fit_status(res, args) -> int:
+    """Exit 4 on a lack of fit (the files are written); a note for other statuses."""
     status = res.data["status"]
     if status.startswith("lack of fit"):
         print(f"jamctl: check failed: {status}; files written to {args.out}", file=sys.stderr)

@@ -558,3 +558,14 @@ def run_bench(out: Path, quick: bool = False, repeats: int = 3, quiet: bool = Fa
     write_json(out / "summary.json", summary)
     _plot(out, rows)
     return summary
+
+
+def work_precision(*, quick: bool = True, repeats: int = 1, quiet: bool = True):
+    """The work-precision study of ``jamctl bench`` as a ``WorkPrecisionResult`` (``data`` is
+    its summary.json); ``jamctl.work_precision``."""
+    from jamctl.api import _job
+    from jamctl.io import validate as v
+
+    v.number("repeats", repeats, v.Range(1, 100, integer=True))
+    v.boolean("quick", quick)
+    return _job("bench", lambda out: run_bench(out, quick, repeats, quiet), "WorkPrecisionResult")

@@ -7,12 +7,10 @@ reports progress (a line on a terminal only: nothing is written to logs or pipes
 from __future__ import annotations
 
 from collections.abc import Callable
-from pathlib import Path
 
 import numpy as np
 
 from jamctl.discretise import reduction
-from jamctl.io.output import check_target, staged_output
 from jamctl.io.progress import ProgressLine, log
 from jamctl.io.scene import Scene
 from jamctl.solvers import summary as results
@@ -111,51 +109,3 @@ def steady_info(scene: Scene, pre: float) -> dict:
         "eigenvalues": [[float(e.real), float(e.imag)] for e in eig],
         "stable": bool(np.all(eig.real < 0)),
     }
-
-
-def run_scene(
-    scene: Scene,
-    out: str | Path,
-    force_model=None,
-    force_orientation=None,
-    quiet=False,
-    overwrite: bool = False,
-    force: bool = False,
-) -> dict:
-    """Run a scene and write its result files into ``out`` (the rule of
-    :mod:`jamctl.io.output`, checked before any work)."""
-    check_target(out, overwrite)
-    if scene.kind == "protocol":
-        from jamctl.solvers.protocol import run_protocol
-
-        with staged_output(out, overwrite, "protocol") as stage:
-            return run_protocol(scene, stage, quiet=quiet)
-    if scene.kind == "calibrate":
-        from jamctl.jobs.calibrate import run_calibration
-
-        with staged_output(out, overwrite, "calibrate") as stage:
-            return run_calibration(scene, stage, quiet=quiet)
-    if scene.kind == "critical":
-        from jamctl.jobs.critical import run_critical_scene
-
-        with staged_output(out, overwrite, "critical") as stage:
-            return run_critical_scene(scene, stage, quiet=quiet)
-    from jamctl.api import simulate
-
-    result = simulate(
-        scene, model=force_model, orientation=force_orientation, quiet=quiet, force=force
-    )
-    result.save(out, overwrite)
-    if not quiet:
-        for c in result.summary["cases"]:
-            log.info(
-                f"  {c['label']:>8}: jammed={c['jammed']!s:5} t_jam={_f(c['t_jam'])} "
-                f"gamma_jam={_f(c['gamma_jam'])} gamma_cr={_f(c['gamma_cr'])} "
-                f"t_unjam={_f(c['t_unjam'])} t_recover={_f(c['t_recover'])} "
-                f"({c['wall_s']:.2f} s)"
-            )
-    return result.summary
-
-
-def _f(v):
-    return "  null" if v is None else f"{v:.4g}"

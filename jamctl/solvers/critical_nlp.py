@@ -4,7 +4,6 @@
 from __future__ import annotations
 
 from functools import cache
-from typing import TYPE_CHECKING
 
 import casadi as ca
 import numpy as np
@@ -12,13 +11,11 @@ import numpy as np
 from jamctl.errors import SolverError
 from jamctl.model import strain
 
-if TYPE_CHECKING:
-    from jamctl.solvers.critical import Reversal
 
-
-def nlp_maximum(rev: Reversal, k: int):
+def nlp_maximum(rev, k: int):
     """``(gamma, state, [tau_cr, g, g2, g3])`` at the maximum in the grid bracket
-    ``[gamma_k, gamma_k+1]`` of ``rev.scan``."""
+    ``[gamma_k, gamma_k+1]`` of ``rev.scan`` (``rev``: a :class:`.critical.Reversal`; not
+    imported here, so the two modules do not import each other)."""
     gam, X = rev.scan.gamma, rev.scan.states
     lo, hi = gam[k], gam[k + 1]
     solver = _nlp_solver(rev.tol)

@@ -89,7 +89,7 @@ def run_calibration(
     _write_residuals(out / "residuals.csv", prob, vals, r)
     write_json(out / "calibration.json", res)
     _write_fitted(out / "fitted.toml", scene, prob, theta)
-    plots.save(_plot(prob, vals, r), out / "fit.png")
+    plots.save(_plot(prob, vals, r, res), out / "fit.png")
     if not quiet:
         for name, p in res["parameters"].items():
             se = "unidentifiable" if p["stderr"] is None else f"+- {p['stderr']:.3g}"
@@ -144,26 +144,67 @@ def _toml(val) -> str:
     return repr(val)
 
 
-def _plot(prob, vals, r):
-    fig, ax = plots.subplots(1, 2, figsize=(11, 4))
+_YLABEL = {"tau_cr_ratio": r"critical shear $\tau_{cr}/\tau_{cr}^s$",
+           "A_p_ratio": r"shear ordering $A_p/A_p^s$",
+           "shear_rate": r"shear rate $d\gamma/d\hat t$", "gamma": r"strain $\gamma$"}  # fmt: skip
+_SYMBOL = {"lambda_k": r"\lambda_k", "psi_c": r"\psi_c", "psi_k": r"\psi_k", "eta_c": r"\eta_c",
+           "eta_k": r"\eta_k", "mu_s": r"\mu_s", "mu_1": r"\mu_1", "H_over_d": r"H/d",
+           "lam": r"\lambda", "psi": r"\psi", "eta": r"\eta"}  # fmt: skip
+
+
+@plots.styled
+def _plot(prob, vals, r, stats):
+    """Data and fit against strain (or time), the weighted residuals, and the fitted values
+    with their 95 % intervals in the figure; a fit to targets only shows data against model."""
+    fig, ax = plots.subplots(1, 2, figsize=(11, 4.2))
+    ns, nt = len(prob.series), len(prob.targets)
+    curves = [(s, s.gamma) for s in prob.series] + [(ts, ts.t) for ts in prob.runs]
+    models = vals[:ns] + vals[ns + nt :]
+    colours = plots.ordered_colours([c.rg for c, _ in curves]) if curves else []
     k = 0
-    nt = len(prob.targets)
-    curves = [(s.label, s.gamma, s.y) for s in prob.series]
-    curves += [(ts.label, ts.t, ts.y) for ts in prob.runs]
-    models = vals[: len(prob.series)] + vals[len(prob.series) + nt :]
-    for (label, x, y), m in zip(curves, models):
+    for (c, x), m, col in zip(curves, models, colours):
         if k == sum(len(s.y) for s in prob.series):
             k += nt  # the targets' residuals sit between the curves and the time series
-        line = ax[0].plot(x, y, "o", ms=3, label=label)[0]
-        ax[0].plot(x, m, "-", color=line.get_color())
-        ax[1].plot(x, r[k : k + len(y)], ".", color=line.get_color())
-        k += len(y)
-    ax[0].set(xlabel="gamma (curves) or t_hat (time series)", ylabel="data",
-              title="data (o) and fit (-)")  # fmt: skip
-    ax[1].axhline(0, color="k", lw=0.5)
-    ax[1].set(xlabel="gamma or t_hat", ylabel="(model - data)/sigma", title="weighted residuals")
+        ax[0].plot(x, c.y, "o", ms=3, color=col, label=rf"$r_g$ = {c.rg:g}: data")
+        ax[0].plot(x, m, "-", color=col, label=rf"$r_g$ = {c.rg:g}: fit")
+        ax[1].plot(x, r[k : k + len(c.y)], ".", color=col)
+        k += len(c.y)
+    kinds = {c.what for c, _ in curves}
     if curves:
+        ax[0].set_xlabel(r"time $\hat t$" if kinds <= {"shear_rate", "gamma"}
+                         else r"shear strain $\gamma$ after the reversal")  # fmt: skip
+        ax[0].set_ylabel(_YLABEL[kinds.pop()] if len(kinds) == 1 else "data and fit")
+        ax[0].legend(fontsize=7, ncols=2)
+    elif nt:  # targets only: each target's data (with its tolerance) against the model
+        y = np.array([t.y for t in prob.targets])
+        s = np.array([t.sigma for t in prob.targets])
+        mod = np.array([float(np.ravel(v)[0]) for v in vals[ns : ns + nt]])
+        idx = np.arange(nt)
+        ax[0].errorbar(idx, y, yerr=s, fmt="o", color="C0", label="data (tolerance)")
+        ax[0].plot(idx, mod, "x", color="C3", ms=8, label="fit")
+        ax[0].set_xticks(idx, [t.label.split(":", 1)[-1] for t in prob.targets], rotation=20,
+                         fontsize=7, ha="right")  # fmt: skip
+        ax[0].set_ylabel("target value")
         ax[0].legend(fontsize=7)
+        k0 = sum(len(s.y) for s in prob.series)
+        ax[1].plot(idx, r[k0 : k0 + nt], "o", color="C0")
+        ax[1].set_xticks(idx, [t.label.split(":", 1)[-1] for t in prob.targets], rotation=20,
+                         fontsize=7, ha="right")  # fmt: skip
+    lines = []
+    for name, p in stats["parameters"].items():
+        sym = _SYMBOL.get(name, name.replace("_", r"\_"))
+        if p["stderr"] is None:
+            lines.append(rf"${sym}$ = {p['value']:.4g} (unidentifiable)")
+        else:
+            lo, hi = p["ci95"]
+            lines.append(rf"${sym}$ = {p['value']:.4g} $\pm$ {p['stderr']:.2g}, "
+                         f"95 %: [{lo:.3g}, {hi:.3g}]")  # fmt: skip
+    ax[0].text(0.02, 0.02, "\n".join(lines), transform=ax[0].transAxes, fontsize=7,
+               va="bottom", bbox={"fc": "white", "alpha": 0.8, "lw": 0})  # fmt: skip
+    ax[0].set_title(plots.wrap(f"fit: {stats['status']}", 70))
+    ax[1].axhline(0, color="k", lw=0.5)
+    ax[1].set(xlabel=r"shear strain $\gamma$ (or time $\hat t$)" if curves else "target",
+              ylabel="(model − data)/σ", title="weighted residuals")  # fmt: skip
     return fig
 
 

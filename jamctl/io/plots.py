@@ -36,9 +36,10 @@ STYLE = {
 }
 #: The Eq. (5) constants as printed (a title names those that differ).
 _PRINTED = {"lambda_k": 5.5, "psi_c": 0.85, "psi_k": 4.0, "eta_c": 0.746, "eta_k": 4.266}
-_SYMBOL = {"lambda_k": r"\lambda_k", "psi_c": r"\psi_c", "psi_k": r"\psi_k", "eta_c": r"\eta_c",
+#: Mathtext symbols of the scene keys (titles, legends, fitted values).
+SYMBOLS = {"lambda_k": r"\lambda_k", "psi_c": r"\psi_c", "psi_k": r"\psi_k", "eta_c": r"\eta_c",
            "eta_k": r"\eta_k", "mu_s": r"\mu_s", "mu_1": r"\mu_1", "beta": r"\beta",
-           "lam": r"\lambda", "psi": r"\psi", "eta": r"\eta"}  # fmt: skip
+           "lam": r"\lambda", "psi": r"\psi", "eta": r"\eta", "H_over_d": "H/d"}  # fmt: skip
 _DEFAULTS = {"mu_s": 0.38, "mu_1": 45.2, "beta": 1.0}
 
 
@@ -56,7 +57,7 @@ def parameter_title(P, flow: bool = True) -> str:
         val = P.get(k)
         default = _PRINTED.get(k, _DEFAULTS.get(k))
         if val is not None and val != default:
-            parts.append(rf"${_SYMBOL[k]}$ = {val:g}")
+            parts.append(rf"${SYMBOLS[k]}$ = {val:g}")
     if "normal_stress_coupling" in P:
         parts.append(pressure_words(P["normal_stress_coupling"]))
     if P.get("rate_magnitude", "letter") != "letter":

@@ -147,9 +147,6 @@ def _toml(val) -> str:
 _YLABEL = {"tau_cr_ratio": r"critical shear $\tau_{cr}/\tau_{cr}^s$",
            "A_p_ratio": r"shear ordering $A_p/A_p^s$",
            "shear_rate": r"shear rate $d\gamma/d\hat t$", "gamma": r"strain $\gamma$"}  # fmt: skip
-_SYMBOL = {"lambda_k": r"\lambda_k", "psi_c": r"\psi_c", "psi_k": r"\psi_k", "eta_c": r"\eta_c",
-           "eta_k": r"\eta_k", "mu_s": r"\mu_s", "mu_1": r"\mu_1", "H_over_d": r"H/d",
-           "lam": r"\lambda", "psi": r"\psi", "eta": r"\eta"}  # fmt: skip
 
 
 @plots.styled
@@ -192,7 +189,7 @@ def _plot(prob, vals, r, stats):
                          fontsize=7, ha="right")  # fmt: skip
     lines = []
     for name, p in stats["parameters"].items():
-        sym = _SYMBOL.get(name, name.replace("_", r"\_"))
+        sym = plots.SYMBOLS.get(name, name.replace("_", r"\_"))
         if p["stderr"] is None:
             lines.append(rf"${sym}$ = {p['value']:.4g} (unidentifiable)")
         else:

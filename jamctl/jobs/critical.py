@@ -244,16 +244,7 @@ def _uncertainty(out, bnd, st, unc, samples, seed, executor, scheduler, workers,
     write_csv(out / "phase_uncertainty.csv", ["rg", "tau_cr_max_ratio", "linear_sd",
               "linear_lo95", "linear_hi95", "sample_mean", "sample_sd", "sample_q025",
               "sample_q975"], rows)  # fmt: skip
-    fig, ax = plots.subplots(figsize=(7, 4.5))
-    rg = np.array(b["rg"])
-    ax.fill_between(rg, b["sample_q025"], b["sample_q975"], alpha=0.3, label="sampled 95 %")
-    ax.plot(rg, b["nominal"] - z * b["linear_sd"], "k--", lw=0.8, label="linearised 95 %")
-    ax.plot(rg, b["nominal"] + z * b["linear_sd"], "k--", lw=0.8)
-    ax.plot(rg, b["nominal"], "k-", label="tau_cr^max at the mean")
-    title = f"jamming boundary with parameter uncertainty ({', '.join(unc.names)})"
-    ax.set(xlabel="r_g", ylabel=r"$\tau_{cr}^{max}/\tau_{cr}^s$", title=title)
-    ax.legend(fontsize=8)
-    plots.save(fig, out / "phase_uncertainty.png")
+    plots.save(_plot_band(b, unc, z), out / "phase_uncertainty.png")
     ratio = b["sample_sd"] / np.where(b["linear_sd"] > 0, b["linear_sd"], np.nan)
     return {
         "source": unc.source,
@@ -285,3 +276,27 @@ def _settings_keys(st: Settings) -> dict:
     from jamctl.provenance import model, scene_keys
 
     return scene_keys(model(st.shape, st.mu_s, st.coupling))
+
+
+@plots.styled
+def _plot_band(b: dict, unc, z: float):
+    """The boundary with its bands (top) and the bands' deviation from the boundary (bottom:
+    a band of sd 1e-4 on a 1.0-1.26 axis would be invisible above)."""
+    fig, (ax, dev) = plots.subplots(2, 1, figsize=(7, 6), sharex=True,
+                                    gridspec_kw={"height_ratios": [2, 1]})  # fmt: skip
+    rg, nom = np.array(b["rg"]), np.asarray(b["nominal"])
+    lo, hi, sd = np.asarray(b["sample_q025"]), np.asarray(b["sample_q975"]), b["linear_sd"]
+    ax.fill_between(rg, lo, hi, alpha=0.3, color="C0", label="sampled 95 %")
+    ax.plot(rg, nom, "k-", label=r"$\tau_{cr}^{max}/\tau_{cr}^s$ at the mean")
+    ax.set_ylabel(r"jamming threshold $\tau_{cr}^{max}/\tau_{cr}^s$")
+    names = ", ".join(f"${plots.SYMBOLS.get(n, n)}$" for n in unc.names)
+    ax.set_title(plots.wrap(f"jamming boundary with the uncertainty of {names}; "
+                            f"{b['samples']} draws"))  # fmt: skip
+    ax.legend(fontsize=8)
+    dev.fill_between(rg, lo - nom, hi - nom, alpha=0.3, color="C0", label="sampled 95 %")
+    dev.plot(rg, z * sd, "k--", lw=0.8, label="linearised 95 %")
+    dev.plot(rg, -z * sd, "k--", lw=0.8)
+    dev.axhline(0, color="k", lw=0.5)
+    dev.set(xlabel=r"aspect ratio $r_g$", ylabel="deviation from the mean")
+    dev.legend(fontsize=7)
+    return fig

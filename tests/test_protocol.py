@@ -1,6 +1,7 @@
 """Traction protocol design: optimality, baselines, verification, infeasibility, two methods."""
 
 import json
+import re
 import subprocess
 import sys
 import warnings
@@ -9,6 +10,7 @@ import numpy as np
 import pytest
 from conftest import PROBLEMS
 
+import jamctl
 from jamctl.io.scene import load_scene
 from jamctl.solvers import protocol as P
 
@@ -299,3 +301,23 @@ def test_default_method_falls_back_to_shooting(tmp_path):
     assert d["solver"]["method"] == "multiple-shooting" and d.verified
     assert d["solver"]["fallback_from"]["status"] == "Restoration_Failed"
     assert d.value == pytest.approx(0.528741, rel=1e-5)
+
+
+@pytest.mark.parametrize(
+    "content, what",
+    [
+        ("[1, 2]", "not a simulation summary (no cases)"),
+        ('{"cases": [1]}', "not a simulation summary (no cases)"),
+        ('{"cases": [{"label": "1.1", "A_at_jam": [[1, 0], [0, 1]]}], "parameters": {"rg": 0.6}}',
+         "A_at_jam: allowed: a 3x3 list of numbers"),
+        ('{"cases": [{"label": "1.1", "A_at_jam": [[0.7, 0, 0], [0, 0.2, 0], [0, 0, 0.1]], '
+         '"tau_b_ratio": "x"}], "parameters": {"rg": 0.6}}', "tau_b_ratio: 'x' is not"),
+    ],
+)  # fmt: skip
+def test_a_start_run_summary_is_validated_before_use(tmp_path, content, what):
+    (tmp_path / "run.json").write_text(content)
+    scene = tmp_path / "s.toml"
+    scene.write_text('description = "from a run"\nkind = "protocol"\n[protocol]\nstart = "run"\n'
+                     'start_run = "run.json"\nstart_case = "1.1"\n')  # fmt: skip
+    with pytest.raises(jamctl.InputError, match=re.escape(what)):
+        jamctl.design_protocol(scene)

@@ -159,11 +159,19 @@ def _state_from_run(scene: Scene, spec: ProtocolSettings, key) -> tuple[np.ndarr
     path = Path(spec["start_run"])
     if not path.is_absolute():
         path = scene.path.parent / path
+    if not path.is_file() or path.stat().st_size > 64 * 2**20:
+        raise SceneError(f"{key('start_run')}: {path}: allowed: the summary.json (a regular "
+                         "file) of an earlier jamctl run")  # fmt: skip
     try:
-        summ = json.loads(path.read_text())
+        summ = json.loads(path.read_text(encoding="utf-8"))
     except (OSError, ValueError) as e:
         raise SceneError(f"{key('start_run')}: cannot read {path} ({e})") from None
-    cases = {str(c.get("label")): c for c in summ.get("cases", [])}
+    ok = isinstance(summ, dict) and isinstance(summ.get("cases"), list)
+    if not ok or not all(isinstance(c, dict) for c in summ["cases"]):
+        raise SceneError(f"{key('start_run')}: {path}: not a simulation summary (no cases)")
+    if not isinstance(summ.get("parameters"), dict):
+        raise SceneError(f"{key('start_run')}: {path}: not a simulation summary (no parameters)")
+    cases = {str(c.get("label")): c for c in summ["cases"]}
     case = cases.get(str(spec["start_case"]))
     if case is None:
         raise SceneError(
@@ -175,7 +183,11 @@ def _state_from_run(scene: Scene, spec: ProtocolSettings, key) -> tuple[np.ndarr
             f"{key('start_case')}: case {spec['start_case']!r} of {path} did not "
             "jam (or was not a homogeneous run)"
         )
-    A = np.array(case["A_at_jam"], float)
+    from jamctl.io.settings import _tensor
+
+    A = np.array(
+        _tensor(f"case {spec['start_case']}: A_at_jam", case["A_at_jam"], str(path)), float
+    )
     if abs(A[0, 2]) > 1e-12 or abs(A[1, 2]) > 1e-12:
         raise SceneError(
             f"{key('start_run')}: the protocol is planar; the jammed state has "
@@ -187,7 +199,10 @@ def _state_from_run(scene: Scene, spec: ProtocolSettings, key) -> tuple[np.ndarr
             f"{summ.get('parameters', {}).get('rg')}, this scene rg = "
             f"{scene.parameters['rg']}"
         )
-    return np.array([A[0, 0], A[1, 1], A[0, 1]]), float(case["tau_b_ratio"])
+    from jamctl.io import validate as v
+
+    level = v.number("tau_b_ratio", case.get("tau_b_ratio"), v.POSITIVE, str(path))
+    return np.array([A[0, 0], A[1, 1], A[0, 1]]), float(level)
 
 
 def _goal_strain(spec, rg, mu_s, coupling, a0, s, key, shape) -> float:

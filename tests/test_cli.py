@@ -246,3 +246,12 @@ def test_a_robust_design_that_fails_verification_is_exit_4_in_one_line(capsys):
     assert _protocol_status(res) == 4
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "on 1 of 2 scenarios: rg=0.5 (min margin -0.01" in err
+
+
+def test_booleans_in_any_case():
+    from jamctl.io.overrides import parse_override
+
+    assert parse_override("normal_stress_coupling=False") == ("normal_stress_coupling", False)
+    assert parse_override("sensitivities=TRUE") == ("sensitivities", True)
+    r = jamctl("critical", "--rg", "0.6", "--set", "normal_stress_coupling=False", "--json")
+    assert r.returncode == 0 and json.loads(r.stdout)[0]["normal_stress_coupling"] is False

@@ -10,11 +10,14 @@ from jamctl.errors import SceneError
 
 
 def parse_override(text: str) -> tuple[str, Any]:
-    """``KEY=VALUE`` from the CLI; VALUE is read as a TOML value (bare words as strings)."""
+    """``KEY=VALUE`` from the CLI; VALUE is read as a TOML value (bare words as strings;
+    ``true``/``false`` in any case as booleans)."""
     if "=" not in text:
         raise SceneError(f"--set {text}: expected KEY=VALUE")
     key, raw = text.split("=", 1)
     key = key.strip()
+    if raw.strip().lower() in ("true", "false"):
+        return key, raw.strip().lower() == "true"
     try:
         value = tomllib.loads(f"v = {raw}")["v"]
     except tomllib.TOMLDecodeError:

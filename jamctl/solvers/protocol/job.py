@@ -206,22 +206,35 @@ def run_robust(scene: Scene, out, quiet: bool = False, force: bool = False) -> d
 
 
 def _plot_robust(path, scene, res, nom, ver_r, ver_n):
+    """The robust and nominal schedules, and every scenario's smallest margin in verification,
+    sorted by r_g, against the margin the design requires."""
     from jamctl.io import plots
 
-    fig, ax = plots.subplots(1, 2, figsize=(11, 4))
-    ax[0].plot(res["times"], res["levels"], "o-", ms=3, label="robust")
-    ax[0].plot(nom["times"], nom["levels"], "s--", ms=3, label="nominal")
-    ax[0].set(xlabel="t_hat", ylabel="|tau_b| / tau_cr^s (nominal)", title=scene.name)
-    ax[0].legend(fontsize=8)
-    x = np.arange(len(ver_r))
-    ax[1].bar(x - 0.2, [v["min_margin"] for v in ver_r], 0.4, label="robust")
-    ax[1].bar(x + 0.2, [v["min_margin"] for v in ver_n], 0.4, label="nominal")
-    ax[1].axhline(0, color="k", lw=0.6)
-    ax[1].set_xticks(x, [v["label"].replace(" (midpoint)", "*") for v in ver_r], rotation=60,
-                     fontsize=7)  # fmt: skip
-    ax[1].set(ylabel="min margin in verification", title="scenarios (* midpoints)")
-    ax[1].legend(fontsize=8)
-    plots.save(fig, path)
+    @plots.styled
+    def draw():
+        fig, ax = plots.subplots(1, 2, figsize=(11, 4.2))
+        ax[0].plot(res["times"], res["levels"], "o-", ms=3, label="robust schedule")
+        ax[0].plot(nom["times"], nom["levels"], "s--", ms=3, label="nominal schedule")
+        ax[0].set(xlabel=r"time $\hat t$",
+                  ylabel=r"traction $|\tau_b|/\tau_{cr}^s$ (nominal shape)",
+                  title=plots.wrap(plots.parameter_title(scene.parameters), 60))  # fmt: skip
+        ax[0].legend(fontsize=8)
+        order = sorted(range(len(ver_r)), key=lambda i: ver_r[i]["parameters"].get("rg", 0.0))
+        x = np.arange(len(order))
+        ax[1].bar(x - 0.2, [ver_r[i]["min_margin"] for i in order], 0.4, label="robust")
+        ax[1].bar(x + 0.2, [ver_n[i]["min_margin"] for i in order], 0.4, label="nominal")
+        ax[1].axhline(0, color="k", lw=0.6)
+        m = scene.protocol.get("margin", 0.02)
+        ax[1].axhline(m, color="C3", ls=":", lw=1.0, label=f"required margin {m:g}")
+        labels = [ver_r[i]["label"].replace("rg=", "").replace(" (midpoint)", "*") for i in order]
+        ax[1].set_xticks(x, labels, rotation=45, fontsize=7, ha="right")
+        ax[1].set(xlabel=r"scenario ($r_g$; * a midpoint, verified only)",
+                  ylabel=r"smallest margin $|\tau_b|/\tau_{cr} - 1$",
+                  title="verification on every scenario")  # fmt: skip
+        ax[1].legend(fontsize=8)
+        return fig
+
+    plots.save(draw(), path)
 
 
 def _provenance(scene: Scene, method: str) -> dict:

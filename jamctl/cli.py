@@ -121,8 +121,9 @@ def _parser() -> argparse.ArgumentParser:
     ap = _Parser(
         prog="jamctl",
         description="Orientation-induced strain hardening, jamming and unjamming of "
-        "axisymmetric grains (Amereh & Nadler). Scenes are TOML files (problems/); every key is "
-        "described in README.md. Tractions are levels |tau_b|/tau_cr^s, time is "
+        "axisymmetric grains (Amereh & Nadler). Scenes are TOML files or bundled scenes by name "
+        "(jamctl scenes); every key is described in the documentation (Scene files). Tractions "
+        "are levels |tau_b|/tau_cr^s, time is "
         "t_hat = t sqrt(sigma_n/rho_s)/H, stresses are in units of sigma_n.",
         epilog=EPILOG,
     )

@@ -4,7 +4,7 @@
 an independent NumPy transcription of Eqs. (2) and (7) solved with ``solve_ivp`` (DOP853, dense
 output), ``brentq`` and ``minimize_scalar``; both are scored against a tight reference
 (jamctl at tolerance 1e-14, itself checked against the baseline at 1e-13). jamctl runs at
-tolerance 1e-13 and the baseline at rtol 1e-12, where their errors match (README).
+tolerance 1e-13 and the baseline at rtol 1e-12, where their errors match (docs: Speed and accuracy).
 """
 
 from __future__ import annotations

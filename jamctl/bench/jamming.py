@@ -1,4 +1,4 @@
-"""The jamming criterion, measured (``jamctl bench jamming``; issue 13, README *Jamming*).
+"""The jamming criterion, measured (``jamctl bench jamming``; docs: Simulate a reversal, *Jamming*).
 
 1. How t_jam depends on ``jam_margin`` for beta < 1, = 1 and > 1: the strain-space time to the
    margin (:func:`jamctl.solvers.jamming.held_reversal`) for margins 1e-3 ... 1e-8, beside the

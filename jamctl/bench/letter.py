@@ -1,4 +1,4 @@
-"""The Letter, read by calibration (``jamctl bench letter``; issue 14, README *The Letter, read by
+"""The Letter, read by calibration (``jamctl bench letter``; docs: *The Letter, read by
 calibration*).
 
 Each *reading* is a pressure reading (coupling on / off), a rate-magnitude convention, and a set

@@ -1,7 +1,8 @@
 """Scene files (TOML): one scenario each, validated with one-line errors.
 
 Every error names the file, the key and what is allowed (``SceneError``); the CLI prints it and
-exits with status 2. See the README for every key and its meaning.
+exits with status 2. Every key and its meaning: the documentation's Scene files page (generated from
+:mod:`jamctl.io.settings`).
 """
 
 from __future__ import annotations
@@ -17,10 +18,11 @@ from jamctl.io import validate
 from jamctl.io.schedule import Schedule
 from jamctl.io.settings import InitialState, Parameters, SolverSettings
 
-#: Defaults of the tables, from the typed settings (sources in the README).
+#: Defaults of the tables, from the typed settings (sources: docs, The model).
 DEFAULT_PARAMETERS: dict[str, Any] = Parameters.defaults()
 DEFAULT_SOLVER: dict[str, Any] = SolverSettings.defaults()
-#: Accuracy presets: tolerances and grids set together (measured error and cost: README).
+#: Accuracy presets: tolerances and grids set together (measured error and cost: docs, Speed and
+#: accuracy).
 #: Keys given explicitly in the scene or by --set win over the preset.
 PRESETS: dict[str, dict[str, Any]] = {
     # reltol 1e-7: the stress criterion's tolerance (1e-6) must be >= 10 reltol
@@ -166,7 +168,7 @@ def load_scene(path: str | Path, overrides: list[tuple[str, Any]] = ()) -> Scene
         raise SceneError(f"{path}: file: not valid TOML ({' '.join(str(e).split())})") from None
     except RecursionError:
         raise SceneError(
-            f"{path}: file: nested too deeply; allowed: the tables of a scene (README)"
+            f"{path}: file: nested too deeply; allowed: the tables of a scene (docs: Scene files)"
         ) from None
     unknown = sorted(set(raw) - TOP_KEYS)
     if unknown:

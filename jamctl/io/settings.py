@@ -2,7 +2,8 @@
 validation path (each field's allowed values are declared beside it and checked by
 :mod:`jamctl.io.validate`). They read like mappings too (``P["rg"]``, ``dict(P)``).
 
-Defaults the Letter does not give are explained in the README (*Default parameters*).
+Defaults the Letter does not give are explained in the documentation (The model, *Default
+parameters*).
 """
 
 from __future__ import annotations
@@ -39,7 +40,7 @@ class Settings(Mapping):
 
     @classmethod
     def docs(cls) -> dict[str, str]:
-        """``{key: meaning}`` of every field (for the README and ``--help``)."""
+        """``{key: meaning}`` of every field (for the generated scene reference and ``--help``)."""
         return {f.name: f.metadata["doc"] for f in fields(cls)}
 
     @classmethod
@@ -99,7 +100,7 @@ class Parameters(Settings):
     TABLE = "parameters"
     rg: float = _spec(0.6, v.OPEN_UNIT, "aspect ratio r_g = (l - d)/(l + d); r_g < 0: oblate")
     mu_s: float = _spec(0.38, v.POSITIVE, "static friction mu_s of mu(I) = mu_s + mu_1 I^beta")
-    mu_1: float = _spec(45.2, v.POSITIVE, "rate sensitivity mu_1 (calibrated, README)")
+    mu_1: float = _spec(45.2, v.POSITIVE, "rate sensitivity mu_1 (calibrated; docs: The model)")
     beta: float = _spec(1.0, v.POSITIVE, "exponent beta of mu(I)")
     H_over_d: float = _spec(10.0, v.POSITIVE, "layer half-thickness H in grain diameters d")
     alpha: float = _spec(1.0, v.NON_NEGATIVE, "orientational diffusion alpha, units of d^2")
@@ -136,8 +137,8 @@ class Parameters(Settings):
 
 
 #: Smallest jam_margin per unit of reltol: IDAS's error of the stress margin off the orientation
-#: path is up to ~2 reltol (measured over beta, shapes, both pressure readings; README), so at
-#: this bound it is at most ~20 % of the tolerance.
+#: path is up to ~2 reltol (measured over beta, shapes, both pressure readings; docs: Simulate a
+#: reversal), so at this bound it is at most ~20 % of the tolerance.
 MARGIN_PER_RELTOL = 10.0
 
 
@@ -251,7 +252,7 @@ METHODS = ("collocation", "multiple-shooting")
 
 @dataclass(frozen=True)
 class ProtocolSettings(Settings):
-    """``[protocol]``: a traction protocol design (README, *Traction protocol design*)."""
+    """``[protocol]``: a traction protocol design (docs: Design a traction protocol)."""
 
     TABLE = "protocol"
     start: str = _spec("steady", ("steady", "jammed", "run"), "state the protocol starts from")

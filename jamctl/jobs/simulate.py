@@ -25,7 +25,7 @@ SUMMARY_KEYS = (
     "alpha",
     "normal_stress_coupling",
     "cells",
-    # Eq. (5), opened (issue 14)
+    # Eq. (5), opened
     "lambda_k",
     "psi_c",
     "psi_k",

@@ -1,6 +1,6 @@
 """Jamming decided by the stress (Eq. 7): the criterion, and its exact strain-space decision.
 
-Criterion (MODEL.md, README): a cell is *jammed* when its stress margin
+Criterion (docs: The model): a cell is *jammed* when its stress margin
 
     m = |tau_b| / tau_cr(A) - 1
 
@@ -29,7 +29,8 @@ at ``gamma_eps`` (the first strain with tau_cr = |tau_b|/(1 + eps)) and at the t
 a quadrature in strain (CVODES on ``[A, t](gamma)``, no time integration). Near ``gamma_cr`` the
 rate goes as ``m^(1/beta)`` with ``m ~ gamma_cr - gamma``: for beta > 1 the layer stops in finite
 time, for beta = 1 exponentially (t_eps ~ ln(1/eps)), for beta < 1 algebraically
-(t_eps ~ eps^(1 - 1/beta)), so then t_jam depends strongly on eps (README: measured).
+(t_eps ~ eps^(1 - 1/beta)), so then t_jam depends strongly on eps (measured: docs, Simulate a
+reversal).
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""Exact sensitivities of the critical-shear answers (issue 15): derivatives of tau_cr^max,
+"""Exact sensitivities of the critical-shear answers: derivatives of tau_cr^max,
 gamma at the maximum, tau_cr^min, gamma at the minimum and gamma_cr(level) with respect to r_g,
 mu_s and every Eq. (5) entry, by the implicit-function theorem on the root systems.
 

@@ -1,6 +1,6 @@
 """Time integration of the layer DAE (IDAS) through a traction schedule, with jamming handled.
 
-Jamming criterion (:mod:`jamctl.solvers.jamming`, README): by default the stress. A cell is
+Jamming criterion (:mod:`jamctl.solvers.jamming`; docs: The model): by default the stress. A cell is
 *jammed* when its margin ``|tau_b|/tau_cr(A) - 1`` (Eq. 7) falls to ``jam_margin``, and flows again
 when the traction exceeds tau_cr of its frozen orientation by that tolerance. A jammed cell is
 frozen exactly (``u = 0``, no orientation change, no orientational flux). In the homogeneous

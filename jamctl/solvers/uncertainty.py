@@ -1,4 +1,4 @@
-"""Uncertainty of the jamming boundary tau_cr^max(r_g) (issue 15; ``jamctl phase-diagram
+"""Uncertainty of the jamming boundary tau_cr^max(r_g) (``jamctl phase-diagram
 --uncertainty FILE``): parameter means and covariance in, a band out, two ways side by side:
 
 * linearised: ``sd(r_g) = sqrt(g Sigma g^T)`` with g the exact gradient of tau_cr^max/tau_cr^s in

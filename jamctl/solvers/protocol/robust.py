@@ -1,4 +1,4 @@
-"""Robust protocol design (issue 15): one traction schedule for a set of scenarios.
+"""Robust protocol design: one traction schedule for a set of scenarios.
 
 ``[protocol.robust]``: the scenarios are shapes (``rg = [...]`` or ``rg_range = [lo, hi, K]``)
 and/or parameter sets (``sets = [{mu_s = ..., psi_c = ..., normal_stress_coupling = ...}, ...]``),

@@ -406,17 +406,37 @@ def _ratio_at_equal_error(rows, fast, slow, study, quantity):
     return float(np.median(ratios)) if ratios else None
 
 
+def _method_words(m: str) -> str:
+    """A study's method name in words (legends)."""
+    cells = m.rsplit("-N", 1)[1] if "-N" in m else None
+    base = m.rsplit("-N", 1)[0] if cells else m
+    words = {"idas": "jamctl (IDAS)", "cvodes": "jamctl (CVODES, Adams)", "rk": "jamctl (RK4)",
+             "collocation": "jamctl (Radau collocation)",
+             "idas-first-segment": "jamctl (IDAS), to the first jam",
+             "idas-first-segment-dt20": "jamctl (IDAS), to the first jam, output every 20",
+             }  # fmt: skip
+    text = words.get(base, base.replace("scipy-", "SciPy "))
+    return f"{text}, {cells} cells" if cells else text
+
+
 def _plot(out, rows):
+    from matplotlib.ticker import NullFormatter
+
     from jamctl.io import plots
 
-    panels = [
-        ("strain", "tau_cr_max_ratio"),
-        ("homogeneous", "t_jam"),
-        ("layered-tol", "A_field"),
-        ("layered-grid", "gamma"),
+    panels = [  # (study, quantity, what the panel shows, the quantity in mathtext)
+        (
+            "strain",
+            "tau_cr_max_ratio",
+            "strain space (one shape)",
+            r"$\tau_{cr}^{max}/\tau_{cr}^s$",
+        ),
+        ("homogeneous", "t_jam", "homogeneous time DAE", r"$\hat t_{jam}$"),
+        ("layered-tol", "A_field", "layered DAE against its tolerance", r"the field $A(y)$"),
+        ("layered-grid", "gamma", "layered DAE against its grid", r"$\gamma(\hat t = 200)$"),
     ]
     fig, axes = plots.subplots(2, 2, figsize=(11, 8))
-    for ax, (study, q) in zip(axes.ravel(), panels):
+    for ax, (study, q, what, sym) in zip(axes.ravel(), panels):
         for m in sorted({r[1] for r in rows if r[0] == study}):
             # in the order of the knob (tolerance or grid), as a work-precision curve
             pts = [
@@ -425,10 +445,11 @@ def _plot(out, rows):
                 if r[0] == study and r[1] == m and r[3] == q and np.isfinite(r[5]) and r[5] > 0
             ]
             if pts:
-                ax.loglog(*zip(*pts), "o-", label=m, ms=4)
-        ax.set_xlabel("wall time, s (median of repeats)")
-        ax.set_ylabel(f"error in {q}")
-        ax.set_title(study, fontsize=9)
+                ax.loglog(*zip(*pts), "o-", label=_method_words(m), ms=4)
+        ax.xaxis.set_minor_formatter(NullFormatter())  # no overlapping minor labels
+        ax.set_xlabel("wall time, s (median of the repeats)")
+        ax.set_ylabel(f"absolute error in {sym}")
+        ax.set_title(what, fontsize=9)
         ax.legend(fontsize=7)
     plots.save(fig, out / "work_precision.png")
 

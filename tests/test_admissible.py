@@ -165,3 +165,37 @@ def test_property_critical_shear_never_returns_an_impossible_number(rg, mu_s, et
     for x in (c.tau_cr_max_ratio, c.tau_cr_0_ratio, c.tau_cr_min_ratio):
         assert x is None or (math.isfinite(x) and x > 0)
     assert c.tau_cr_max_ratio >= c.tau_cr_0_ratio - 1e-9
+
+
+@settings(max_examples=12, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(
+    rg=st.one_of(st.floats(-0.9, -0.05), st.floats(0.05, 0.9)),
+    mu_s=st.floats(0.1, 5.0),
+    eta_c=st.floats(0.2, 1.6),
+    level=st.floats(1.02, 1.6),
+    coupling=st.booleans(),
+)
+def test_property_a_simulation_never_reports_an_impossible_number(rg, mu_s, eta_c, level,
+                                                                  coupling):  # fmt: skip
+    """Inside the set a run's outputs are finite and admissible (tau_cr^s > 0, tr A = 1,
+    0 <= jammed fraction <= 1); outside it is refused in one line before any solve."""
+    from jamctl.errors import SolverError
+
+    inside = admissible.violation(rg, shape_vector({"eta_c": eta_c})) is None
+    over = {"loading.levels": [level], "loading.reversal_times": [0.0], "loading.t_end": 200.0}
+    try:
+        scene = jamctl.load_scene("fig4_double_reversal", over, rg=rg, mu_s=mu_s, eta_c=eta_c,
+                                  normal_stress_coupling=coupling, accuracy="fast")  # fmt: skip
+        res = jamctl.simulate(scene)
+    except InputError as e:
+        assert not inside and "eta" in str(e) and "\n" not in str(e)
+        return
+    except SolverError as e:  # no positive pressure: only the coupling can do that
+        assert inside and coupling and "\n" not in str(e)
+        return
+    assert inside
+    s, case = res.summary, res[0]
+    assert s["tau_cr_s"] > 0 and np.all(np.isfinite(case.shear_rate))
+    assert np.allclose(np.trace(case.A, axis1=1, axis2=2), 1.0, atol=1e-8)
+    assert np.all((case.jammed_fraction >= 0) & (case.jammed_fraction <= 1))
+    assert np.all(case.tau_cr_ratio > 0)

@@ -20,6 +20,7 @@ _API = {
     "load_scene": "jamctl.api",
     "simulate": "jamctl.api",
     "run_scene": "jamctl.api",
+    "on_progress": "jamctl.io.progress",
     "critical_shear": "jamctl.api",
     "phase_diagram": "jamctl.api",
     "design_protocol": "jamctl.api",

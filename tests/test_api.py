@@ -171,3 +171,17 @@ def test_result_objects_are_uniform(tmp_path):
     assert pd.band["sample_sd"].shape == (4,) and np.all(pd.band["linear_sd"] > 0)
     assert jamctl.phase_diagram(points=3, level_points=2, gamma0_points=1).band is None
     assert not {"annotations", "teardown"} & set(dir(jamctl))
+
+
+def test_progress_callback_reports_long_work():
+    seen = []
+    jamctl.on_progress(lambda label, done, total: seen.append((label, done, total)))
+    try:
+        jamctl.phase_diagram(points=4, level_points=2, gamma0_points=2)
+    finally:
+        jamctl.on_progress(None)
+    assert seen and all(0 < d <= t for _, d, t in seen)
+    assert {lab for lab, _, _ in seen} >= {"pre-shear"}
+    assert any(d == t for _, d, t in seen)  # every sweep reports its end
+    with pytest.raises(jamctl.InputError, match="not callable"):
+        jamctl.on_progress(42)

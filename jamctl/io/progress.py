@@ -71,6 +71,24 @@ def setup_cli_logging(quiet: bool) -> None:
     logger.propagate = False
 
 
+#: Progress callbacks of API users (:func:`on_progress`).
+_CALLBACKS: list = []
+
+
+def on_progress(callback=None) -> None:
+    """Call ``callback(label, done, total)`` at every progress update of long work (the cases of
+    a simulation, the chunks of a sweep: phase diagrams, uncertainty draws, calibration starts),
+    also when ``quiet``, e.g. to drive a notebook's progress bar; ``None`` removes them all."""
+    if callback is None:
+        _CALLBACKS.clear()
+    elif not callable(callback):
+        from jamctl.errors import InputError
+
+        raise InputError(f"on_progress: {callback!r} is not callable; allowed: a function or None")
+    else:
+        _CALLBACKS.append(callback)
+
+
 class ProgressLine:
     """``label: done/total (percent, elapsed s)`` redrawn in place on a terminal only.
 
@@ -100,6 +118,8 @@ class ProgressLine:
     def set(self, done: float) -> None:
         interrupt.check()  # a signal swallowed inside C code still stops the job here
         self.done = done
+        for cb in _CALLBACKS:
+            cb(self.label, done, self.total)
         now = time.perf_counter()
         if not self.show or now - self.t0 < self.delay or now - self.last < self.interval:
             return

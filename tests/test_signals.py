@@ -41,7 +41,7 @@ def test_sigint_kills_the_sweep_workers(tmp_path, executor):
     deadline = time.monotonic() + 60
     while time.monotonic() < deadline and len(workers) < 2 and proc.poll() is None:
         time.sleep(0.2)
-        workers = {c for c in _children(proc.pid) if "resource_tracker" not in
+        workers = {c for c in _children(proc.pid) if "resource_tracker import" not in
                    Path(f"/proc/{c}/cmdline").read_bytes().decode(errors="replace")}  # fmt: skip
     assert proc.poll() is None and len(workers) >= 2, "no workers seen while the sweep ran"
     time.sleep(1.0)

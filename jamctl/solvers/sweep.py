@@ -19,6 +19,18 @@ def chunked(items: Sequence, size: int) -> list[list]:
     return [list(items[i : i + size]) for i in range(0, len(items), size)]
 
 
+def _quiet_resource_tracker() -> None:
+    """Workers killed with an interrupted parent leave semaphores that multiprocessing's
+    resource tracker (a child started with the parent's ``-W`` options) cleans up, with a
+    warning printed after the parent's last line. The clean-up is what is wanted; the warning
+    is noise after ``jamctl: interrupted``, so the tracker is started without it."""
+    import sys
+
+    opt = "ignore:resource_tracker:UserWarning"
+    if opt not in sys.warnoptions:
+        sys.warnoptions.append(opt)
+
+
 def run_sweep(
     func: Callable[[list], list],
     items: Sequence,
@@ -47,7 +59,9 @@ def run_sweep(
 
         from jamctl import interrupt
 
+        _quiet_resource_tracker()
         with ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn")) as pool:
+            # the pool's worker pids (CPython keeps them in ``_processes``, keyed by pid)
             with interrupt.children(lambda: list((pool._processes or {}).keys())):
                 futs = {pool.submit(func, c): k for k, c in enumerate(chunks)}
                 for f in as_completed(futs):
@@ -66,6 +80,7 @@ def _run_dask(func, chunks, scheduler, workers, bar):
     except ImportError:
         raise ExecutorError("--executor dask needs Dask: pip install 'jamctl[dask]'") from None
     cluster = None
+    _quiet_resource_tracker()
     if scheduler:
         try:
             client = Client(scheduler, timeout="10s")

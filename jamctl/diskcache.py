@@ -51,13 +51,7 @@ from pathlib import Path
 
 import casadi as ca
 
-try:  # CPython's builtin SHA-512, which NumPy has loaded already; hashlib would load OpenSSL (3 ms)
-    from _sha512 import sha512 as _sha
-except ImportError:  # pragma: no cover - CPython >= 3.12 names it _sha2
-    try:
-        from _sha2 import sha512 as _sha
-    except ImportError:
-        from hashlib import sha512 as _sha
+from jamctl.digest import sha512 as _sha
 
 #: Environment variable: the cache directory, or "off".
 CACHE_DIR = "JAMCTL_CACHE_DIR"

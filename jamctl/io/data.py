@@ -123,11 +123,9 @@ def problem_from_scene(scene) -> tuple[Problem, dict]:
 
 def _field_range(name: str) -> v.Range:
     """The allowed range of a fittable parameter: its scene key's (one source of truth)."""
-    from dataclasses import fields
-
     from jamctl.io.settings import Parameters
 
-    allowed = {f.name: f.metadata["allowed"] for f in fields(Parameters)}[name]
+    allowed = Parameters.allowed(name)
     if isinstance(allowed, v.Range):
         return allowed
     return {"lam": v.Range(-1, 1), "psi": v.NON_NEGATIVE, "eta": v.Range(0, 1, False, True)}[name]

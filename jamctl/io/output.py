@@ -29,15 +29,8 @@ from pathlib import Path
 
 import numpy as np
 
+from jamctl.digest import sha512 as _sha
 from jamctl.errors import InputError
-
-try:  # CPython's builtin SHA-512 (hashlib would load OpenSSL: 3 ms)
-    from _sha512 import sha512 as _sha
-except ImportError:  # pragma: no cover - CPython >= 3.12 names it _sha2
-    try:
-        from _sha2 import sha512 as _sha
-    except ImportError:
-        from hashlib import sha512 as _sha
 
 MARKER = ".jamctl-output"
 

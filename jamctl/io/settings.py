@@ -39,6 +39,12 @@ class Settings(Mapping):
         return {f.name: f.default for f in fields(cls) if f.default is not MISSING}
 
     @classmethod
+    def allowed(cls, name: str):
+        """The allowed values of field ``name`` (a ``validate.Range``, choices, ``bool`` or a
+        checker): what validation uses, for callers that check values of their own."""
+        return next(f.metadata["allowed"] for f in fields(cls) if f.name == name)
+
+    @classmethod
     def docs(cls) -> dict[str, str]:
         """``{key: meaning}`` of every field (for the generated scene reference and ``--help``)."""
         return {f.name: f.metadata["doc"] for f in fields(cls)}

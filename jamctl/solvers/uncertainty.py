@@ -135,13 +135,10 @@ def _from_calibration(path: Path, text: str) -> tuple[tuple, np.ndarray, np.ndar
 def admissible_draw(names, theta, base_q, rg_lo: float, rg_hi: float) -> bool:
     """Whether parameters ``theta`` (named ``names``) are in their scene ranges and give an
     admissible model over r_g in [rg_lo, rg_hi] (:mod:`jamctl.model.admissible`)."""
-    from dataclasses import fields
-
     from jamctl.io.settings import Parameters
     from jamctl.model import admissible
 
-    ranges = {f.name: f.metadata["allowed"] for f in fields(Parameters)}
-    if not all(ranges[n].contains(float(x)) for n, x in zip(names, theta)):
+    if not all(Parameters.allowed(n).contains(float(x)) for n, x in zip(names, theta)):
         return False
     q = _q(rg_lo, base_q, names, theta)
     ends = [rg_lo, rg_hi] + ([0.0] if rg_lo < 0 < rg_hi else [])

@@ -46,11 +46,14 @@ def _simulate(prob, f, z0f, F, levels, T):
 
 
 def test_optimum_beats_brute_force_ramps_and_constant_baselines(least_work):
-    """Brute force over linear ramps level(t) = a + b t: no feasible one beats the optimum."""
+    """Brute force over linear ramps level(t) = a + b t, simulated by adaptive CVODES: no
+    feasible one beats the optimum."""
+    from dataclasses import replace
+
     prob, res, base = least_work
     assert res["success"]
     f, z0f, _ = P._cell(prob)
-    F = P._shooting_integrator(prob, f, z0f)
+    F = P._shooting_integrator(replace(prob, shooting="cvodes"), f, z0f)
     t = np.linspace(0, prob.T, prob.K + 1)
     best = np.inf
     for a in np.linspace(1.15, 1.45, 13):
@@ -101,6 +104,22 @@ def test_multiple_shooting_and_collocation_agree():
     assert ra["success"] and rb["success"]
     assert ra["value"] == pytest.approx(rb["value"], rel=1e-5)
     np.testing.assert_allclose(ra["levels"], rb["levels"], atol=1e-3)
+
+
+def test_rk4_shooting_converges_to_the_adaptive_one():
+    """Multiple shooting with RK4 steps (the default) against adaptive CVODES (rtol 1e-10) on
+    the same intervals: the designs agree to the RK4 error, which falls as h^4 (the value's
+    difference at 1, 2 and 4 steps: 4.9e-5, 2.9e-6, 1.7e-7 at 12 intervals)."""
+    pc = problem(intervals=12, method="multiple-shooting", shooting="cvodes")
+    ref = P.solve(pc)
+    diffs = []
+    for m in (1, 2, 4):
+        r = P.solve(problem(intervals=12, method="multiple-shooting", shooting_steps=m))
+        assert r["success"] and ref["success"]
+        diffs.append(abs(r["value"] - ref["value"]) / ref["value"])
+        np.testing.assert_allclose(r["levels"], ref["levels"], atol=100 * diffs[-1])
+    assert diffs[2] < 1e-6
+    assert diffs[0] / diffs[1] > 10 and diffs[1] / diffs[2] > 10  # order > 3.3: RK4's h^4
 
 
 def test_warm_start_needs_fewer_iterations(least_work):
@@ -266,41 +285,44 @@ def test_protocol_starts_from_a_runs_jammed_state(tmp_path):
 
 
 def test_a_real_ipopt_failure_is_one_line(tmp_path, capfd):
-    """A genuine IPOPT failure (collocation, asked for, on the unjam scene at K = 30 ends in
-    Restoration_Failed with NaN trial points on the way): exit 3, one line, no CasADi warning
-    flood, nothing written."""
+    """A genuine IPOPT failure: a problem the checks before the solve cannot refuse (the start
+    level fixed and the rate bound so low that the goal cannot be reached in time, while the time
+    budget is above the fastest reversal at level_max) ends in Infeasible_Problem_Detected:
+    exit 3, one line, no CasADi warning flood, nothing written."""
     from jamctl.cli import main
 
-    rc = main(
-        [
-            "protocol",
-            str(PROBLEMS / "protocol_unjam.toml"),
-            "--set",
-            "protocol.intervals=30",
-            "--method",
-            "collocation",
-            "--out",
-            str(tmp_path / "o"),
-            "--quiet",
-        ]
-    )
+    sets = ["protocol.level_start=1.3", "protocol.rate_max=1e-4", "protocol.final_time=150"]
+    args = ["protocol", str(PROBLEMS / "protocol_least_work.toml"), "--method", "collocation"]
+    for s in sets:
+        args += ["--set", s]
+    rc = main(args + ["--out", str(tmp_path / "o"), "--quiet"])
     out, err = capfd.readouterr()
-    assert rc == 3 and "Restoration_Failed" in err
+    assert rc == 3 and "IPOPT Infeasible_Problem_Detected" in err, err
     assert len(err.strip().splitlines()) == 1 and "WARNING" not in out + err
     assert not (tmp_path / "o").exists()
 
 
-def test_default_method_falls_back_to_shooting(tmp_path):
+def test_default_method_falls_back_to_shooting(monkeypatch):
     """With the default method, a collocation failure is retried by multiple shooting, and the
-    result says so (unjam scene, K = 20: collocation fails, shooting converges and verifies)."""
-    import jamctl
+    result says so: the same design as multiple shooting asked for. (Collocation's failure is
+    made here, as IPOPT reports one: since the simple bounds are IPOPT's variable bounds no
+    bundled scene makes collocation fail where shooting converges.)"""
+    from jamctl.solvers.protocol import job
 
-    d = jamctl.design_protocol(
-        jamctl.load_scene(PROBLEMS / "protocol_unjam.toml", {"protocol.intervals": 20})
-    )
+    orig = P.solve
+
+    def collocation_fails(prob, warm=None):
+        res = orig(prob, warm)
+        if prob.method == "collocation":
+            res["status"] = "Restoration_Failed"
+        return res
+
+    monkeypatch.setattr(job, "solve", collocation_fails)
+    scene = load_scene(PROBLEMS / "protocol_unjam.toml", [("protocol.intervals", 12)])
+    d = jamctl.design_protocol(scene)
     assert d["solver"]["method"] == "multiple-shooting" and d.verified
     assert d["solver"]["fallback_from"]["status"] == "Restoration_Failed"
-    assert d.value == pytest.approx(0.528741, rel=1e-5)
+    assert d.value == jamctl.design_protocol(scene, method="multiple-shooting").value
 
 
 @pytest.mark.parametrize(

@@ -5,6 +5,7 @@ import json
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 from conftest import PROBLEMS
 
@@ -74,3 +75,27 @@ def test_parameter_sets_as_scenarios(write_scene):
     labels = [s["label"] for s in d["scenarios"]]
     assert labels == ["rg=0.6", "set 0: psi_c=0.95", "set 1: normal_stress_coupling=False"]
     assert d["verified"] and d["solver"]["scenarios"] == 3
+
+
+def test_robust_start_is_the_nominal_design_only_where_it_serves(design, write_scene):
+    """The bundled spread: the nominal design jams part of it, so the robust design starts from a
+    constant level; one scenario, the nominal shape: the robust design is the nominal one (to
+    IPOPT's tolerance), started from it."""
+    assert design.data["solver"]["start"] == "constant"
+    text = SCENE.read_text().replace("rg_range = [0.5, 0.7, 5]", "rg = [0.6]")
+    d = jamctl.design_protocol(jamctl.load_scene(write_scene(text), {"protocol.intervals": 12}))
+    assert d.data["solver"]["start"] == "nominal design" and d.verified
+    assert d.value == pytest.approx(d.data["nominal"]["value"], rel=1e-7)
+    np.testing.assert_allclose(d.data["schedule"], d.data["nominal"]["schedule"], atol=1e-5)
+
+
+def test_robust_collocation_agrees_with_multiple_shooting(write_scene):
+    """Both transcriptions of a two-shape robust design converge, verify on every scenario and
+    midpoint, and agree to their discretisation error (12 intervals: 9e-5 relative)."""
+    text = SCENE.read_text().replace("rg_range = [0.5, 0.7, 5]", "rg_range = [0.5, 0.55, 2]")
+    scene = jamctl.load_scene(write_scene(text), {"protocol.intervals": 12})
+    col = jamctl.design_protocol(scene, method="collocation")
+    ms = jamctl.design_protocol(scene, method="multiple-shooting")
+    assert col.data["solver"]["method"] == "collocation" and col.verified and ms.verified
+    assert col.value == pytest.approx(ms.value, rel=5e-4)
+    np.testing.assert_allclose(col.data["schedule"], ms.data["schedule"], atol=2e-2)

@@ -254,6 +254,7 @@ def _optional_text(key, val, where):
 
 OBJECTIVES = ("work", "time", "peak", "effort")
 METHODS = ("collocation", "multiple-shooting")
+SHOOTING = ("rk4", "cvodes")
 
 
 @dataclass(frozen=True)
@@ -279,6 +280,10 @@ class ProtocolSettings(Settings):
     intervals: int = _spec(40, v.Range(4, 400, integer=True), "control intervals K")
     method: str = _spec("collocation", METHODS, "transcription")
     degree: int = _spec(3, v.Range(1, 9, integer=True), "collocation degree")
+    shooting: str = _spec(
+        "rk4", SHOOTING, "multiple shooting's interval integrator: RK4 steps or adaptive CVODES"
+    )
+    shooting_steps: int = _spec(4, v.Range(1, 64, integer=True), "RK4 steps per interval")
     verify_slack: float = _spec(1e-3, v.NON_NEGATIVE, "tolerance of the verification")
     level_start: float | None = _spec(None, _optional_number, "fixed level at t_hat = 0+")
     start_run: str | None = _spec(None, _optional_text, "summary.json of an earlier run")

@@ -3,7 +3,8 @@
 The homogeneous layer DAE (``dae.cell_equations``: Eqs. 2, 6 and sigma_yy = -sigma_n, p and u
 algebraic) is transcribed with CasADi Opti and solved by IPOPT, either by direct collocation
 (Radau, the DAE residuals imposed at the collocation points) or by direct multiple shooting
-(CVODES on each control interval, the algebraic variables replaced by their exact closed form).
+(RK4 steps or adaptive CVODES on each control interval, the algebraic variables replaced by their
+exact closed form).
 The traction is piecewise linear on K intervals (the schedule format of
 :mod:`jamctl.io.schedule`), in the fixed direction ``s`` of the protocol.
 

@@ -9,7 +9,7 @@ import numpy as np
 from jamctl.errors import SolverError
 from jamctl.io.progress import log
 from jamctl.io.scene import Scene
-from jamctl.solvers.protocol.problem import baselines, problem_from_scene
+from jamctl.solvers.protocol.problem import baselines, path_facts, problem_from_scene
 from jamctl.solvers.protocol.transcription import solve
 from jamctl.solvers.protocol.verification import verify
 
@@ -29,32 +29,8 @@ def run_protocol(
     from jamctl.io.output import write_csv, write_json
 
     if "robust" in scene.protocol:
-        return run_robust(scene, out, quiet, force)
-    prob = problem_from_scene(scene, method)
-    res = solve(prob)
-    fallback = None
-    if (
-        res["status"] != "Solve_Succeeded"
-        and prob.method == "collocation"
-        and not prob.method_chosen
-    ):
-        # measured: collocation fails on the unjam scene for K = 12, 20, 30 where multiple
-        # shooting converges; with the default method, jamctl then shoots (and says so)
-        fallback = {"method": "collocation", "status": res["status"],
-                    "iterations": res["iterations"]}  # fmt: skip
-        prob = replace(prob, method="multiple-shooting")
-        res = solve(prob)
-    if res["status"] != "Solve_Succeeded":  # never a result file that looks like success
-        before = "" if fallback is None else f"; collocation before it: {fallback['status']}"
-        raise SolverError(
-            f"IPOPT {res['status']} after {res['iterations']} iterations ({prob.method}, "
-            f"{prob.K} intervals{before}); no result written"
-        )
-    if fallback is not None:
-        log.info(
-            f"  collocation ended in {fallback['status']}; multiple shooting converged "
-            "(choose a method to switch this fallback off)"
-        )
+        return run_robust(scene, out, method, quiet, force)
+    prob, res, fallback = _solve(problem_from_scene(scene, method), solve)
     base = baselines(prob, res["facts"])
     ver = verify(prob, res["times"], res["levels"])
     result = {
@@ -112,6 +88,36 @@ def run_protocol(
     return result
 
 
+def _solve(prob, solve_fn, what: str = ""):
+    """``solve_fn(prob)`` with the default method's fallback: measured, collocation fails on the
+    unjam scene for K = 12, 20, 30 where multiple shooting converges, so when the method was not
+    chosen (scene key or ``--method``) jamctl then shoots, and says so. A failure is an error:
+    never a result file that looks like success. Returns ``(problem, result, fallback)``."""
+    res = solve_fn(prob)
+    fallback = None
+    if (
+        res["status"] != "Solve_Succeeded"
+        and prob.method == "collocation"
+        and not prob.method_chosen
+    ):
+        fallback = {"method": "collocation", "status": res["status"],
+                    "iterations": res["iterations"]}  # fmt: skip
+        prob = replace(prob, method="multiple-shooting")
+        res = solve_fn(prob)
+    if res["status"] != "Solve_Succeeded":
+        before = "" if fallback is None else f"; collocation before it: {fallback['status']}"
+        raise SolverError(
+            f"IPOPT {res['status']} after {res['iterations']} iterations ({what}{prob.method}, "
+            f"{prob.K} intervals{before}); no result written"
+        )
+    if fallback is not None:
+        log.info(
+            f"  {what}collocation ended in {fallback['status']}; multiple shooting converged "
+            "(choose a method to switch this fallback off)"
+        )
+    return prob, res, fallback
+
+
 def _plot(path, prob, res, ver, base, scene):
     from jamctl.io import plots
 
@@ -129,7 +135,9 @@ def _plot(path, prob, res, ver, base, scene):
     plots.save(fig, path)
 
 
-def run_robust(scene: Scene, out, quiet: bool = False, force: bool = False) -> dict:
+def run_robust(
+    scene: Scene, out, method: str | None = None, quiet: bool = False, force: bool = False
+) -> dict:
     """A ``[protocol.robust]`` design (:mod:`.robust`): the robust schedule and the nominal one,
     both verified on every scenario and midpoint; protocol.json, protocol.csv, protocol.png."""
     from jamctl.errors import InputError
@@ -146,16 +154,22 @@ def run_robust(scene: Scene, out, quiet: bool = False, force: bool = False) -> d
 
     bounds.count(where, "robust scenarios", len(scen), MAX_SCENARIOS,
                  "protocol.robust (rg, rg_range, sets)", force)  # fmt: skip
-    nominal = problem_from_scene(scene, "multiple-shooting")
-    probs = [robust.scenario_problem(scene, over) for _, over in scen]
-    mprobs = [robust.scenario_problem(scene, over) for _, over in mids]
-    res = robust.solve_robust(probs, [lab for lab, _ in scen], nominal, agg)
-    if res["status"] != "Solve_Succeeded":
-        raise SolverError(f"IPOPT {res['status']} after {res['iterations']} iterations (robust, "
-                          f"{len(probs)} scenarios); no result written")  # fmt: skip
-    nom = solve(nominal)
-    if nom["status"] != "Solve_Succeeded":
-        raise SolverError(f"IPOPT {nom['status']} on the nominal design; no result written")
+    nominal = problem_from_scene(scene, method)
+    probs = [robust.scenario_problem(scene, over, method) for _, over in scen]
+    labels = [lab for lab, _ in scen]
+    facts = [path_facts(p) for p in probs]
+    robust.check_robust_feasible(probs, labels, facts, nominal)  # before any solve
+    # the nominal design first: it is reported beside the robust one and, where it serves every
+    # scenario, it is the robust design's start
+    nominal, nom, _ = _solve(nominal, solve, "nominal design: ")
+
+    def design(nominal):  # the robust design in the nominal's method (and its fallback)
+        ps = [replace(p, method=nominal.method) for p in probs]
+        return robust.solve_robust(ps, labels, nominal, agg, warm=nom, facts=facts)
+
+    used, res, fallback = _solve(nominal, design, f"robust design, {len(probs)} scenarios: ")
+    m = used.method
+    mprobs = [robust.scenario_problem(scene, over, m) for _, over in mids]
     pl = list(zip(scen + mids, probs + mprobs))
     mset = {lab for lab, _ in mids}
     ver_r = robust.verify_on(pl, nominal, res["times"], res["levels"], mset)
@@ -183,13 +197,15 @@ def run_robust(scene: Scene, out, quiet: bool = False, force: bool = False) -> d
             "status": res["status"],
             "iterations": res["iterations"],
             "wall_s": round(res["wall_s"], 3),
-            "method": "multiple-shooting",
+            "method": m,
+            "fallback_from": fallback,
+            "start": res["start"],
             "intervals": nominal.K,
             "scenarios": len(probs),
             "nominal_iterations": nom["iterations"],
             "nominal_wall_s": round(nom["wall_s"], 3),
         },  # fmt: skip
-        "provenance": _provenance(scene, "multiple-shooting"),
+        "provenance": _provenance(scene, m),
     }
     write_json(out / "protocol.json", result)
     write_csv(out / "protocol.csv", ["t_hat", "robust_tau_b_ratio", "nominal_tau_b_ratio"],

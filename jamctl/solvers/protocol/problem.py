@@ -16,6 +16,7 @@ from jamctl.io.settings import ProtocolSettings
 from jamctl.model import equations as model
 from jamctl.model import strain
 from jamctl.solvers.critical import Reversal
+from jamctl.solvers.roots import illinois
 
 DEFAULTS = ProtocolSettings.defaults()
 
@@ -53,6 +54,8 @@ class Problem:
     method: str
     degree: int
     verify_slack: float
+    shooting: str = "rk4"  # multiple shooting's interval integrator: "rk4" or "cvodes"
+    shooting_steps: int = 4  # RK4 steps per control interval
     level_start: float | None = None  # the actuator's level at t = 0+ (None: free)
     jam_criterion: str = "margin"  # of the verification runs (the scene's solver settings)
     jam_margin: float = 1e-6
@@ -136,6 +139,8 @@ def problem_from_scene(scene: Scene, method: str | None = None) -> Problem:
         method=spec["method"],
         degree=spec["degree"],
         verify_slack=spec["verify_slack"],
+        shooting=spec["shooting"],
+        shooting_steps=spec["shooting_steps"],
         level_start=ls,
         jam_criterion=scene.solver["jam_criterion"],
         jam_margin=scene.solver["jam_margin"],
@@ -336,8 +341,6 @@ def _objective_constant(prob: Problem, level: float, T: float) -> float:
 def baselines(prob: Problem, facts: dict) -> dict:
     """Constant tractions: the one that just avoids jamming (with the margin), and the one that
     completes the reversal exactly at T (fixed-T problems; it may violate the margin)."""
-    from scipy.optimize import brentq
-
     out = {}
     lv = max(facts["level_needed"], prob.level_min)
     if lv <= prob.level_max:
@@ -352,7 +355,7 @@ def baselines(prob: Problem, facts: dict) -> dict:
         f = lambda L: facts["t_to_goal"](L) - prob.T
         lo = max(facts["threshold_max"] * (1 + 1e-6), prob.level_min)
         if f(prob.level_max) <= 0:
-            L = lo if f(lo) <= 0 else brentq(f, lo, prob.level_max, xtol=1e-12)
+            L = lo if f(lo) <= 0 else illinois(f, lo, prob.level_max, xtol=1e-12)
             out["constant_on_time"] = {
                 "level": L,
                 "T": prob.T,

@@ -4,7 +4,7 @@
 and/or parameter sets (``sets = [{mu_s = ..., psi_c = ..., normal_stress_coupling = ...}, ...]``),
 each a full protocol problem of its own (:func:`.problem.problem_from_scene`), all driven by one
 physical traction ``tau_b(t) = level(t) tau_cr^s`` of the nominal scene. One multi-scenario OCP
-(direct multiple shooting, CVODES per interval and scenario): each scenario has its own state
+(collocation or direct multiple shooting, as the nominal design): each scenario has its own state
 trajectory, keeps the margin to its own tau_cr and reaches its own goal strain; the objective is
 the worst case (epigraph) or the mean over the scenarios (``aggregate``).
 
@@ -19,20 +19,15 @@ from __future__ import annotations
 
 from dataclasses import replace
 
-import casadi as ca
 import numpy as np
 
 from jamctl.io import validate as v
 from jamctl.io.settings import Parameters
 from jamctl.solvers.protocol.problem import Infeasible, Problem, _cell, path_facts
 from jamctl.solvers.protocol.problem import problem_from_scene as _single
-from jamctl.solvers.protocol.transcription import (
-    _shooting_integrator,
-    actuator,
-    shoot,
-    solve_ipopt,
-)
+from jamctl.solvers.protocol.transcription import simulate_nodes, solve_scenarios
 from jamctl.solvers.protocol.verification import verify
+from jamctl.solvers.roots import illinois
 
 KEYS = {"rg", "rg_range", "sets", "aggregate", "midpoints"}
 
@@ -80,11 +75,12 @@ def scenarios(scene, spec: dict) -> tuple[list[tuple[str, dict]], list[tuple[str
     return out, mids
 
 
-def scenario_problem(scene, overrides: dict) -> Problem:
-    """The protocol problem of the scene with parameter overrides (multiple shooting)."""
+def scenario_problem(scene, overrides: dict, method: str | None = None) -> Problem:
+    """The protocol problem of the scene with parameter overrides (``method``: as
+    :func:`.problem.problem_from_scene`)."""
     P = Parameters.from_table({**dict(scene.parameters), **overrides}, str(scene.path))
     prot = {k: val for k, val in scene.protocol.items() if k != "robust"}
-    return _single(replace(scene, parameters=P, protocol=prot), "multiple-shooting")
+    return _single(replace(scene, parameters=P, protocol=prot), method)
 
 
 def check_robust_feasible(probs: list[Problem], labels, facts, nominal: Problem) -> None:
@@ -110,8 +106,6 @@ def check_robust_feasible(probs: list[Problem], labels, facts, nominal: Problem)
 def _guess_level(probs, facts, nominal: Problem) -> float:
     """A constant level (nominal units) that keeps every margin and, with a budget, reaches
     every goal in time: a feasible start for IPOPT."""
-    from scipy.optimize import brentq
-
     lv = max(f["level_needed"] * p.tau_s / nominal.tau_s for p, f in zip(probs, facts)) * 1.02
     lv = min(max(lv, nominal.level_min), nominal.level_max)
     if nominal.T is not None:
@@ -119,68 +113,48 @@ def _guess_level(probs, facts, nominal: Problem) -> float:
             own = lambda L, p=p: L * nominal.tau_s / p.tau_s  # noqa: E731
             late = lambda L, f=f, own=own: f["t_to_goal"](own(L)) - nominal.T  # noqa: E731
             if late(lv) > 0 and late(nominal.level_max) < 0:
-                lv = brentq(late, lv, nominal.level_max, xtol=1e-12) * (1 + 5e-4)
+                lv = illinois(late, lv, nominal.level_max, xtol=1e-12) * (1 + 5e-4)
     return min(lv, nominal.level_max)
 
 
-def solve_robust(probs: list[Problem], labels, nominal: Problem, aggregate: str) -> dict:
-    """The multi-scenario OCP (module docstring): schedule, value and solver statistics."""
-    facts = [path_facts(p) for p in probs]
+def solve_robust(probs: list[Problem], labels, nominal: Problem, aggregate: str,
+                 warm: dict | None = None, facts: list | None = None) -> dict:  # fmt: skip
+    """The multi-scenario OCP (module docstring): schedule, value and solver statistics.
+
+    The start: ``warm`` (the nominal design) where its schedule keeps every scenario's margin at
+    the nodes and reaches every goal (checked by the shooting integrator), else a constant level
+    that does (:func:`_guess_level`). Every scenario's states start from its own simulation.
+    ``facts``: the scenarios' :func:`.problem.path_facts`, if known."""
+    facts = facts or [path_facts(p) for p in probs]
     check_robust_feasible(probs, labels, facts, nominal)
     K = nominal.K
-    opti = ca.Opti()
-    L = opti.variable(K + 1)
-    Tvar = opti.variable() if nominal.T is None else nominal.T
-    h = Tvar / K
-    tau = L * nominal.tau_s
-    lv0 = _guess_level(probs, facts, nominal)
-    T0 = nominal.T if nominal.T is not None else max(
-        f["t_to_goal"](lv0 * nominal.tau_s / p.tau_s) for p, f in zip(probs, facts)
-    )  # fmt: skip
-    Js = []
-    for p in probs:
-        f, z0f, tcr = _cell(p)
-        F = _shooting_integrator(p, f, z0f)
-        X = opti.variable(3, K + 1)
-        opti.subject_to(X[:, 0] == p.a0)
-        gam, work, effort = shoot(opti, F, X, h, tau)
-        xs = [np.asarray(p.a0, float)]  # the guess: the constant lv0, simulated
-        for _ in range(K):
-            g = F(x0=xs[-1], p=[T0 / K, lv0 * nominal.tau_s, lv0 * nominal.tau_s])
-            xs.append(np.array(g["xf"]).ravel())
-        opti.set_initial(X, np.array(xs).T)
-        for k in range(K + 1):
-            opti.subject_to(tau[k] >= (1 + p.margin) * tcr(X[:, k]))
-        opti.subject_to(gam >= p.gamma_goal)
-        Js.append({"work": work, "effort": effort})
-    peak = actuator(opti, nominal, L, h, Tvar)
-    if nominal.T is None:
-        opti.set_initial(Tvar, T0)
-    obj = nominal.objective
-    per = [{"work": j["work"], "effort": j["effort"], "time": Tvar, "peak": peak}[obj] for j in Js]
-    if aggregate == "worst" and obj in ("work", "effort"):
-        z = opti.variable()
-        for J in per:
-            opti.subject_to(z >= J)
-        Jagg = z
-        opti.set_initial(z, 1.0)
+    start = "constant"
+    if warm is not None and _serves_all(probs, nominal, warm["T"], warm["levels"]):
+        g_lv, T0, start = np.asarray(warm["levels"], float), warm["T"], "nominal design"
     else:
-        Jagg = sum(per) / len(per)
-    opti.minimize(Jagg + nominal.smoothness * ca.sumsqr(L[1:] - L[:-1]))
-    opti.set_initial(L, np.full(K + 1, lv0))
-    opti.set_initial(peak, lv0)
-    sol, status, st, wall = solve_ipopt(opti)
-    Tval = float(sol.value(Tvar)) if nominal.T is None else nominal.T
-    return {
-        "status": status,
-        "iterations": int(st.get("iter_count", -1)),
-        "wall_s": wall,
-        "value": float(sol.value(Jagg)),
-        "per_scenario": [float(sol.value(J)) for J in per],
-        "T": Tval,
-        "levels": np.array(sol.value(L)).ravel(),
-        "times": np.linspace(0.0, Tval, K + 1),
-    }
+        lv0 = _guess_level(probs, facts, nominal)
+        g_lv = np.full(K + 1, lv0)
+        T0 = nominal.T if nominal.T is not None else max(
+            f["t_to_goal"](lv0 * nominal.tau_s / p.tau_s) for p, f in zip(probs, facts)
+        )  # fmt: skip
+    g_Xs = [simulate_nodes(p, T0, g_lv * nominal.tau_s)[0] for p in probs]
+    res = solve_scenarios(probs, nominal, g_lv, T0, g_Xs, aggregate)
+    res["start"] = start
+    return res
+
+
+def _serves_all(probs: list[Problem], nominal: Problem, T: float, levels) -> bool:
+    """Does the schedule (nominal levels) keep every scenario's margin at the nodes and reach
+    its goal, by the shooting integrator, to IPOPT's tolerance (an optimum sits on its active
+    constraints)?"""
+    taus = np.asarray(levels, float) * nominal.tau_s * (1 + 1e-7)
+    for p in probs:
+        X, q = simulate_nodes(p, T, taus)
+        tcr = np.array([float(_cell(p)[2](X[:, k])) for k in range(p.K + 1)])
+        if not (np.all(np.isfinite(X)) and q[0] >= p.gamma_goal * (1 - 1e-7)
+                and np.all(taus >= (1 + p.margin) * tcr)):  # fmt: skip
+            return False
+    return True
 
 
 def verify_on(probs_labels, nominal: Problem, times, levels, mids: set) -> list[dict]:

@@ -454,6 +454,7 @@ def calibrate(
     quiet: bool = True,
     data: Sequence[Mapping[str, Any]] | None = None,
     force: bool = False,
+    figure: bool = True,
 ) -> CalibrationResult:
     """Fit the model to the data of a ``kind = "calibrate"`` scene (``data`` is
     ``calibration.json``; files: ``residuals.csv``, ``fit.png``, ``fitted.toml``). Starts run
@@ -461,7 +462,8 @@ def calibrate(
     Python instead of the scene's ``[[data]]``, each a mapping as a ``[[data]]`` table with its
     columns as sequences, e.g. ``{"kind": "critical_curve", "rg": 0.6, "gamma": g,
     "tau_cr_ratio": y}`` (``sigma`` optional: without it every point weighs 1). ``force``: more
-    starts than the work bound (64)."""
+    starts than the work bound (64). ``figure=False``: no ``fit.png`` (matplotlib is then never
+    imported: measured, the figure is about half of a small fit's wall time)."""
     import dataclasses
 
     from jamctl.io import validate as v
@@ -478,7 +480,14 @@ def calibrate(
     return _job(
         "calibrate",
         lambda out: run_calibration(
-            scene, out, executor, workers, scheduler, quiet, v.boolean("force", force)
+            scene,
+            out,
+            executor,
+            workers,
+            scheduler,
+            quiet,
+            v.boolean("force", force),
+            v.boolean("figure", figure),
         ),  # fmt: skip
         "CalibrationResult",
     )

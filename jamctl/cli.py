@@ -321,7 +321,7 @@ def _parser() -> argparse.ArgumentParser:
     b = sub.add_parser(
         "bench",
         help="measurements against SciPy baselines (medians, ratios): work-precision "
-        "(default), critical, time-to-answer, jamming, calibrate, letter",
+        "(default), critical, time-to-answer, jamming, calibrate, protocol, letter",
         epilog=EPILOG,
     )
     b.add_argument(
@@ -333,13 +333,15 @@ def _parser() -> argparse.ArgumentParser:
             "time-to-answer",
             "jamming",
             "calibrate",
+            "protocol",
             "letter",
         ),  # fmt: skip
         default="work-precision",
         help="which benchmark (default work-precision); time-to-answer times whole processes "
         "(imports and set-up included) against plain SciPy scripts, alternately; jamming "
         "measures the stress criterion (t_jam against jam_margin, the band's jammed cells); "
-        "calibrate times a Fig. 2-sized fit against scipy.optimize.least_squares; letter fits "
+        "calibrate times a Fig. 2-sized fit against scipy.optimize.least_squares; protocol "
+        "times robust and nominal designs against each other (whole processes); letter fits "
         "readings of the model to the Letter's numbers",
     )
     b.add_argument(
@@ -687,7 +689,7 @@ def _bench(args) -> int:
     if args.suite in ("jamming", "letter") and args.repeats is not None:
         raise InputError(
             f"--repeats: does not apply to the {args.suite} suite (nothing is timed); allowed: "
-            "with work-precision, critical, time-to-answer, calibrate"
+            "with work-precision, critical, time-to-answer, calibrate, protocol"
         )
     args.repeats = 3 if args.repeats is None else args.repeats
     v.number("--repeats", args.repeats, v.Range(1, 100, integer=True))
@@ -700,7 +702,7 @@ def _bench(args) -> int:
         raise InputError(
             f"--quick: does not apply to the {args.suite} suite; allowed: with work-precision"
         )
-    if args.suite in ("jamming", "calibrate", "letter") and args.shapes is not None:
+    if args.suite in ("jamming", "calibrate", "protocol", "letter") and args.shapes is not None:
         raise InputError(f"--shapes: does not apply to the {args.suite} suite; allowed: with "
                          "critical or time-to-answer")  # fmt: skip
     if args.suite == "letter":
@@ -709,6 +711,13 @@ def _bench(args) -> int:
         with staged_output(args.out, args.overwrite, "bench") as stage:
             res = letter.run(stage, args.quiet)
         print(json.dumps({"best": res["best"]}, indent=1))
+        return 0
+    if args.suite == "protocol":
+        from jamctl.bench import protocol as bp
+
+        with staged_output(args.out, args.overwrite, "bench") as stage:
+            res = bp.run(stage, args.repeats, args.quiet)
+        print(json.dumps(res, indent=1))
         return 0
     if args.suite == "calibrate":
         from jamctl.bench import calibrate as bc

@@ -56,6 +56,10 @@ def test_noise_free_recovery(tmp_path):
     assert res["solver"]["status"].startswith("converged")
     assert not res["identifiability"]["unidentifiable"]
     assert {"calibration.json", "residuals.csv", "fit.png", "fitted.toml"} <= set(res.files)
+    quick = jamctl.calibrate(scene(tmp_path), figure=False)  # the same fit, no fit.png
+    assert "fit.png" not in quick.files and "calibration.json" in quick.files
+    for k in TRUTH:
+        assert quick["parameters"][k]["value"] == res["parameters"][k]["value"]
 
 
 def coverage(tmp_path, seeds, noise=2e-3):

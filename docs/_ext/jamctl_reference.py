@@ -119,6 +119,14 @@ def benchmarks(folder: Path) -> str:
             out += [f"### `{name}`", "", "| quantity | value |", "| --- | --- |"]
             out += [f"| `{k}` | {_fmt(v)} |" for k, v in row.items()]
             out.append("")
+        for name, seq in top.items():  # a list of records (e.g. a cost curve): one table
+            if isinstance(seq, list) and seq and all(isinstance(r, dict) for r in seq):
+                cols = list(dict.fromkeys(k for r in seq for k in _flat(r)))
+                out += [f"### `{name}`", "", "| " + " | ".join(f"`{c}`" for c in cols) + " |",
+                        "|" + " --- |" * len(cols)]  # fmt: skip
+                out += ["| " + " | ".join(_fmt(_flat(r).get(c, "")) for c in cols) + " |"
+                        for r in seq]  # fmt: skip
+                out.append("")
     return "\n".join(out) + "\n"
 
 

@@ -111,6 +111,7 @@ def run(out: Path, repeats: int = 3, quiet: bool = False) -> dict:
         say(f"calibrate: jamctl {statistics.median(jt):.2f} s (cost {f.cost:.6g}), SciPy "
             f"rtol {rtol:g} {tm:.2f} s (cost {runs[-1][2]:.6g})")  # fmt: skip
     res["time_series"] = time_series_case(repeats, say)
+    res["whole_process"] = whole_process(repeats, say)
     from jamctl.provenance import machine
 
     res["measured_on"] = machine()
@@ -174,4 +175,72 @@ def time_series_case(repeats: int, say) -> dict:
     s["cost_rel_diff_vs_jamctl"] = (s["cost"] - f.cost) / f.cost
     say(f"time series: jamctl {out['jamctl']['median_s']:.2f} s (cost {f.cost:.6g}), SciPy "
         f"{s['median_s']:.2f} s (cost {s['cost']:.6g})")  # fmt: skip
+    return out
+
+
+#: The whole-process case: three shapes x 150 points of tau_cr/tau_cr^s, psi_c and lambda_k free.
+WP_RGS = (0.4, 0.6, 0.8)
+WP_TRUTH = {"psi_c": 1.05, "lambda_k": 4.2}
+WP_FREE = {"psi_c": (0.1, 0.85, 2.0), "lambda_k": (1.0, 5.5, 20.0)}
+#: The peer's solve_ivp settings, loosest first: it runs at the first whose optimum agrees with
+#: jamctl's to 1e-7 relative.
+WP_PEER = (("DOP853", "1e-8"), ("DOP853", "1e-10"), ("LSODA", "1e-10"), ("DOP853", "1e-12"))
+
+
+def whole_process(repeats: int, say) -> dict:
+    """What a user waits for: ``jamctl calibrate`` (CLI, with fit.png) and ``jamctl.calibrate``
+    (API, ``figure=False``) as whole processes against the standalone SciPy script
+    (``scripts/scipy_calibrate.py``: NumPy and SciPy only), alternated, on the same CSV file."""
+    import csv
+    import json
+    import tempfile
+
+    from jamctl.bench.startup import PY, _jamctl, _pair, _pair_ratios, _peer, _timed
+
+    with tempfile.TemporaryDirectory(prefix="jamctl-bench-calibrate-") as tmp:
+        tmp = Path(tmp)
+        rng = np.random.default_rng(0)
+        g = np.linspace(0.0, 20.0, 150)
+        with open(tmp / "curves.csv", "w", newline="") as f:
+            w = csv.writer(f)
+            w.writerow(["rg", "gamma", "tau_cr_ratio", "sigma"])
+            for rg in WP_RGS:
+                t, _ = baselines.reversal_curves(rg, g, WP_TRUTH, coupling=False)
+                for a, b in zip(g, t + SIGMA * rng.normal(size=len(g))):
+                    w.writerow([rg, repr(float(a)), repr(float(b)), SIGMA])
+        free = "\n".join(f"{k} = [{lo}, {st}, {hi}]" for k, (lo, st, hi) in WP_FREE.items())
+        scene = tmp / "calib.toml"
+        scene.write_text(
+            'description = "psi_c and lambda_k of Eq. (5) from three tau_cr/tau_cr^s curves"\n'
+            'kind = "calibrate"\n\n[parameters]\nnormal_stress_coupling = false\n\n'
+            f'[calibrate.free]\n{free}\n\n[[data]]\nkind = "critical_curve"\n'
+            'file = "curves.csv"\n'
+        )  # fmt: skip
+        cli = _jamctl("calibrate", str(scene), "--out", str(tmp / "o"), "--overwrite", "--quiet")
+        code = (
+            "import json, jamctl; r = jamctl.calibrate(SCENE, figure=False); "
+            "print(json.dumps({k: v['value'] for k, v in r.data['parameters'].items()}))"
+        )
+        api = [PY, "-c", code.replace("SCENE", repr(str(scene)))]
+        names = list(WP_FREE)
+        cols = [",".join(str(WP_FREE[n][i]) for n in names) for i in (1, 0, 2)]
+        peer = lambda m, rt: _peer("scipy_calibrate", str(tmp / "curves.csv"),  # noqa: E731
+                                   ",".join(names), *cols, m, rt)  # fmt: skip
+        ref = json.loads(_timed(api)[1])
+        agree = {}
+        for m, rt in WP_PEER:
+            th = json.loads(_timed(peer(m, rt))[1])["theta"]
+            agree[f"{m} {rt}"] = max(abs(th[n] - ref[n]) / abs(ref[n]) for n in names)
+            if agree[f"{m} {rt}"] <= 1e-7:
+                break
+        out = {"problem": f"{len(WP_RGS)} shapes x {len(g)} points, free {names}, noise "
+               f"sigma {SIGMA}, p = sigma_n", "peer": f"solve_ivp {m} rtol {rt}, least_squares",
+               "peer_agreement_by_setting": agree, "jamctl_theta": ref}  # fmt: skip
+        for key, cmd in (("cli_with_figure", cli), ("api_without_figure", api)):
+            p = _pair(f"calibrate {key}", peer(m, rt), cmd, repeats)
+            out[key] = {"scipy_s": p["a_s"], "jamctl_s": p["b_s"],
+                        "ratio_scipy_over_jamctl": p["a_s"] / p["b_s"],
+                        "ratio_pair_quartiles": _pair_ratios(p["a_runs"], p["b_runs"]),
+                        "aim": ">= 4" if key == "cli_with_figure" else ">= 8"}  # fmt: skip
+            say(f"calibrate {key}: {out[key]['ratio_scipy_over_jamctl']:.2f}")
     return out

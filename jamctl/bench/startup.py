@@ -25,6 +25,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -32,6 +33,14 @@ from jamctl.io.progress import log
 from jamctl.io.scene import BUNDLED
 
 PY = sys.executable
+#: The standalone peer scripts (NumPy and SciPy only): run as files, they never import jamctl.
+SCRIPTS = Path(__file__).parent / "scripts"
+
+
+def _peer(name: str, *args) -> list[str]:
+    return [PY, str(SCRIPTS / f"{name}.py"), *args]
+
+
 #: The child processes' environment: as the caller's, but allowed to cache bytecode.
 ENV = {k: v for k, v in os.environ.items() if k != "PYTHONDONTWRITEBYTECODE"}
 #: DOP853 tolerances tried for the peer of the layered problems (loosest first).
@@ -106,16 +115,7 @@ def run(out, repeats: int = 5, shapes: int = 200) -> dict:
     rg = ",".join(repr(float(v)) for v in np.linspace(0.05, 0.95, shapes))
     p = _pair(
         f"critical {shapes} shapes",
-        [
-            PY,
-            "-m",
-            "jamctl.bench.scripts.scipy_critical",
-            "0.05",
-            "0.95",
-            str(shapes),
-            "1.1,1.13",
-            "0",
-        ],
+        _peer("scipy_critical", "0.05", "0.95", str(shapes), "1.1,1.13", "0"),
         _jamctl(
             "critical",
             "--rg",
@@ -145,8 +145,7 @@ def run(out, repeats: int = 5, shapes: int = 200) -> dict:
     # the same at the peer's tolerance (jamctl's default is 1e-12; SciPy runs at rtol 1e-10)
     p = _pair(
         f"critical {shapes} shapes, --tol 1e-10",
-        [PY, "-m", "jamctl.bench.scripts.scipy_critical", "0.05", "0.95", str(shapes),
-         "1.1,1.13", "0"],
+        _peer("scipy_critical", "0.05", "0.95", str(shapes), "1.1,1.13", "0"),
         _jamctl("critical", "--rg", rg, "--levels", "1.1,1.13", "--set",
                 "normal_stress_coupling=false", "--json", "--tol", "1e-10"),
         repeats,
@@ -162,8 +161,8 @@ def run(out, repeats: int = 5, shapes: int = 200) -> dict:
         ("band_256", "band", 256, 300.0, "1.3", "1", 300.0, ("1e-7", "1e-8", "1e-9", "1e-10")),
         ("fig4_case", "fig4", 1, 900.0, "1.1", "0", 300.0, ("1e-7", "1e-8", "1e-10")),
     ):
-        scipy = lambda rtol: [PY, "-m", "jamctl.bench.scripts.scipy_layer", str(cells),  # noqa: E731
-                              str(t_end), level, rtol, band, str(t_check)]  # fmt: skip
+        scipy = lambda rtol: _peer("scipy_layer", str(cells), str(t_end), level, rtol,  # noqa: E731
+                                   band, str(t_check))  # fmt: skip
         ref = json.loads(_timed(scipy("1e-12"))[1])
         entry = {
             "reference": "SciPy DOP853 at rtol 1e-12",

@@ -49,9 +49,10 @@ MAX_STARTS = 64
 
 def run_calibration(
     scene, out: Path, executor: str = "serial", workers=None, scheduler=None, quiet=False,
-    force: bool = False,
+    force: bool = False, figure: bool = True,
 ) -> dict:  # fmt: skip
-    """The whole job (files into ``out``); returns the ``calibration.json`` object."""
+    """The whole job (files into ``out``; ``figure``: also ``fit.png``); returns the
+    ``calibration.json`` object."""
     from jamctl.io import bounds
 
     prob, opts = problem_from_scene(scene)
@@ -89,7 +90,8 @@ def run_calibration(
     _write_residuals(out / "residuals.csv", prob, vals, r)
     write_json(out / "calibration.json", res)
     _write_fitted(out / "fitted.toml", scene, prob, theta)
-    plots.save(_plot(prob, vals, r, res), out / "fit.png")
+    if figure:
+        plots.save(_plot(prob, vals, r, res), out / "fit.png")
     if not quiet:
         for name, p in res["parameters"].items():
             se = "unidentifiable" if p["stderr"] is None else f"+- {p['stderr']:.3g}"

@@ -2,8 +2,10 @@
 steady state by ``fsolve`` (continued in r_g), ``solve_ivp`` LSODA at rtol 1e-10 with dense
 output, ``minimize_scalar`` for the extrema and ``brentq`` for the level crossings.
 
-Usage: python -m jamctl.bench.scripts.scipy_critical RG_MIN RG_MAX N LEVEL[,LEVEL] COUPLING(0/1)
+Usage: python scipy_critical.py RG_MIN RG_MAX N LEVEL[,LEVEL] COUPLING(0/1)
 Prints a JSON list (the fields of ``jamctl critical --json`` that it computes).
+
+Standalone: NumPy and SciPy only (the model in ``scipy_model.py`` beside it), run as a file.
 """
 
 import json
@@ -12,8 +14,7 @@ import sys
 import numpy as np
 from scipy.integrate import solve_ivp
 from scipy.optimize import brentq, fsolve, minimize_scalar
-
-from jamctl.bench.baselines import critical_shear, shape_functions, strain_rate
+from scipy_model import critical_shear, shape_functions, strain_rate
 
 
 def one(rg, levels, coupling, a_guess, mu_s=0.38, gamma_end=20.0, rtol=1e-10):

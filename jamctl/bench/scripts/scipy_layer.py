@@ -2,12 +2,14 @@
 pressure and rate eliminated by their closed form, ``solve_ivp`` DOP853 (the problem is only
 mildly stiff), steady state before the reversal by ``fsolve``, the traction reversed at t = 0.
 
-Usage: python -m jamctl.bench.scripts.scipy_layer CELLS T_END LEVEL RTOL BAND(0/1) [T_CHECK]
+Usage: python scipy_layer.py CELLS T_END LEVEL RTOL BAND(0/1) [T_CHECK]
 Prints JSON: the overall strain at T_CHECK (default T_END) and at T_END, and the number of
 right-hand-side evaluations.
 The scene is the band scene (or, with BAND = 0 and CELLS = 1, the homogeneous Fig. 4 case):
 r_g = 0.6, mu_s = 0.38, mu_1 = 45.2, beta = 1, H/d = 10, alpha = 1, pressure coupling on; the
 band (BAND = 1) is a Gaussian at y = 0 of width 0.25 with disorder 0.3.
+
+Standalone: NumPy and SciPy only (the model in ``scipy_model.py`` beside it), run as a file.
 """
 
 import json
@@ -16,8 +18,7 @@ import sys
 import numpy as np
 from scipy.integrate import solve_ivp
 from scipy.optimize import fsolve
-
-from jamctl.bench.baselines import LayerODE, critical_shear, shape_functions, strain_rate
+from scipy_model import LayerODE, critical_shear, shape_functions, strain_rate
 
 
 def main():

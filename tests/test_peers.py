@@ -80,3 +80,17 @@ def test_peer_scripts_are_run_as_files():
 
     cmd = _peer("scipy_layer", "1")
     assert Path(cmd[1]).is_file() and "-m" not in cmd
+
+
+def test_protocol_bench_scenes(tmp_path):
+    """The scenes ``jamctl bench protocol`` times: the bundled robust scene without its robust
+    table (the nominal design), and with 1, 5, 10, 20 shapes over its range."""
+    from jamctl.bench.protocol import COUNTS, variants
+    from jamctl.solvers.protocol import robust
+
+    sc = variants(tmp_path)
+    assert "robust" not in jamctl.load_scene(sc["nominal"]).protocol
+    for n in COUNTS:
+        scene = jamctl.load_scene(sc[f"robust_{n}"])
+        scen, _ = robust.scenarios(scene, scene.protocol["robust"])
+        assert len(scen) == n

@@ -79,14 +79,17 @@ def test_parameter_sets_as_scenarios(write_scene):
 
 def test_robust_start_is_the_nominal_design_only_where_it_serves(design, write_scene):
     """The bundled spread: the nominal design jams part of it, so the robust design starts from a
-    constant level; one scenario, the nominal shape: the robust design is the nominal one (to
-    IPOPT's tolerance), started from it."""
+    constant level. r_g = 0.6 and 0.7: the nominal design serves both and is the start. One
+    scenario, the nominal shape: the same problem, so the robust design is the nominal one."""
     assert design.data["solver"]["start"] == "constant"
-    text = SCENE.read_text().replace("rg_range = [0.5, 0.7, 5]", "rg = [0.6]")
-    d = jamctl.design_protocol(jamctl.load_scene(write_scene(text), {"protocol.intervals": 12}))
-    assert d.data["solver"]["start"] == "nominal design" and d.verified
-    assert d.value == pytest.approx(d.data["nominal"]["value"], rel=1e-7)
-    np.testing.assert_allclose(d.data["schedule"], d.data["nominal"]["schedule"], atol=1e-5)
+    for rng, start in (("rg = [0.6, 0.7]", "the nominal design"),
+                       ("rg = [0.6]", "the nominal design (the same problem)")):  # fmt: skip
+        text = SCENE.read_text().replace("rg_range = [0.5, 0.7, 5]", rng)
+        d = jamctl.design_protocol(jamctl.load_scene(write_scene(text), {"protocol.intervals": 12}))
+        assert d.data["solver"]["start"] == start and d.verified
+        assert d.value >= d.data["nominal"]["value"] * (1 - 1e-9)  # never below the nominal
+    assert d.value == d.data["nominal"]["value"]
+    np.testing.assert_allclose(d.data["schedule"], d.data["nominal"]["schedule"], atol=0)
 
 
 def test_robust_collocation_agrees_with_multiple_shooting(write_scene):

@@ -178,10 +178,13 @@ def time_series_case(repeats: int, say) -> dict:
     return out
 
 
-#: The whole-process case: three shapes x 150 points of tau_cr/tau_cr^s, psi_c and lambda_k free.
-WP_RGS = (0.4, 0.6, 0.8)
-WP_TRUTH = {"psi_c": 1.05, "lambda_k": 4.2}
-WP_FREE = {"psi_c": (0.1, 0.85, 2.0), "lambda_k": (1.0, 5.5, 20.0)}
+#: The whole-process cases, the two ends of a Fig. 2-sized fit: 3 shapes x 150 points with psi_c
+#: and lambda_k free, and 8 shapes x 200 points with eta_c free too (the in-process problem above).
+WP_CASES = {
+    "small": ((0.4, 0.6, 0.8), 150, {"psi_c": 1.05, "lambda_k": 4.2},
+              {"psi_c": (0.1, 0.85, 2.0), "lambda_k": (1.0, 5.5, 20.0)}),
+    "large": (RGS, 200, TRUTH, {n: (BOUNDS[n][0], START[n], BOUNDS[n][1]) for n in TRUTH}),
+}  # fmt: skip
 #: The peer's solve_ivp settings, loosest first: it runs at the first whose optimum agrees with
 #: jamctl's to 1e-7 relative.
 WP_PEER = (("DOP853", "1e-8"), ("DOP853", "1e-10"), ("LSODA", "1e-10"), ("DOP853", "1e-12"))
@@ -191,6 +194,10 @@ def whole_process(repeats: int, say) -> dict:
     """What a user waits for: ``jamctl calibrate`` (CLI, with fit.png) and ``jamctl.calibrate``
     (API, ``figure=False``) as whole processes against the standalone SciPy script
     (``scripts/scipy_calibrate.py``: NumPy and SciPy only), alternated, on the same CSV file."""
+    return {name: _whole_process_case(*case, repeats, say) for name, case in WP_CASES.items()}
+
+
+def _whole_process_case(rgs, points, truth, free, repeats, say) -> dict:
     import csv
     import json
     import tempfile
@@ -200,20 +207,20 @@ def whole_process(repeats: int, say) -> dict:
     with tempfile.TemporaryDirectory(prefix="jamctl-bench-calibrate-") as tmp:
         tmp = Path(tmp)
         rng = np.random.default_rng(0)
-        g = np.linspace(0.0, 20.0, 150)
+        g = np.linspace(0.0, 20.0, points)
         with open(tmp / "curves.csv", "w", newline="") as f:
             w = csv.writer(f)
             w.writerow(["rg", "gamma", "tau_cr_ratio", "sigma"])
-            for rg in WP_RGS:
-                t, _ = baselines.reversal_curves(rg, g, WP_TRUTH, coupling=False)
+            for rg in rgs:
+                t, _ = baselines.reversal_curves(rg, g, truth, coupling=False)
                 for a, b in zip(g, t + SIGMA * rng.normal(size=len(g))):
                     w.writerow([rg, repr(float(a)), repr(float(b)), SIGMA])
-        free = "\n".join(f"{k} = [{lo}, {st}, {hi}]" for k, (lo, st, hi) in WP_FREE.items())
+        lines = "\n".join(f"{k} = [{lo}, {st}, {hi}]" for k, (lo, st, hi) in free.items())
         scene = tmp / "calib.toml"
         scene.write_text(
-            'description = "psi_c and lambda_k of Eq. (5) from three tau_cr/tau_cr^s curves"\n'
+            'description = "Eq. (5) constants from tau_cr/tau_cr^s curves"\n'
             'kind = "calibrate"\n\n[parameters]\nnormal_stress_coupling = false\n\n'
-            f'[calibrate.free]\n{free}\n\n[[data]]\nkind = "critical_curve"\n'
+            f'[calibrate.free]\n{lines}\n\n[[data]]\nkind = "critical_curve"\n'
             'file = "curves.csv"\n'
         )  # fmt: skip
         cli = _jamctl("calibrate", str(scene), "--out", str(tmp / "o"), "--overwrite", "--quiet")
@@ -222,8 +229,8 @@ def whole_process(repeats: int, say) -> dict:
             "print(json.dumps({k: v['value'] for k, v in r.data['parameters'].items()}))"
         )
         api = [PY, "-c", code.replace("SCENE", repr(str(scene)))]
-        names = list(WP_FREE)
-        cols = [",".join(str(WP_FREE[n][i]) for n in names) for i in (1, 0, 2)]
+        names = list(free)
+        cols = [",".join(str(free[n][i]) for n in names) for i in (1, 0, 2)]
         peer = lambda m, rt: _peer("scipy_calibrate", str(tmp / "curves.csv"),  # noqa: E731
                                    ",".join(names), *cols, m, rt)  # fmt: skip
         ref = json.loads(_timed(api)[1])
@@ -233,14 +240,14 @@ def whole_process(repeats: int, say) -> dict:
             agree[f"{m} {rt}"] = max(abs(th[n] - ref[n]) / abs(ref[n]) for n in names)
             if agree[f"{m} {rt}"] <= 1e-7:
                 break
-        out = {"problem": f"{len(WP_RGS)} shapes x {len(g)} points, free {names}, noise "
+        out = {"problem": f"{len(rgs)} shapes x {points} points, free {names}, noise "
                f"sigma {SIGMA}, p = sigma_n", "peer": f"solve_ivp {m} rtol {rt}, least_squares",
                "peer_agreement_by_setting": agree, "jamctl_theta": ref}  # fmt: skip
         for key, cmd in (("cli_with_figure", cli), ("api_without_figure", api)):
-            p = _pair(f"calibrate {key}", peer(m, rt), cmd, repeats)
+            p = _pair(f"calibrate {len(rgs)}x{points} {key}", peer(m, rt), cmd, repeats)
             out[key] = {"scipy_s": p["a_s"], "jamctl_s": p["b_s"],
                         "ratio_scipy_over_jamctl": p["a_s"] / p["b_s"],
                         "ratio_pair_quartiles": _pair_ratios(p["a_runs"], p["b_runs"]),
                         "aim": ">= 4" if key == "cli_with_figure" else ">= 8"}  # fmt: skip
-            say(f"calibrate {key}: {out[key]['ratio_scipy_over_jamctl']:.2f}")
+            say(f"calibrate {len(rgs)}x{points} {key}: {out[key]['ratio_scipy_over_jamctl']:.2f}")
     return out

@@ -44,7 +44,7 @@ def _peer(name: str, *args) -> list[str]:
 #: The child processes' environment: as the caller's, but allowed to cache bytecode.
 ENV = {k: v for k, v in os.environ.items() if k != "PYTHONDONTWRITEBYTECODE"}
 #: DOP853 tolerances tried for the peer of the layered problems (loosest first).
-PEER_RTOLS = ("1e-3", "1e-4", "1e-5", "1e-6", "1e-8")
+PEER_RTOLS = ("1e-3", "3e-4", "1e-4", "3e-5", "1e-5", "3e-6", "1e-6", "1e-7", "1e-8")
 
 
 def _timed(cmd: list[str], env: dict | None = None) -> tuple[float, str]:

@@ -165,6 +165,10 @@ def run_robust(
 
     def design(nominal):  # the robust design in the nominal's method (and its fallback)
         ps = [replace(p, method=nominal.method) for p in probs]
+        if len(ps) == 1 and robust.same_problem(ps[0], nominal):
+            # one scenario that is the nominal problem: the same OCP, not solved twice
+            return {**nom, "per_scenario": [nom["value"]], "start": "the nominal design (the "
+                    "same problem)"}  # fmt: skip
         return robust.solve_robust(ps, labels, nominal, agg, warm=nom, facts=facts)
 
     used, res, fallback = _solve(nominal, design, f"robust design, {len(probs)} scenarios: ")

@@ -130,7 +130,7 @@ def solve_robust(probs: list[Problem], labels, nominal: Problem, aggregate: str,
     K = nominal.K
     start = "constant"
     if warm is not None and _serves_all(probs, nominal, warm["T"], warm["levels"]):
-        g_lv, T0, start = np.asarray(warm["levels"], float), warm["T"], "nominal design"
+        g_lv, T0, start = np.asarray(warm["levels"], float), warm["T"], "the nominal design"
     else:
         lv0 = _guess_level(probs, facts, nominal)
         g_lv = np.full(K + 1, lv0)
@@ -143,14 +143,22 @@ def solve_robust(probs: list[Problem], labels, nominal: Problem, aggregate: str,
     return res
 
 
+def same_problem(a: Problem, b: Problem) -> bool:
+    """Are two protocol problems the same OCP (every field equal)?"""
+    from dataclasses import fields
+
+    return all(np.array_equal(getattr(a, f.name), getattr(b, f.name)) for f in fields(a))
+
+
 def _serves_all(probs: list[Problem], nominal: Problem, T: float, levels) -> bool:
     """Does the schedule (nominal levels) keep every scenario's margin at the nodes and reach
     its goal, by the shooting integrator, to IPOPT's tolerance (an optimum sits on its active
     constraints)?"""
     taus = np.asarray(levels, float) * nominal.tau_s * (1 + 1e-7)
     for p in probs:
-        X, q = simulate_nodes(p, T, taus)
-        tcr = np.array([float(_cell(p)[2](X[:, k])) for k in range(p.K + 1)])
+        f, z0f, tcr_f = _cell(p)
+        X, q = simulate_nodes(p, T, taus, f, z0f)
+        tcr = np.array(tcr_f.map(p.K + 1)(X)).ravel()
         if not (np.all(np.isfinite(X)) and q[0] >= p.gamma_goal * (1 - 1e-7)
                 and np.all(taus >= (1 + p.margin) * tcr)):  # fmt: skip
             return False

@@ -80,7 +80,7 @@ def solve_scenarios(probs: list[Problem], nominal: Problem, g_lv, g_T: float, g_
         opti.set_initial(Tvar, g_T)
     if not isinstance(J, (int, float)) and J.is_symbolic():  # the epigraph: start at the worst
         opti.set_initial(J, max(float(opti.value(e, opti.initial())) for e in per))
-    sol, status, st, wall = solve_ipopt(opti)
+    sol, status, st, wall = solve_ipopt(opti, expand=nominal.method == "collocation")
     Tval = float(sol.value(Tvar)) if nominal.T is None else nominal.T
     return {
         "status": status,
@@ -196,10 +196,13 @@ IPOPT_OPTIONS = {
 }
 
 
-def solve_ipopt(opti):
+def solve_ipopt(opti, expand: bool = False):
     """IPOPT on an Opti problem: ``(solution or last iterate, status, stats, wall s)``; a
-    failure is a status, never an exception (except an interruption)."""
-    opti.solver("ipopt", IPOPT_OPTIONS)
+    failure is a status, never an exception (except an interruption). ``expand``: the NLP's
+    functions expanded into one SX graph (measured: collocation of the least-work design 0.27 s
+    in IPOPT instead of 1.0 s; multiple shooting with RK4 slower expanded, 1.2 s instead of 0.34 s,
+    and impossible with CVODES)."""
+    opti.solver("ipopt", {**IPOPT_OPTIONS, "expand": expand})
     t0 = time.perf_counter()
     try:
         sol = opti.solve()

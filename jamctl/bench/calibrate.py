@@ -183,7 +183,8 @@ def time_series_case(repeats: int, say) -> dict:
 WP_CASES = {
     "small": ((0.4, 0.6, 0.8), 150, {"psi_c": 1.05, "lambda_k": 4.2},
               {"psi_c": (0.1, 0.85, 2.0), "lambda_k": (1.0, 5.5, 20.0)}),
-    "large": (RGS, 200, TRUTH, {n: (BOUNDS[n][0], START[n], BOUNDS[n][1]) for n in TRUTH}),
+    "large": (RGS, 200, TRUTH, {"psi_c": (0.1, 0.85, 2.0), "lambda_k": (1.0, 5.5, 20.0),
+                                "eta_c": (0.1, 0.746, 0.75)}),  # eta < 1 for r_g <= 0.9
 }  # fmt: skip
 #: The peer's solve_ivp settings, loosest first: it runs at the first whose optimum agrees with
 #: jamctl's to 1e-7 relative.

@@ -52,7 +52,10 @@ def _timed(cmd: list[str], env: dict | None = None) -> tuple[float, str]:
     r = subprocess.run(cmd, capture_output=True, text=True, env=ENV if env is None else env)
     wall = time.perf_counter() - t0
     if r.returncode != 0:
-        raise RuntimeError(f"{' '.join(cmd[:6])} ...: exit {r.returncode}: {r.stderr[-300:]}")
+        from jamctl.errors import SolverError
+
+        tail = " ".join(r.stderr.split())[-300:]
+        raise SolverError(f"bench: {' '.join(cmd[:4])} ... exited {r.returncode}: {tail}")
     return wall, r.stdout
 
 

@@ -89,11 +89,14 @@ def scene_keys(model_block: Mapping[str, Any]) -> dict[str, Any]:
 
 
 def machine() -> dict[str, Any]:
-    """Where a measurement ran: the date (UTC), the machine and the versions."""
+    """Where a measurement ran: the date (UTC), the machine and the versions (SciPy's too, which
+    the benchmarks' peers use even where jamctl's side never imports it)."""
     import os
     import time
+    from importlib.metadata import version
 
     return {
+        "scipy": version("scipy"),
         "date": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
         "machine": f"{platform.system()} {platform.machine()}, {os.cpu_count()} cores",
         "processor": platform.processor() or platform.machine(),

@@ -62,3 +62,14 @@ def test_ordered_parameter_gets_an_ordered_colormap():
     assert np.allclose(c[0], colormaps["viridis"](0.0)) and np.allclose(
         c[-1], colormaps["viridis"](0.9)
     )
+
+
+def test_protocol_figure_is_titled_by_the_parameters_run():
+    """The design's figure, rebuilt from its JSON, names the shape and the constants run (here
+    another psi_c), not the scene."""
+    d = jamctl.design_protocol(jamctl.load_scene("protocol_least_work", psi_c=0.8,
+                                                 **{"protocol.intervals": 12}))  # fmt: skip
+    title = d.plot().axes[0].get_title()
+    assert "$r_g$ = 0.6" in title and r"$\psi_c$ = 0.8" in title and "protocol_least" not in title
+    assert f"{d.value:.5g}" in title
+    _no_code(_texts(d.plot()))

@@ -65,6 +65,19 @@ def parameter_title(P, flow: bool = True) -> str:
     return ", ".join(parts)
 
 
+def parameters_of(model: dict) -> dict:
+    """The parameter mapping of a provenance ``model`` block (for :func:`parameter_title` of a
+    result read back from its JSON)."""
+    given = model.get("eq5_given_directly") or {}
+    P = {**(model.get("eq5_constants") or {}),
+         **{k: model[k] for k in ("rg", "mu_s", "mu_1", "beta", "normal_stress_coupling",
+                                  "rate_magnitude") if k in model}}  # fmt: skip
+    for name, key in (("lambda", "lam"), ("psi", "psi"), ("eta", "eta")):
+        if given.get(name) is not None:
+            P[key] = given[name]
+    return P
+
+
 def subplots(nrows: int = 1, ncols: int = 1, figsize=(7.0, 5.0), **kw):
     """A new ``Figure`` with an axes grid (``Figure.subplots`` keywords), constrained layout,
     in the house style."""
@@ -184,6 +197,13 @@ def fields(case, title: str):
     return fig
 
 
+#: The protocol baselines in words (their keys in protocol.json are identifiers).
+BASELINE_WORDS = {
+    "constant_just_safe": "just-safe constant",
+    "constant_on_time": "on-time constant",
+}
+
+
 @styled
 def protocol(times, levels, baseline_levels: dict, t, rate, margin, margin_min: float, title: str):
     """A designed traction schedule, its verification's shear rate and tau_cr/|tau_b| with the
@@ -191,7 +211,8 @@ def protocol(times, levels, baseline_levels: dict, t, rate, margin, margin_min: 
     fig, ax = subplots(3, 1, figsize=(7, 8), sharex=True)
     ax[0].plot(times, levels, "o-", ms=3, color="C0", label="designed schedule")
     for (k, lv), st in zip(baseline_levels.items(), styles()):
-        ax[0].axhline(lv, lw=0.8, color=st["color"], ls="--", label=f"{k} ({lv:.3f})")
+        name = BASELINE_WORDS.get(k, k.replace("_", " "))
+        ax[0].axhline(lv, lw=0.8, color=st["color"], ls="--", label=f"{name} ({lv:.3f})")
     ax[0].set_ylabel(r"traction $|\tau_b|/\tau_{cr}^s$")
     ax[0].legend(fontsize=7)
     ax[1].plot(t, rate, color="C0")

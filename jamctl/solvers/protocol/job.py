@@ -121,7 +121,8 @@ def _solve(prob, solve_fn, what: str = ""):
 def _plot(path, prob, res, ver, base, scene):
     from jamctl.io import plots
 
-    title = f"{scene.name}: {prob.objective} = {res['value']:.5g}, verified = {ver['verified']}"
+    title = (f"{plots.parameter_title(scene.parameters)}: {prob.objective} = "
+             f"{res['value']:.5g}, verified = {ver['verified']}")  # fmt: skip
     fig = plots.protocol(
         res["times"],
         res["levels"],
@@ -235,9 +236,14 @@ def _plot_robust(path, scene, res, nom, ver_r, ver_n):
         fig, ax = plots.subplots(1, 2, figsize=(11, 4.2))
         ax[0].plot(res["times"], res["levels"], "o-", ms=3, label="robust schedule")
         ax[0].plot(nom["times"], nom["levels"], "s--", ms=3, label="nominal schedule")
+        shapes = sorted(x["parameters"]["rg"] for x in ver_r
+                        if "rg" in x["parameters"] and not x["midpoint"])  # fmt: skip
+        title = "nominal " + plots.parameter_title(scene.parameters)
+        if len(shapes) > 1:
+            title += rf"; scenarios $r_g$ = {shapes[0]:g}–{shapes[-1]:g} ({len(ver_r)} verified)"
         ax[0].set(xlabel=r"time $\hat t$",
                   ylabel=r"traction $|\tau_b|/\tau_{cr}^s$ (nominal shape)",
-                  title=plots.wrap(plots.parameter_title(scene.parameters), 60))  # fmt: skip
+                  title=plots.wrap(title, 60))  # fmt: skip
         ax[0].legend(fontsize=8)
         order = sorted(range(len(ver_r)), key=lambda i: ver_r[i]["parameters"].get("rg", 0.0))
         x = np.arange(len(order))

@@ -131,11 +131,16 @@ class Simulator:
         S = self.setup
         X = np.atleast_2d(X)
         K = X.shape[0]
+        memo = getattr(self, "_tcr_memo", None)  # one state asked twice at a segment start
+        if K == 1 and memo is not None and memo[1] == s and np.array_equal(memo[0], X[0]):
+            return memo[2].copy()
         cells = X[:, :-1].reshape(K * S.cells, self.n)
         tcr = daemod.critical_shear_cells(
             cells, s, np.tile(self.eta, K), S.mu_s, S.coupling, S.reduction
-        )
-        return tcr.reshape(K, S.cells)
+        ).reshape(K, S.cells)
+        if K == 1:
+            self._tcr_memo = (X[0].copy(), s, tcr.copy())
+        return tcr
 
     def margins(self, x, tau_abs, s) -> np.ndarray:
         """Stress margin ``|tau_b|/tau_cr(A_i) - 1`` of every cell of state ``x`` (Eq. 7)."""
@@ -350,8 +355,7 @@ class Simulator:
             hit = np.any((dist <= 0) & (ld.flow > 0), axis=1)
             k_jam = int(np.argmax(hit)) if hit.any() else None
         last = len(outs) - 1 if k_jam is None else k_jam
-        for (tk, xk, om), tc in zip(outs[:last], tcr[:last]):
-            self._record(tr, tk, seg.level(tk), xk, ld.s, ld.flow, om, tc)
+        self._record_rows(tr, outs[:last], seg, ld.s, ld.flow, tcr[:last])
         tc = None  # tau_cr of the row recorded last (known unless a jam was located)
         if k_jam is not None:
             t_a, x_a = (t, x) if k_jam == 0 else outs[k_jam - 1][:2]
@@ -459,6 +463,21 @@ class Simulator:
         tr.omega.append(np.asarray(omega, float) * (flow > 0))
         tr.sign.append(s)
         tr.flow.append(np.asarray(flow, float).copy())
+
+    def _record_rows(self, tr, outs, seg, s, flow, tau_cr):
+        """Append the rows ``outs = [(t, x, omega), ...]`` of one chunk at once, each as
+        :meth:`_record` would with its ``omega`` and ``tau_cr`` given (the same values: one copy
+        per chunk instead of one per row)."""
+        if not outs:
+            return
+        n, fl = len(outs), np.asarray(flow, float)
+        tr.t.extend(tk for tk, _, _ in outs)
+        tr.level.extend(seg.level(tk) for tk, _, _ in outs)
+        tr.x.extend(np.array([xk for _, xk, _ in outs], float))
+        tr.omega.extend(np.array([om for _, _, om in outs], float) * (fl > 0))
+        tr.sign.extend([s] * n)
+        tr.flow.extend(np.tile(fl, (n, 1)))
+        tr.tau_cr.extend(tau_cr[:n])
 
 
 class _StepFailed(Exception):

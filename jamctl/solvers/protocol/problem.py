@@ -5,6 +5,7 @@ the fastest and the constant baselines, infeasibility."""
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
+from functools import lru_cache
 
 import casadi as ca
 import numpy as np
@@ -227,7 +228,16 @@ def _goal_strain(spec, rg, mu_s, coupling, a0, s, key, shape) -> float:
 
 
 def _cell(prob: Problem):
-    """Symbolic per-time DAE of the protocol: (a, z, tau) -> ode, alg, [gamma_dot, tau*omega]."""
+    """Symbolic per-time DAE of the protocol: (a, z, tau) -> ode, alg, [gamma_dot, tau*omega];
+    built once per model (a robust design asks for each scenario's four times)."""
+    return _cell_of(prob.rg, prob.s, tuple(prob.shape), prob.mu_s, prob.mu_1, prob.H_over_d,
+                    bool(prob.coupling), prob.beta)  # fmt: skip
+
+
+@lru_cache(maxsize=128)
+def _cell_of(rg, s, shape, mu_s, mu_1, H_over_d, coupling, beta):
+    """:func:`_cell` of one model (its physics only)."""
+    prob = _CellModel(rg, s, shape, mu_s, mu_1, H_over_d, coupling, beta)
     a = ca.SX.sym("a", 3)
     z = ca.SX.sym("z", 2)
     tau = ca.SX.sym("tau")
@@ -256,6 +266,20 @@ def _cell(prob: Problem):
     u = model.flowing_excess_friction(tau, p, a, prob.rg, prob.mu_s, prob.mu_1, prob.shape)
     z0 = ca.Function("z0", [a, tau], [ca.vertcat(p, u)])
     return f, z0, ca.Function("tau_cr", [a], [tcr])
+
+
+@dataclass(frozen=True)
+class _CellModel:
+    """The fields of a :class:`Problem` that its cell equations depend on."""
+
+    rg: float
+    s: float
+    shape: tuple
+    mu_s: float
+    mu_1: float
+    H_over_d: float
+    coupling: bool
+    beta: float
 
 
 def path_facts(prob: Problem) -> dict:

@@ -4,6 +4,7 @@ homogeneous layer, solved by IPOPT through CasADi Opti."""
 from __future__ import annotations
 
 import time
+from functools import lru_cache
 
 import casadi as ca
 import numpy as np
@@ -234,16 +235,22 @@ def _shooting_integrator(prob: Problem, f, z0f):
       on the DAE fails at t = 0 here, IDA_ERR_FAIL: the sensitivity start of the algebraic part is
       not made consistent without calc_ic.)
     """
+    return _interval_integrator(f, z0f, prob.shooting, prob.shooting_steps)
+
+
+@lru_cache(maxsize=128)
+def _interval_integrator(f, z0f, shooting: str, steps: int):
+    """:func:`_shooting_integrator` of one cell model (``f``, ``z0f`` from the cached
+    :func:`.problem._cell`): built once per model and setting."""
     a = ca.SX.sym("a", 3)
     pr = ca.SX.sym("p", 3)  # h, tau_k, tau_k+1
     sg = ca.SX.sym("sigma")
     tau = pr[1] + (pr[2] - pr[1]) * sg
     adot, _, qd = f(a, z0f(a, tau), tau)
     ode = {"t": sg, "x": a, "p": pr, "ode": pr[0] * adot, "quad": pr[0] * qd}
-    if prob.shooting == "cvodes":
+    if shooting == "cvodes":
         return integrator("shoot", "cvodes", ode, rtol=1e-10, atol=1e-12, quad_err_con=True)
-    F = integrator("shoot", "rk", ode, number_of_finite_elements=prob.shooting_steps,
-                   simplify=True)  # fmt: skip
+    F = integrator("shoot", "rk", ode, number_of_finite_elements=steps, simplify=True)
     return F.expand()
 
 

@@ -89,10 +89,11 @@ def run_protocol(
 
 
 def _solve(prob, solve_fn, what: str = ""):
-    """``solve_fn(prob)`` with the default method's fallback: measured, collocation fails on the
-    unjam scene for K = 12, 20, 30 where multiple shooting converges, so when the method was not
-    chosen (scene key or ``--method``) jamctl then shoots, and says so. A failure is an error:
-    never a result file that looks like success. Returns ``(problem, result, fallback)``."""
+    """``solve_fn(prob)`` with the default method's fallback: when collocation fails and the
+    method was not chosen (scene key or ``--method``), jamctl shoots, and says so (collocation
+    failed on the unjam scene at K = 12-30 before the simple bounds became IPOPT's variable
+    bounds; no bundled scene makes it fail now). A failure is an error: never a result file that
+    looks like success. Returns ``(problem, result, fallback)``."""
     res = solve_fn(prob)
     fallback = None
     if (

@@ -258,11 +258,12 @@ def _guess(prob, facts, warm, f, z0f):
     """``(levels, node states, T)``: a warm start, or a forward simulation (the shooting
     integrator) at a constant traction just above the margin. For multiple shooting with a time
     budget the constant is also fast enough to reach the goal in time (the on-time constant),
-    which makes the guess feasible. Measured on the least-work scene: multiple shooting from the
-    margin-only guess ended in IPOPT's Restoration_Failed, from the on-time guess it converges
-    (18 iterations); collocation converges from the margin-only guess (66 iterations) but reports
-    Infeasible_Problem_Detected from the on-time one, so each method keeps the guess it solves
-    from."""
+    which makes the guess feasible. Measured on the least-work scene when the simple bounds were
+    general constraints: multiple shooting from the margin-only guess ended in IPOPT's
+    Restoration_Failed, and collocation reported Infeasible_Problem_Detected from the on-time
+    one, so each method got the guess it solved from. As IPOPT variable bounds, both converge
+    from either guess there (multiple shooting in 9 iterations from the margin-only one,
+    collocation in 21 from the on-time one); the choice is kept."""
     if warm is not None:
         return np.asarray(warm["levels"]), np.asarray(warm["X"]), warm["T"]
     lv = min(max(facts["level_needed"] * 1.02, prob.level_min), prob.level_max)

@@ -147,7 +147,7 @@ def merge_table(path, name, given, defaults):
     return out
 
 
-def load_scene(path: str | Path, overrides: list[tuple[str, Any]] = ()) -> Scene:
+def load_scene(path: str | Path, overrides: list[tuple[str, Any]] | None = ()) -> Scene:
     """Read, merge defaults, apply ``--set`` overrides and validate a scene file (a path, or the
     name of a bundled scene: :func:`resolve`)."""
     path = resolve(path)
@@ -177,7 +177,7 @@ def load_scene(path: str | Path, overrides: list[tuple[str, Any]] = ()) -> Scene
         raise _err(path, "description", "a one-line description string is required")
     kind = _choice(path, "kind", raw.get("kind", "simulate"), KINDS)
     plain = []
-    for key, value in overrides:  # "table.key" overrides go into the file's own tables
+    for key, value in overrides or ():  # "table.key" overrides go into the file's own tables
         table, dot, sub = key.partition(".")
         if not dot:
             plain.append((key, value))

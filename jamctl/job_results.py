@@ -315,7 +315,9 @@ class ProtocolDesign(JobResult):
             return super().plot(name or "protocol.png")
         d, r = self.data, self.response
         base = {k: b["level"] for k, b in d["baseline_details"].items()}
-        who = plots.parameter_title(plots.parameters_of(d["provenance"]["model"]))
+        from jamctl.provenance import scene_keys
+
+        who = plots.parameter_title(scene_keys(d["provenance"]["model"]))
         title = f"{who}: {d['objective']} = {d['value']:.5g}, verified = {d['verified']}"
         return plots.protocol(
             self.schedule[:, 0],

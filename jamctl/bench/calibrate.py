@@ -25,12 +25,14 @@ RGS = (0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9)
 SIGMA = 1e-3
 
 
-def synthetic(points: int = 200, seed: int = 0) -> list[tuple[float, np.ndarray, np.ndarray]]:
+def synthetic(points: int = 200, seed: int = 0, rgs=RGS, truth=TRUTH
+              ) -> list[tuple[float, np.ndarray, np.ndarray]]:  # fmt: skip
+    """``[(rg, gamma, tau_cr ratio + noise)]``: the SciPy baseline at ``truth``, p = sigma_n."""
     rng = np.random.default_rng(seed)
     g = np.linspace(0.0, 20.0, points)
     out = []
-    for rg in RGS:
-        t, _ = baselines.reversal_curves(rg, g, TRUTH, coupling=False)
+    for rg in rgs:
+        t, _ = baselines.reversal_curves(rg, g, truth, coupling=False)
         out.append((rg, g, t + SIGMA * rng.normal(size=points)))
     return out
 
@@ -207,15 +209,11 @@ def _whole_process_case(rgs, points, truth, free, repeats, say) -> dict:
 
     with tempfile.TemporaryDirectory(prefix="jamctl-bench-calibrate-") as tmp:
         tmp = Path(tmp)
-        rng = np.random.default_rng(0)
-        g = np.linspace(0.0, 20.0, points)
         with open(tmp / "curves.csv", "w", newline="") as f:
             w = csv.writer(f)
             w.writerow(["rg", "gamma", "tau_cr_ratio", "sigma"])
-            for rg in rgs:
-                t, _ = baselines.reversal_curves(rg, g, truth, coupling=False)
-                for a, b in zip(g, t + SIGMA * rng.normal(size=len(g))):
-                    w.writerow([rg, repr(float(a)), repr(float(b)), SIGMA])
+            for rg, g, y in synthetic(points, 0, rgs, truth):
+                w.writerows([rg, repr(float(a)), repr(float(b)), SIGMA] for a, b in zip(g, y))
         lines = "\n".join(f"{k} = [{lo}, {st}, {hi}]" for k, (lo, st, hi) in free.items())
         scene = tmp / "calib.toml"
         scene.write_text(

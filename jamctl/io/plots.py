@@ -65,19 +65,6 @@ def parameter_title(P, flow: bool = True) -> str:
     return ", ".join(parts)
 
 
-def parameters_of(model: dict) -> dict:
-    """The parameter mapping of a provenance ``model`` block (for :func:`parameter_title` of a
-    result read back from its JSON)."""
-    given = model.get("eq5_given_directly") or {}
-    P = {**(model.get("eq5_constants") or {}),
-         **{k: model[k] for k in ("rg", "mu_s", "mu_1", "beta", "normal_stress_coupling",
-                                  "rate_magnitude") if k in model}}  # fmt: skip
-    for name, key in (("lambda", "lam"), ("psi", "psi"), ("eta", "eta")):
-        if given.get(name) is not None:
-            P[key] = given[name]
-    return P
-
-
 def subplots(nrows: int = 1, ncols: int = 1, figsize=(7.0, 5.0), **kw):
     """A new ``Figure`` with an axes grid (``Figure.subplots`` keywords), constrained layout,
     in the house style."""

@@ -88,6 +88,7 @@ class Simulator:
         self.threshold = setup.jam_rate_fraction * setup.omega_ref
         self.by_margin = setup.jam_criterion == "margin"
         self.eps = setup.jam_margin
+        self._tcr_memo = None  # (state, direction, tau_cr) of the last single state asked
         N = setup.cells  # Eq. (5) eta per cell, for Eq. (7): already in the constants of P
         self.eta = self.constants[2 * N : 3 * N]
 
@@ -131,7 +132,7 @@ class Simulator:
         S = self.setup
         X = np.atleast_2d(X)
         K = X.shape[0]
-        memo = getattr(self, "_tcr_memo", None)  # one state asked twice at a segment start
+        memo = self._tcr_memo  # one state asked twice at a segment start
         if K == 1 and memo is not None and memo[1] == s and np.array_equal(memo[0], X[0]):
             return memo[2].copy()
         cells = X[:, :-1].reshape(K * S.cells, self.n)

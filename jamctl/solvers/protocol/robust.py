@@ -156,9 +156,8 @@ def _serves_all(probs: list[Problem], nominal: Problem, T: float, levels) -> boo
     constraints)?"""
     taus = np.asarray(levels, float) * nominal.tau_s * (1 + 1e-7)
     for p in probs:
-        f, z0f, tcr_f = _cell(p)
-        X, q = simulate_nodes(p, T, taus, f, z0f)
-        tcr = np.array(tcr_f.map(p.K + 1)(X)).ravel()
+        X, q = simulate_nodes(p, T, taus)
+        tcr = np.array(_cell(p)[2].map(p.K + 1)(X)).ravel()
         if not (np.all(np.isfinite(X)) and q[0] >= p.gamma_goal * (1 - 1e-7)
                 and np.all(taus >= (1 + p.margin) * tcr)):  # fmt: skip
             return False

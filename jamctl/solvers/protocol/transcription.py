@@ -40,8 +40,7 @@ def solve(prob: Problem, warm: dict | None = None) -> dict:
     statistics (``warm``: an earlier result of the same problem as the start)."""
     facts = path_facts(prob)
     check_feasible(prob, facts)
-    f, z0f, _ = _cell(prob)
-    g_lv, g_X, g_T = _guess(prob, facts, warm, f, z0f)
+    g_lv, g_X, g_T = _guess(prob, facts, warm)
     res = solve_scenarios([prob], prob, g_lv, g_T, [g_X], "mean")
     res.update(X=res.pop("X")[0], gamma_T=res["gamma_T"][0], facts=facts)
     return res
@@ -254,7 +253,7 @@ def _interval_integrator(f, z0f, shooting: str, steps: int):
     return F.expand()
 
 
-def _guess(prob, facts, warm, f, z0f):
+def _guess(prob, facts, warm):
     """``(levels, node states, T)``: a warm start, or a forward simulation (the shooting
     integrator) at a constant traction just above the margin. For multiple shooting with a time
     budget the constant is also fast enough to reach the goal in time (the on-time constant),
@@ -279,16 +278,15 @@ def _guess(prob, facts, warm, f, z0f):
     levels = np.full(prob.K + 1, lv)
     if prob.level_start is not None:
         levels = np.minimum(lv, prob.level_start + prob.rate_max * times)
-    X, _ = simulate_nodes(prob, T, levels * prob.tau_s, f, z0f)
+    X, _ = simulate_nodes(prob, T, levels * prob.tau_s)
     return levels, X, T
 
 
-def simulate_nodes(prob: Problem, T: float, taus, f=None, z0f=None):
+def simulate_nodes(prob: Problem, T: float, taus):
     """The node states (3 x K+1) and the integrals [gamma, work, effort] of ``prob`` under the
     piecewise-linear traction ``taus`` (sigma_n units, K+1 nodes on [0, T]), by the shooting
     integrator: a start for IPOPT and a cheap check of a candidate schedule."""
-    if f is None:
-        f, z0f, _ = _cell(prob)
+    f, z0f, _ = _cell(prob)
     F = _shooting_integrator(prob, f, z0f)
     xs, q = [np.asarray(prob.a0, float)], np.zeros(3)
     for k in range(prob.K):

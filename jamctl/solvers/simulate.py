@@ -281,18 +281,10 @@ class Simulator:
         self, schedule: Schedule, progress: Callable[[float], None] | None = None
     ) -> Trajectory:
         """Integrate through every segment of ``schedule``; the recorded :class:`Trajectory`."""
-        tr = Trajectory()
-        x, ld = self._start(schedule, tr)
-        tr.held = self._decide_hold(schedule)
+        run = Stepper(self, schedule.pre, held=self._decide_hold(schedule))
         for seg in schedule.segments():
-            ld = self._enter(x, ld, seg, tr)
-            t = seg.t0
-            while t < seg.t1 - 1e-12 * max(1.0, seg.t1):
-                interrupt.check()
-                t, x, ld = self._advance(t, x, ld, tr)
-                if progress is not None:
-                    progress(t)
-        return tr
+            run.advance(seg, progress)
+        return run.trajectory
 
     def _decide_hold(self, schedule: Schedule) -> jamming.HeldReversal | None:
         """Strain-space decision of the first constant-traction stretch (margin criterion,
@@ -479,6 +471,50 @@ class Simulator:
         tr.sign.extend([s] * n)
         tr.flow.extend(np.tile(fl, (n, 1)))
         tr.tau_cr.extend(tau_cr[:n])
+
+
+class Stepper:
+    """A simulation advanced one schedule segment at a time, from the steady pre-shear at level
+    ``pre``: a plant under feedback, whose traction is decided while it runs.
+
+    :meth:`Simulator.run` is this, segment after segment of a known schedule; ``held`` is its
+    strain-space decision of the first constant stretch (None here: the schedule is not known
+    in advance, so every stretch is checked for jamming as it is integrated)."""
+
+    def __init__(self, sim: Simulator, pre: float, held: jamming.HeldReversal | None = None):
+        self.sim = sim
+        self.trajectory = Trajectory()
+        self.x, self.loading = sim._start(Schedule(pre=pre, points=((0.0, pre),)), self.trajectory)
+        self.trajectory.held = held
+        self.t = 0.0
+
+    def advance(self, seg: Segment, progress: Callable[[float], None] | None = None) -> None:
+        """Integrate through ``seg`` (one sign, starting where the last one ended)."""
+        sim, tr = self.sim, self.trajectory
+        ld = sim._enter(self.x, self.loading, seg, tr)
+        t, x = seg.t0, self.x
+        while t < seg.t1 - 1e-12 * max(1.0, seg.t1):
+            interrupt.check()
+            t, x, ld = sim._advance(t, x, ld, tr)
+            if progress is not None:
+                progress(t)
+        self.t, self.x, self.loading = t, x, ld
+
+    def ramp(self, t1: float, v0: float, v1: float) -> None:
+        """Advance to ``t1`` under the level linear from ``v0`` to ``v1`` (split where it
+        changes sign, as a schedule is)."""
+        for seg in Schedule(pre=v0 or 1.0, points=((self.t, v0), (t1, v1))).segments():
+            self.advance(seg)
+
+    @property
+    def jammed(self) -> bool:
+        """Whether any cell is jammed now."""
+        return bool(np.any(self.loading.flow == 0))
+
+    @property
+    def rate(self) -> float:
+        """The overall shear rate now (the mean of the cells' rates, d gamma/d t_hat >= 0)."""
+        return float(np.mean(self.trajectory.omega[-1]))
 
 
 class _StepFailed(Exception):

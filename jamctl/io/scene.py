@@ -51,8 +51,17 @@ TABLES = {
     "initial": DEFAULT_INITIAL,
     "loading": DEFAULT_LOADING,
 }
-TOP_KEYS = {"description", "kind", "cases", "critical", "protocol", "calibrate", "data", *TABLES}
-KINDS = ("simulate", "critical", "protocol", "calibrate")
+#: The tables of one kind of scene each (validated by that kind's job).
+KIND_TABLES = {
+    "critical": ("critical",),
+    "protocol": ("protocol",),
+    "calibrate": ("calibrate",),
+    "control": ("control", "plant", "estimator"),
+}
+TOP_KEYS = {"description", "kind", "cases", "data", *TABLES, *sum(KIND_TABLES.values(), ())}
+KINDS = ("simulate", "critical", "protocol", "calibrate", "control")
+#: Tables ``--set table.key=value`` may set.
+SET_TABLES = {*TABLES, *sum(KIND_TABLES.values(), ())}
 MAX_SCENE_BYTES = 2**20  #: a scene file is settings, not data
 #: The bundled scenes (``problems/`` of the source tree, shipped in the wheel).
 BUNDLED = Path(__file__).resolve().parents[1] / "scenes"
@@ -100,6 +109,9 @@ class Scene:
     protocol: dict
     calibrate: dict = field(default_factory=dict)  # kind = "calibrate": [calibrate] table
     data: list = field(default_factory=list)  # kind = "calibrate": the [[data]] sets
+    control: dict = field(default_factory=dict)  # kind = "control": [control]
+    plant: dict = field(default_factory=dict)  # kind = "control": [plant] (and [plant.spread])
+    estimator: dict = field(default_factory=dict)  # kind = "control": [estimator]
 
 
 def _err(path, key, msg):
@@ -181,10 +193,11 @@ def load_scene(path: str | Path, overrides: list[tuple[str, Any]] | None = ()) -
         table, dot, sub = key.partition(".")
         if not dot:
             plain.append((key, value))
-        elif table in {*TABLES, "critical", "protocol", "calibrate"} and sub and "." not in sub:
-            if table in KINDS and table != kind:
+        elif table in SET_TABLES and sub and "." not in sub:
+            owner = next((k for k, ts in KIND_TABLES.items() if table in ts), None)
+            if owner is not None and owner != kind:
                 raise SceneError(
-                    f'{path}: --set {key}: applies to kind = "{table}" scenes only; this scene '
+                    f'{path}: --set {key}: applies to kind = "{owner}" scenes only; this scene '
                     f'is kind = "{kind}" (an option the scene ignores is refused)'
                 )
             tab = raw.setdefault(table, {})
@@ -194,7 +207,7 @@ def load_scene(path: str | Path, overrides: list[tuple[str, Any]] | None = ()) -
         else:
             raise SceneError(
                 f"{path}: --set {key}: unknown table; allowed: "
-                f"{', '.join(sorted({*TABLES, 'critical', 'protocol', 'calibrate'}))}"
+                f"{', '.join(sorted(SET_TABLES))}"
             )
     tables = {name: merge_table(path, name, raw.get(name, {}), d) for name, d in TABLES.items()}
     given = {k for n in ("parameters", "solver") for k in raw.get(n, {})}
@@ -223,16 +236,18 @@ def load_scene(path: str | Path, overrides: list[tuple[str, Any]] | None = ()) -
     prot = raw.get("protocol", {})
     cal = raw.get("calibrate", {})
     data = raw.get("data", [])
-    for name, tab in (("critical", crit), ("protocol", prot), ("calibrate", cal)):
+    ctl = {name: raw.get(name, {}) for name in KIND_TABLES["control"]}
+    for name, tab in (("critical", crit), ("protocol", prot), ("calibrate", cal), *ctl.items()):
         if not isinstance(tab, dict):
             raise _err(path, name, "must be a table")
     if not isinstance(data, list) or not all(isinstance(d, dict) for d in data):
         raise _err(path, "data", "must be an array of tables ([[data]])")
     if (cal or data) and kind != "calibrate":
         raise _err(path, "calibrate" if cal else "data", 'applies to kind = "calibrate" only')
-    for name, tab in (("critical", crit), ("protocol", prot)):
-        if tab and kind != name:
-            raise _err(path, name, f'applies to kind = "{name}" only (this scene: "{kind}")')
+    for name, tab in (("critical", crit), ("protocol", prot), *ctl.items()):
+        owner = next(k for k, ts in KIND_TABLES.items() if name in ts)
+        if tab and kind != owner:
+            raise _err(path, name, f'applies to kind = "{owner}" only (this scene: "{kind}")')
     return Scene(
         path=path,
         name=path.stem,
@@ -246,6 +261,7 @@ def load_scene(path: str | Path, overrides: list[tuple[str, Any]] | None = ()) -
         protocol=prot,
         calibrate=cal,
         data=data,
+        **ctl,
     )
 
 

@@ -237,49 +237,29 @@ def _cell(prob: Problem):
 @lru_cache(maxsize=128)
 def _cell_of(rg, s, shape, mu_s, mu_1, H_over_d, coupling, beta):
     """:func:`_cell` of one model (its physics only)."""
-    prob = _CellModel(rg, s, shape, mu_s, mu_1, H_over_d, coupling, beta)
     a = ca.SX.sym("a", 3)
     z = ca.SX.sym("z", 2)
     tau = ca.SX.sym("tau")
+    adot, alg, q, tcr, z0 = cell_expressions(a, z, tau, s, rg, shape, mu_s, mu_1, H_over_d,
+                                             coupling, beta)  # fmt: skip
+    f = ca.Function("f", [a, z, tau], [adot, alg, q])
+    return f, ca.Function("z0", [a, tau], [z0]), ca.Function("tau_cr", [a], [tcr])
+
+
+def cell_expressions(a, z, tau, s, rg, shape, mu_s, mu_1, H_over_d, coupling, beta):
+    """The homogeneous planar cell at traction ``tau`` (sigma_n units, direction ``s``), with
+    algebraic variables ``z = (p, u)``: ``(adot, alg, [gamma_dot, tau gamma_dot, tau^2], tau_cr,
+    z0)`` where ``z0`` is the closed-form ``(p, u)`` of a flowing cell (Eqs. 2, 6, 7 and
+    sigma_yy = -sigma_n). The parameters may be numbers or CasADi symbols (an estimator's)."""
+    cpl = 1.0 if coupling is True else (0.0 if coupling is False else coupling)
     om, adot, alg = dae.cell_equations(
-        a,
-        z[0],
-        z[1],
-        tau,
-        prob.s,
-        1.0,
-        model.shape_functions(prob.rg, prob.shape),
-        prob.mu_s,
-        prob.mu_1,
-        prob.H_over_d,
-        1.0 if prob.coupling else 0.0,
-        "planar",
-        prob.beta,
-    )
-    tcr = model.critical_shear(
-        a, prob.s, prob.rg, prob.mu_s, 1.0 if prob.coupling else 0.0, "planar", prob.shape
-    )
-    f = ca.Function("f", [a, z, tau], [adot, alg, ca.vertcat(om, tau * om, tau**2)])
-    # consistent algebraic start from the closed form (flowing cell): p, u
-    cpl = 1.0 if prob.coupling else 0.0
-    p = model.flowing_pressure(tau, a, prob.s, prob.rg, cpl, "planar", prob.shape)
-    u = model.flowing_excess_friction(tau, p, a, prob.rg, prob.mu_s, prob.mu_1, prob.shape)
-    z0 = ca.Function("z0", [a, tau], [ca.vertcat(p, u)])
-    return f, z0, ca.Function("tau_cr", [a], [tcr])
-
-
-@dataclass(frozen=True)
-class _CellModel:
-    """The fields of a :class:`Problem` that its cell equations depend on."""
-
-    rg: float
-    s: float
-    shape: tuple
-    mu_s: float
-    mu_1: float
-    H_over_d: float
-    coupling: bool
-    beta: float
+        a, z[0], z[1], tau, s, 1.0, model.shape_functions(rg, shape), mu_s, mu_1, H_over_d,
+        cpl, "planar", beta,
+    )  # fmt: skip
+    tcr = model.critical_shear(a, s, rg, mu_s, cpl, "planar", shape)
+    p = model.flowing_pressure(tau, a, s, rg, cpl, "planar", shape)
+    u = model.flowing_excess_friction(tau, p, a, rg, mu_s, mu_1, shape)
+    return adot, alg, ca.vertcat(om, tau * om, tau**2), tcr, ca.vertcat(p, u)
 
 
 def path_facts(prob: Problem) -> dict:

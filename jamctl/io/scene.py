@@ -206,8 +206,7 @@ def load_scene(path: str | Path, overrides: list[tuple[str, Any]] | None = ()) -
             tab[sub] = value
         else:
             raise SceneError(
-                f"{path}: --set {key}: unknown table; allowed: "
-                f"{', '.join(sorted(SET_TABLES))}"
+                f"{path}: --set {key}: unknown table; allowed: {', '.join(sorted(SET_TABLES))}"
             )
     tables = {name: merge_table(path, name, raw.get(name, {}), d) for name, d in TABLES.items()}
     given = {k for n in ("parameters", "solver") for k in raw.get(n, {})}

@@ -20,9 +20,15 @@ def _names(allowed: tuple[str, ...], at_least_one: bool):
     """A checker: a list of distinct names from ``allowed``."""
 
     def check(key, val, where):
-        ok = isinstance(val, list) and all(isinstance(x, str) and x in allowed for x in val)
+        ok = isinstance(val, (list, tuple)) and all(
+            isinstance(x, str) and x in allowed for x in val
+        )
         if not ok or len(set(val)) != len(val) or (at_least_one and not val):
-            bad = next((x for x in val if x not in allowed), None) if isinstance(val, list) else val
+            bad = (
+                next((x for x in val if x not in allowed), None)
+                if isinstance(val, (list, tuple))
+                else val
+            )
             what = f"{bad!r} is not allowed; " if bad is not None else ""
             raise v.InputError(
                 f"{where}: {key}: {what}allowed: a list of distinct names from "
@@ -52,6 +58,9 @@ class ControlSettings(Settings):
     rate_max: float = _spec(0.01, v.POSITIVE, "bound of |d level / d t_hat|")
     objective: str = _spec("work", ("work", "effort"), "what is minimised over the horizon")
     shooting_steps: int = _spec(4, v.Range(1, 64, integer=True), "RK4 steps per sample")
+    goal_tolerance: float = _spec(
+        0.01, v.Range(0, 1, False, True), "the goal counts as reached within this fraction"
+    )
     progress_weight: float = _spec(
         100.0, v.POSITIVE, "weight of a strain shortfall on the open-loop plan (work/strain)"
     )
@@ -63,10 +72,10 @@ class ControlSettings(Settings):
 
     def check(self, where):
         n = self.final_time / self.sample
-        if abs(n - round(n)) > 1e-9 * n or round(n) < 2:
+        if abs(n - round(n)) > 1e-9 * n or not 4 <= round(n) <= 400:
             raise v.InputError(
                 f"{where}: control.sample: {self.sample:g}; allowed: final_time "
-                f"({self.final_time:g}) divided into a whole number >= 2 of samples"
+                f"({self.final_time:g}) divided into a whole number of samples, 4 to 400"
             )
         if self.horizon > self.samples:
             raise v.InputError(
@@ -93,6 +102,9 @@ class EstimatorSettings(Settings):
     measure: tuple = _spec(("rate", "strain"), _names(MEASURABLE, True), "what is measured")
     process_noise: float = _spec(
         1e-3, v.NON_NEGATIVE, "sd of each orientation component's model error per sample"
+    )
+    strain_noise: float = _spec(
+        0.1, v.NON_NEGATIVE, "sd of the strain's model error, relative to a sample's increment"
     )
     prior_sd: float = _spec(0.02, v.POSITIVE, "sd of the start orientation's components")
     parameter_sd: float = _spec(0.1, v.POSITIVE, "relative prior sd of estimated parameters")

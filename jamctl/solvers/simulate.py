@@ -503,8 +503,12 @@ class Stepper:
     def ramp(self, t1: float, v0: float, v1: float) -> None:
         """Advance to ``t1`` under the level linear from ``v0`` to ``v1`` (split where it
         changes sign, as a schedule is)."""
-        for seg in Schedule(pre=v0 or 1.0, points=((self.t, v0), (t1, v1))).segments():
-            self.advance(seg)
+        if v0 * v1 < 0:  # the direction changes inside the ramp: split at the zero
+            tz = self.t + (t1 - self.t) * v0 / (v0 - v1)
+            self.advance(Segment(self.t, tz, v0, 0.0))
+            self.advance(Segment(tz, t1, 0.0, v1))
+        elif t1 > self.t:
+            self.advance(Segment(self.t, t1, v0, v1))
 
     @property
     def jammed(self) -> bool:

@@ -145,10 +145,11 @@ def collocate(opti, prob: Problem, cell, X, h, tau, g_tau, g_X):
     return q
 
 
-def shoot(opti, F, X, h, tau):
+def shoot(opti, F, X, h, tau, extra=()):
     """Multiple-shooting constraints of one state trajectory ``X`` (3 x K+1) under the
     traction nodes ``tau``: continuity by the interval integrator ``F``, node states kept
-    orientation tensors; returns [gamma, work, effort]."""
+    orientation tensors; returns [gamma, work, effort]. ``h``: the interval length, or a list
+    of one per interval; ``extra``: further parameters of ``F`` (an estimator's)."""
     # node states stay orientation tensors (0 <= A_xx, A_yy, A_zz; |A_xy| <= 1/2): outside,
     # the closed-form pressure can turn negative and the integrator returns NaN
     opti.subject_to(opti.bounded(0, X[0:2, 1:], 1))
@@ -156,7 +157,8 @@ def shoot(opti, F, X, h, tau):
     opti.subject_to(opti.bounded(-0.5, X[2, 1:], 0.5))
     q = 0
     for k in range(X.shape[1] - 1):
-        r = F(x0=X[:, k], p=ca.vertcat(h, tau[k], tau[k + 1]))
+        hk = h[k] if isinstance(h, list) else h
+        r = F(x0=X[:, k], p=ca.vertcat(hk, tau[k], tau[k + 1], *extra))
         opti.subject_to(X[:, k + 1] == r["xf"])
         q += r["qf"]
     return [q[0], q[1], q[2]]
@@ -240,12 +242,15 @@ def _shooting_integrator(prob: Problem, f, z0f):
 @lru_cache(maxsize=128)
 def _interval_integrator(f, z0f, shooting: str, steps: int):
     """:func:`_shooting_integrator` of one cell model (``f``, ``z0f`` from the cached
-    :func:`.problem._cell`): built once per model and setting."""
+    :func:`.problem._cell`): built once per model and setting. A cell model with free
+    parameters (``f(a, z, tau, theta)``, an estimator's) takes them after the traction:
+    ``p = [h, tau_k, tau_k+1, theta]``."""
     a = ca.SX.sym("a", 3)
-    pr = ca.SX.sym("p", 3)  # h, tau_k, tau_k+1
+    free = [ca.SX.sym("theta", f.size1_in(3))] if f.n_in() > 3 else []  # estimated parameters
+    pr = ca.vertcat(ca.SX.sym("p", 3), *free)  # h, tau_k, tau_k+1 (, theta)
     sg = ca.SX.sym("sigma")
     tau = pr[1] + (pr[2] - pr[1]) * sg
-    adot, _, qd = f(a, z0f(a, tau), tau)
+    adot, _, qd = f(a, z0f(a, tau, *free), tau, *free)
     ode = {"t": sg, "x": a, "p": pr, "ode": pr[0] * adot, "quad": pr[0] * qd}
     if shooting == "cvodes":
         return integrator("shoot", "cvodes", ode, rtol=1e-10, atol=1e-12, quad_err_con=True)

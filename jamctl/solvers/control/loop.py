@@ -1,0 +1,213 @@
+"""The closed loop: plant -> measurement -> estimator -> controller -> plant, one sample at a
+time; and the open-loop designs applied to the same plant, for comparison."""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.special import ndtri
+
+from jamctl.io.control_settings import ControlSettings, EstimatorSettings, PlantSettings
+from jamctl.io.scene import Scene
+from jamctl.solvers.control import estimator as estimators
+from jamctl.solvers.control.controller import NMPC
+from jamctl.solvers.control.model import ControlModel
+from jamctl.solvers.control.plant import Plant
+
+#: Output rows of the plant simulation per sample (its work and margin are read from them).
+ROWS_PER_SAMPLE = 10
+
+
+@dataclass
+class Setting:
+    """Everything a closed loop needs that does not depend on the plant: the scene, its
+    settings, the controller's model, the controller (built once) and the open-loop plan."""
+
+    scene: Scene
+    control: ControlSettings
+    estimator: EstimatorSettings
+    plant: PlantSettings
+    cm: ControlModel
+    plan: dict  # the open-loop nominal design (times, levels, its strain at the nodes)
+    robust_plan: dict | None = None
+    nmpc: NMPC | None = None
+    codegen: dict = field(default_factory=dict)  # solver options of generated code
+
+    @property
+    def pre_level(self) -> float:
+        return self.control.level_max
+
+    def plan_strain(self, t: float) -> float:
+        """The open-loop plan's strain at ``t`` (linear between its nodes)."""
+        return float(np.interp(t, self.plan["times"], self.plan["gamma"]))
+
+
+def run_closed_loop(st: Setting, plant: PlantSettings | None = None) -> dict:
+    """One closed-loop run on ``plant`` (default: the scene's): ``{"steps", "summary"}``."""
+    plant = plant or st.plant
+    spec, cm = st.control, st.cm
+    if st.nmpc is None:
+        st.nmpc = NMPC(cm, spec, st.codegen)
+    nmpc = st.nmpc
+    nmpc._warm = None
+    pl = _plant(st, plant)
+    est = estimators.make(cm, st.estimator, plant.noise, spec.sample)
+    z = float(ndtri(spec.confidence))
+    K, dt, T, N = spec.samples, spec.sample, spec.final_time, spec.horizon
+    tau_s = cm.base.tau_s
+    rows, level_now, prev = [], None, None
+    for k in range(K + 1):
+        t = k * dt
+        truth = pl.truth()
+        if est.kind == "none":
+            y = pl.measure(cm.measure, truth) if k else np.full(len(cm.measure), np.nan)
+            e = est.observe_truth(truth)
+        elif k == 0:  # the reversal: the model's prior, nothing measured yet
+            e = {"xi": cm.start(), "P": est.P, "solve_s": 0.0, "iterations": 0,
+                 "status": "prior"}  # fmt: skip
+            y = np.full(len(cm.measure), np.nan)
+        else:
+            y = pl.measure(cm.measure, truth)
+            e = est.observe(*prev, y)
+        xi = e["xi"]
+        P = _covariance_ahead(est, e, (spec.level_max if level_now is None else level_now) * tau_s)
+        g = np.array(cm.log_tau_cr(xi)).ravel()
+        sd = float(np.sqrt(max(g @ P @ g, 0.0)))
+        back = z * sd
+        row = {"t_hat": t, "k": k}
+        if k < K:
+            h = [dt if t + (j + 1) * dt <= T * (1 + 1e-12) else 0.0 for j in range(N)]
+            t_end = t + sum(h)
+            target = spec.goal_strain if t_end >= T * (1 - 1e-12) else st.plan_strain(t_end)
+            m = nmpc.move(xi, level_now, h, target - xi[3], back)
+            L0, L1 = float(m["levels"][0]), float(m["levels"][1])
+        else:  # the final instant: nothing more to decide
+            m = {"status": "end", "fallback": False, "solve_s": 0.0, "iterations": 0}
+            L0 = L1 = level_now
+        row.update(_row(st, pl, truth, y, xi, L0, back, e, m, k))
+        rows.append(row)
+        if k < K:
+            pl.apply(t + dt, L0, L1)
+            prev, level_now = (L0 * tau_s, L1 * tau_s), L1
+    return {"steps": rows, "summary": _summary(st, pl, rows, est)}
+
+
+def _covariance_ahead(est, e: dict, tau: float) -> np.ndarray:
+    """The estimate's covariance one sample ahead (the traction held at ``tau``): the back-off
+    covers the uncertainty of the state at the next node, the first the controller decides."""
+    filt = est if est.kind == "ekf" else getattr(est, "ekf", None)
+    if filt is None:
+        return np.atleast_2d(e["P"])
+    return filt.predicted(tau, tau)
+
+
+def _plant(st: Setting, plant: PlantSettings) -> Plant:
+    return Plant(st.scene, plant, st.cm.base.tau_s, st.cm.base.s, st.pre_level,
+                 st.control.sample / ROWS_PER_SAMPLE)  # fmt: skip
+
+
+def _row(st, pl, truth, y, xi, level, back, e, m, k) -> dict:
+    """One ``control.json`` step: applied traction, measured / estimated / true quantities,
+    margins, solve statistics."""
+    cm = st.cm
+    tau = level * cm.base.tau_s
+    yhat = np.array(cm.output(xi, tau)[0]).ravel()
+    meas = dict(zip(cm.measure, y))
+    est_rate = float(yhat[list(cm.measure).index("rate")]) if "rate" in cm.measure else None
+    tcr_true = float(np.max(np.asarray(pl.sim.critical_shear(pl.stepper.x, pl.s))))
+    out = {
+        "tau_b": tau,
+        "level": level,
+        "A_p_true": truth["A_p"],
+        "A_p_estimated": float(xi[0] + xi[1]),
+        "rate_measured": _num(meas.get("rate")),
+        "rate_estimated": est_rate,
+        "rate_true": truth["rate"] if k else None,
+        "gamma_measured": _num(meas.get("strain")),
+        "gamma_estimated": float(xi[3]),
+        "gamma_true": truth["gamma"],
+        "margin_estimated": cm.margin(xi, level),
+        "margin_true": tau / tcr_true - 1.0,
+        "back_off": back,
+        "controller": {"status": m["status"], "fallback": m["fallback"],
+                       "solve_s": m["solve_s"], "iterations": m["iterations"]},
+        "estimator": {"status": e["status"], "solve_s": e["solve_s"],
+                      "iterations": e["iterations"]},
+    }  # fmt: skip
+    for i, name in enumerate(cm.estimate):
+        out[f"{name}_estimated"] = float(xi[4 + i])
+    if "ekf_xi" in e:
+        out["A_p_ekf"] = float(e["ekf_xi"][0] + e["ekf_xi"][1])
+    return out
+
+
+def _num(x):
+    return None if x is None or not np.isfinite(x) else float(x)
+
+
+def plant_record(pl: Plant) -> dict:
+    """What the plant did, read from its simulation: jammed (a jam event after t = 0), the final
+    strain, the work ``int |tau_b| d gamma`` (sigma_n x strain) and the smallest true margin
+    over every recorded row after the reversal (the cell nearest to jamming)."""
+    tr = pl.stepper.trajectory
+    t = np.asarray(tr.t)
+    keep = t > 0
+    lv = np.abs(np.asarray(tr.level))[keep] * pl.setup.tau_scale
+    tcr = np.max(np.asarray(tr.tau_cr)[keep], axis=1)
+    gam = pl.s * np.asarray(tr.x)[keep, -1]
+    flowing = np.all(np.asarray(tr.flow)[keep] > 0, axis=1)
+    jammed = any(ev[1] == "jam" and ev[0] > 0 for ev in tr.events)
+    work = float(np.sum(0.5 * (lv[1:] + lv[:-1]) * np.diff(gam)))
+    marg = lv / tcr - 1.0
+    return {
+        "jammed": bool(jammed),
+        "gamma_final": float(gam[-1]),
+        "work": work,
+        "min_true_margin": float(np.min(marg[flowing])) if flowing.any() else float(np.min(marg)),
+        "t_jam": next((float(ev[0]) for ev in tr.events if ev[1] == "jam" and ev[0] > 0), None),
+    }
+
+
+def _summary(st: Setting, pl: Plant, rows: list, est) -> dict:
+    spec = st.control
+    rec = plant_record(pl)
+    after = [r for r in rows if r["k"] >= max(st.estimator.window, 1) and r["k"] > 0]
+    err = [abs(r["A_p_estimated"] - r["A_p_true"]) for r in after]
+    ekf = [abs(r["A_p_ekf"] - r["A_p_true"]) for r in after if "A_p_ekf" in r]
+    ctl = [r["controller"]["solve_s"] for r in rows[:-1]]
+    est_s = [r["estimator"]["solve_s"] for r in rows[1:]]
+    per = [a + b for a, b in zip(ctl[1:], est_s)]
+    return {
+        **rec,
+        "goal_reached": bool(rec["gamma_final"] >= spec.goal_strain * (1 - spec.goal_tolerance)),
+        "fallbacks": sum(r["controller"]["fallback"] for r in rows),
+        "estimator": est.kind,
+        "estimation_error": {
+            "A_p_max_after_window": max(err) if err else None,
+            "A_p_rms_after_window": float(np.sqrt(np.mean(np.square(err)))) if err else None,
+            "ekf_A_p_max_after_window": max(ekf) if ekf else None,
+        },
+        "solve_s": {
+            "controller_median": float(np.median(ctl)),
+            "controller_max": float(np.max(ctl)),
+            "estimator_median": float(np.median(est_s)) if est_s else 0.0,
+            "estimator_max": float(np.max(est_s)) if est_s else 0.0,
+            "per_step_median": float(np.median(per)) if per else float(np.median(ctl)),
+        },
+    }
+
+
+def run_open_loop(st: Setting, plan: dict, plant: PlantSettings | None = None) -> dict:
+    """An open-loop schedule (a protocol design) applied to the plant: what it did."""
+    pl = _plant(st, plant or st.plant)
+    t0 = time.perf_counter()
+    times, levels = plan["times"], plan["levels"]
+    for k in range(len(times) - 1):
+        pl.apply(times[k + 1], levels[k], levels[k + 1])
+    rec = plant_record(pl)
+    spec = st.control
+    rec["goal_reached"] = bool(rec["gamma_final"] >= spec.goal_strain * (1 - spec.goal_tolerance))
+    rec["simulate_s"] = time.perf_counter() - t0
+    return rec

@@ -1,0 +1,100 @@
+"""The plant: the system under control, simulated by jamctl's IDAS simulator (homogeneous or
+layered, its own parameters), stepped one sample at a time with the applied traction, and
+measured with seeded noise."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+
+from jamctl.discretise.reduction import Choice, build_setup
+from jamctl.io.control_settings import PlantSettings
+from jamctl.io.scene import Scene
+from jamctl.solvers.simulate import Simulator, Stepper
+
+
+class Plant:
+    """One plant: ``apply`` a traction ramp (levels in units of the *controller's* tau_cr^s,
+    direction ``s``), read its true state (``truth``) and its noisy measurements
+    (``measure``)."""
+
+    def __init__(self, scene: Scene, plant: PlantSettings, tau_s_model: float, s: float,
+                 pre_level: float, output_dt: float):  # fmt: skip
+        self.settings = plant
+        pscene = replace(
+            scene,
+            parameters=plant.parameters,
+            initial=plant.initial,
+            solver=replace(scene.solver, reltol=plant.reltol, abstol=plant.reltol * 1e-2,
+                           output_dt=output_dt, jam_margin=max(scene.solver.jam_margin,
+                                                               10 * plant.reltol)),
+        )  # fmt: skip
+        choice = Choice(model=plant.model, orientation="planar", reason="the plant")
+        self.setup = build_setup(pscene, choice, -s * pre_level)
+        self.sim = Simulator(self.setup)
+        self.stepper = Stepper(self.sim, -s * pre_level)
+        self.s = s
+        #: levels of the controller's units -> the plant's (tau_b / tau_cr^s of the plant)
+        self.scale = tau_s_model / self.setup.tau_scale
+        self.tau_s_model = tau_s_model
+        self.rng = np.random.default_rng(plant.seed)
+        self._level = pre_level
+        self.jammed_ever = False
+
+    @property
+    def t(self) -> float:
+        return self.stepper.t
+
+    def apply(self, t1: float, level0: float, level1: float) -> None:
+        """The traction linear from ``level0`` to ``level1`` (controller's units, direction
+        ``s``) until ``t1``."""
+        self.stepper.ramp(t1, self.s * level0 * self.scale, self.s * level1 * self.scale)
+        self._level = level1
+        if self.stepper.jammed or any(e[1] == "jam" and e[0] > 0 for e in self.events):
+            self.jammed_ever = True
+
+    @property
+    def events(self) -> list:
+        return self.stepper.trajectory.events
+
+    def truth(self) -> dict:
+        """The true state now: the layer-mean orientation (planar vector) and A_p, the strain,
+        the overall shear rate, and the smallest margin ``|tau_b|/tau_cr - 1`` over the cells
+        (the cell nearest to jamming)."""
+        x = self.stepper.x
+        a = x[:-1].reshape(self.setup.cells, 3)
+        tcr = self.sim.critical_shear(x, self.s)
+        tau = self._level * self.tau_s_model
+        return {
+            "a": a.mean(axis=0),
+            "A_p": float(np.mean(a[:, 0] + a[:, 1])),
+            "gamma": float(self.s * x[-1]),
+            "rate": self.stepper.rate,
+            "margin": float(np.min(tau / np.asarray(tcr)) - 1.0),
+            "jammed": self.stepper.jammed,
+        }
+
+    def measure(self, what: tuple[str, ...], truth: dict | None = None) -> np.ndarray:
+        """The measured quantities (``"rate"``, ``"strain"``), each with relative Gaussian noise
+        of sd ``noise`` (seeded)."""
+        tr = truth or self.truth()
+        y = np.array([tr["rate"] if m == "rate" else tr["gamma"] for m in what])
+        return y * (1.0 + self.settings.noise * self.rng.standard_normal(len(y)))
+
+
+def plant_threshold(plant: PlantSettings, s: float, gamma_goal: float) -> float:
+    """The largest tau_cr (sigma_n units) along the homogeneous plant's reversal path to
+    ``gamma_goal``: a traction at or below it jams the plant on the way."""
+    from jamctl.model import strain
+    from jamctl.solvers.critical import Reversal
+
+    P = plant.parameters
+    shape = tuple(P.shape_vector())
+    a0 = strain.steady_state(P["rg"], -s, shape=shape)
+    R = Reversal(P["rg"], P["mu_s"], P["normal_stress_coupling"], s=s, a0=a0, shape=shape)
+    ex = R.extrema(minimum=False)
+    ratios = [ex["tau_cr_0_ratio"], R.ratio(R.state(gamma_goal))]
+    if 0 < ex["gamma_at_max"] <= gamma_goal:
+        ratios.append(ex["tau_cr_max_ratio"])
+    return float(max(ratios) * R.tau_s)

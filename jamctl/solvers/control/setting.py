@@ -1,0 +1,119 @@
+"""A control scene read into a :class:`.loop.Setting`: settings validated, the controller's
+model, the plant checked, and the open-loop designs the closed loop is compared with (and whose
+strain path paces it)."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+
+from jamctl.errors import SceneError
+from jamctl.io.control_settings import ControlSettings, EstimatorSettings, PlantSettings
+from jamctl.io.scene import Scene, merge_table
+from jamctl.solvers.control.loop import Setting
+from jamctl.solvers.control.model import ControlModel
+from jamctl.solvers.control.plant import plant_threshold
+
+
+def read(scene: Scene) -> Setting:
+    """Validate a ``kind = "control"`` scene (one-line errors) and design its open-loop plan."""
+    where = str(scene.path)
+    own = {k: x for k, x in scene.control.items() if k != "robust"}
+    control = ControlSettings.from_table(
+        merge_table(scene.path, "control", own, ControlSettings.defaults()), where
+    )
+    est = EstimatorSettings.from_table(
+        merge_table(scene.path, "estimator", scene.estimator, EstimatorSettings.defaults()), where
+    )
+    est.check_against(control.samples, where)
+    plant = PlantSettings.from_table(scene.plant, scene.parameters, where)
+    view = protocol_view(scene, control)
+    from jamctl.solvers.protocol.problem import problem_from_scene
+
+    nominal = problem_from_scene(view, "multiple-shooting")
+    check_plant(plant, nominal, control, where)
+    cm = ControlModel(nominal, est.estimate, est.measure, control.shooting_steps)
+    st = Setting(scene=scene, control=control, estimator=est, plant=plant, cm=cm, plan={})
+    st.plan = open_loop_design(st, nominal)
+    if "robust" in scene.control:
+        st.robust_plan = robust_design(st, view, nominal, scene.control["robust"])
+    return st
+
+
+def protocol_view(scene: Scene, control: ControlSettings, robust: dict | None = None) -> Scene:
+    """The control scene as the protocol scene of its open-loop design: the same goal, time,
+    bounds, margin and objective on one interval per sample, by multiple shooting with the
+    controller's RK4 steps (so that the closed loop with the true state and no mismatch can
+    reproduce it to solver tolerance)."""
+    keys = ("start", "goal_strain", "final_time", "level_min", "level_max", "rate_max",
+            "margin", "objective", "shooting_steps")  # fmt: skip
+    table = {k: control[k] for k in keys}
+    table.update(intervals=control.samples, method="multiple-shooting")
+    if robust is not None:
+        table["robust"] = robust
+    return replace(scene, kind="protocol", protocol=table)
+
+
+def check_plant(plant: PlantSettings, nominal, control: ControlSettings, where: str) -> None:
+    """A plant that jams at level_max on its own reversal path cannot be kept flowing."""
+    thr = plant_threshold(plant, nominal.s, control.goal_strain)
+    if control.level_max * nominal.tau_s <= thr:
+        raise SceneError(
+            f"{where}: plant: it cannot flow at control.level_max = {control.level_max:g}: its "
+            f"jamming threshold along the reversal reaches {thr / nominal.tau_s:.4g} (units of "
+            f"the model's tau_cr^s); allowed: a plant whose threshold stays below level_max"
+        )
+
+
+def _with_strain(st: Setting, times, levels) -> dict:
+    """A schedule and the model's strain at its nodes (the controller's RK4 interval)."""
+    cm, g, gam = st.cm, 0.0, [0.0]
+    a = np.asarray(cm.base.a0, float)
+    tau = np.asarray(levels) * cm.base.tau_s
+    for k in range(len(times) - 1):
+        r = cm.interval(x0=a, p=np.r_[times[k + 1] - times[k], tau[k], tau[k + 1], cm.theta0])
+        a, g = np.array(r["xf"]).ravel(), g + float(r["qf"][0])
+        gam.append(g)
+    return {"times": np.asarray(times, float), "levels": np.asarray(levels, float),
+            "gamma": np.array(gam)}  # fmt: skip
+
+
+def open_loop_design(st: Setting, nominal) -> dict:
+    """The nominal open-loop design (the protocol OCP on the controller's model)."""
+    from jamctl.solvers.protocol.job import _solve
+    from jamctl.solvers.protocol.transcription import solve
+
+    _, res, _ = _solve(nominal, solve, "open-loop design: ")
+    out = _with_strain(st, res["times"], res["levels"])
+    out.update(value=res["value"], iterations=res["iterations"], wall_s=res["wall_s"],
+               X=res["X"], T=res["T"])  # fmt: skip
+    return out
+
+
+def robust_design(st: Setting, view: Scene, nominal, spec) -> dict:
+    """The robust open-loop design over ``[control.robust]`` (as ``[protocol.robust]``)."""
+    from jamctl.errors import InputError
+    from jamctl.solvers.protocol import robust
+    from jamctl.solvers.protocol.job import _solve
+    from jamctl.solvers.protocol.problem import path_facts
+
+    where = str(view.path)
+    if not isinstance(spec, dict):
+        raise InputError(f"{where}: control.robust: must be a table")
+    agg = robust.aggregate_of(spec, where)
+    scen, _ = robust.scenarios(view, spec)
+    probs = [robust.scenario_problem(view, over, "multiple-shooting") for _, over in scen]
+    labels = [lab for lab, _ in scen]
+    facts = [path_facts(p) for p in probs]
+    robust.check_robust_feasible(probs, labels, facts, nominal)
+    warm = {"levels": st.plan["levels"], "X": st.plan["X"], "T": st.plan["T"]}
+
+    def design(nom):
+        return robust.solve_robust(probs, labels, nom, agg, warm=warm, facts=facts)
+
+    _, res, _ = _solve(nominal, design, f"robust open-loop design, {len(probs)} scenarios: ")
+    out = _with_strain(st, res["times"], res["levels"])
+    out.update(value=res["value"], iterations=res["iterations"], wall_s=res["wall_s"],
+               scenarios=labels)  # fmt: skip
+    return out

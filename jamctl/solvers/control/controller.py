@@ -96,7 +96,7 @@ class NMPC:
         planned levels (``levels[1]`` is the move), the status and the solve statistics; an
         infeasible or failed solve gives the safest admissible move: towards level_max at the
         rate bound."""
-        opti, spec, cm = self.opti, self.spec, self.cm
+        opti, spec = self.opti, self.spec
         opti.set_value(self.p_a0, xi[:3])
         if self.p_th is not None:
             opti.set_value(self.p_th, xi[4:])

@@ -19,34 +19,18 @@ beyond it have zero length). One parametric NLP of fixed size is built once.
 
 from __future__ import annotations
 
-import time
-
 import casadi as ca
 import numpy as np
 
-from jamctl import interrupt
 from jamctl.io.control_settings import ControlSettings
 from jamctl.solvers.control.model import ControlModel
-from jamctl.solvers.protocol.transcription import IPOPT_OPTIONS, shoot
+from jamctl.solvers.protocol.transcription import IPOPT_OPTIONS, run_ipopt, shoot
 
 
 def solver_options(extra: dict | None = None) -> dict:
     """IPOPT's options of the controller and the estimator: the protocol designs' (simple
     bounds as variable bounds, quiet), and ``extra`` (e.g. code generation)."""
     return {**IPOPT_OPTIONS, "ipopt.max_iter": 500, **(extra or {})}
-
-
-def solve_quietly(opti):
-    """``(solution or last iterate, status, stats, wall s)``; a failure is a status."""
-    t0 = time.perf_counter()
-    try:
-        sol = opti.solve()
-        status = "Solve_Succeeded"
-    except RuntimeError as err:
-        interrupt.check(err)
-        sol = opti.debug
-        status = opti.stats().get("return_status", "failed")
-    return sol, status, opti.stats(), time.perf_counter() - t0
 
 
 class NMPC:
@@ -112,7 +96,7 @@ class NMPC:
         opti.set_initial(self.L, gl)
         opti.set_initial(self.X, gX)
         opti.set_initial(self.short, 0.0)
-        sol, status, stats, wall = solve_quietly(opti)
+        sol, status, stats, wall = run_ipopt(opti)
         ok = status == "Solve_Succeeded"
         if ok:
             levels = np.array(sol.value(self.L)).ravel()

@@ -18,6 +18,10 @@ import numpy as np
 
 from jamctl.io.control_settings import EstimatorSettings
 from jamctl.solvers.control.model import ControlModel
+from jamctl.solvers.protocol.transcription import run_ipopt
+
+#: IPOPT statuses that give an estimate.
+SOLVED = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
 
 
 def _admissible(xi: np.ndarray) -> np.ndarray:
@@ -46,7 +50,6 @@ class EKF:
         self.xi = cm.start()
         self.P = np.diag([spec.prior_sd**2] * 3 + [0.0] + list((spec.parameter_sd * th) ** 2))
         self.Q0 = np.diag([spec.process_noise**2] * 3 + [0.0] + list((1e-4 * th) ** 2))
-        self.history = [self.P.copy()]  # P at every sample (the MHE's arrival costs)
 
     def Q(self, d_gamma: float) -> np.ndarray:
         """Covariance of the model error over a sample whose predicted strain increment is
@@ -55,32 +58,35 @@ class EKF:
         Q[3, 3] = (self.spec.strain_noise * abs(d_gamma)) ** 2
         return Q
 
-    def predicted(self, tau0: float, tau1: float) -> np.ndarray:
-        """The covariance one sample ahead under a traction from ``tau0`` to ``tau1``."""
-        xi_m, F = self.cm.transition(self.xi, [self.h, tau0, tau1])
+    def predicted(self, xi, P, tau0: float, tau1: float) -> np.ndarray:
+        """The covariance of estimate ``(xi, P)`` one sample ahead under a traction from
+        ``tau0`` to ``tau1``."""
+        xi_m, F = self.cm.transition(xi, [self.h, tau0, tau1])
         F = np.array(F)
-        return F @ self.P @ F.T + self.Q(float(xi_m[3]) - self.xi[3])
+        return F @ P @ F.T + self.Q(float(xi_m[3]) - xi[3])
 
     def measurement_sd(self, y, yhat) -> np.ndarray:
         """The sd assumed of each measurement (relative to its size)."""
         return self.rel_sd * np.maximum(np.abs(y), np.abs(yhat)) + 1e-12
 
-    def observe(self, tau0: float, tau1: float, y: np.ndarray) -> dict:
-        """One sample: the traction went linearly from ``tau0`` to ``tau1`` (sigma_n units) and
-        ``y`` was measured at its end. Returns the estimate and its statistics."""
-        t0 = time.perf_counter()
-        xi_m, F = self.cm.transition(self.xi, [self.h, tau0, tau1])
+    def kalman(self, xi, P, tau0: float, tau1: float, y: np.ndarray):
+        """One predict-update step from ``(xi, P)``: the traction went linearly from ``tau0`` to
+        ``tau1`` (sigma_n units) and ``y`` was measured at the sample's end. Returns the new
+        ``(xi, P)`` (Joseph form)."""
+        xi_m, F = self.cm.transition(xi, [self.h, tau0, tau1])
         xi_m, F = np.array(xi_m).ravel(), np.array(F)
-        P_m = F @ self.P @ F.T + self.Q(xi_m[3] - self.xi[3])
+        P_m = F @ P @ F.T + self.Q(xi_m[3] - xi[3])
         yhat, H = self.cm.output(xi_m, tau1)
         yhat, H = np.array(yhat).ravel(), np.array(H)
         R = np.diag(self.measurement_sd(y, yhat) ** 2)
-        S = H @ P_m @ H.T + R
-        K = np.linalg.solve(S, H @ P_m).T
-        self.xi = _admissible(xi_m + K @ (y - yhat))
+        K = np.linalg.solve(H @ P_m @ H.T + R, H @ P_m).T
         IKH = np.eye(len(xi_m)) - K @ H
-        self.P = IKH @ P_m @ IKH.T + K @ R @ K.T
-        self.history.append(self.P.copy())
+        return _admissible(xi_m + K @ (y - yhat)), IKH @ P_m @ IKH.T + K @ R @ K.T
+
+    def observe(self, tau0: float, tau1: float, y: np.ndarray) -> dict:
+        """One sample (as :meth:`kalman`): the estimate and its statistics."""
+        t0 = time.perf_counter()
+        self.xi, self.P = self.kalman(self.xi, self.P, tau0, tau1, y)
         return {"xi": self.xi.copy(), "P": self.P.copy(), "solve_s": time.perf_counter() - t0,
                 "iterations": 0, "status": "ok"}  # fmt: skip
 
@@ -88,38 +94,43 @@ class EKF:
 class MHE:
     """Moving-horizon estimation over the last ``window`` samples: the state at the window's
     start and the model error on each sample, in least squares against the measurements and the
-    arrival cost (the previous window's estimate, weighted by the EKF covariance there). One
-    parametric NLP of fixed size, built once; until the window fills, its tail is inactive."""
+    arrival cost (the previous window's estimate there, weighted by the covariance of the
+    filter step linearised along the MHE's own estimates). One parametric NLP of fixed size,
+    built once; until the window fills, its tail is inactive. An EKF runs beside as the
+    baseline (reported, never used)."""
 
     kind = "mhe"
 
     def __init__(self, cm: ControlModel, spec: EstimatorSettings, noise: float, sample: float,
                  solver_options: dict | None = None):  # fmt: skip
         self.cm, self.spec, self.h, self.W = cm, spec, sample, spec.window
-        self.ekf = EKF(cm, spec, noise, sample)  # covariance of the arrival cost; a baseline
+        self.ekf = EKF(cm, spec, noise, sample)  # the baseline, and the filter step
+        self.P_start = [self.ekf.P.copy()]  # arrival-cost covariance at each window start
         self.taus: list[float] = []  # traction at every sample instant (sigma_n units)
         self.ys: list[np.ndarray] = []  # measurement at every sample (index 0: none)
         self.smoothed: list[np.ndarray] = [cm.start()]  # best estimate of xi at each sample
         self._build(solver_options or {})
         self.xi = cm.start()
-        self.P = self.ekf.P
+        self.P = self.ekf.P.copy()
 
     def _build(self, options: dict) -> None:
         cm, W, n = self.cm, self.W, self.cm.n_state
         ny = len(cm.measure)
         opti = ca.Opti()
         xi0 = opti.variable(n)
-        w = opti.variable(4, W)  # model error of the orientation and the strain per sample
+        # model errors per sample, scaled by their sd (orientation; strain relative to its
+        # increment): the variables and their cost are of order one
+        w = opti.variable(4, W)
         self.p_xbar = opti.parameter(n)
         self.p_Lp = opti.parameter(n, n)  # P^-1/2 of the arrival cost
         self.p_tau = opti.parameter(W + 1)
         self.p_h = opti.parameter(W)
         self.p_y = opti.parameter(ny, W + 1)
         self.p_wt = opti.parameter(ny, W + 1)  # 1/sd of each measurement (0: none)
-        qinv = 1.0 / max(self.spec.process_noise, 1e-12)
+        sw = self.spec.process_noise
         states = [xi0]
-        cost = ca.sumsqr(self.p_Lp @ (xi0 - self.p_xbar)) + qinv**2 * ca.sumsqr(w[:3, :])
-        snoise = max(self.spec.strain_noise, 1e-12)
+        cost = ca.sumsqr(self.p_Lp @ (xi0 - self.p_xbar)) + ca.sumsqr(w)
+        sg = self.spec.strain_noise
         for j in range(W + 1):
             y = cm.output(states[j], self.p_tau[j])[0]
             cost += ca.sumsqr(self.p_wt[:, j] * (self.p_y[:, j] - y))
@@ -129,9 +140,8 @@ class MHE:
                                                                 self.p_tau[j + 1], th))  # fmt: skip
                 gain = self.p_h[j] / self.h  # an inactive (zero-length) sample has no error
                 dg = r["qf"][0]  # the strain's error: relative to the predicted increment
-                cost += ca.sumsqr(w[3, j]) / snoise**2
-                states.append(ca.vertcat(r["xf"] + gain * w[:3, j],
-                                         states[j][3] + dg * (1 + gain * w[3, j]), th))  # fmt: skip
+                g_next = states[j][3] + dg * (1 + gain * sg * w[3, j])
+                states.append(ca.vertcat(r["xf"] + gain * sw * w[:3, j], g_next, th))
         opti.minimize(cost)
         opti.subject_to(opti.bounded(1e-6, xi0[0:2], 1.0))
         opti.subject_to(xi0[0] + xi0[1] <= 1.0)
@@ -141,7 +151,12 @@ class MHE:
             opti.subject_to(opti.bounded(min(lo, hi), xi0[4 + i], max(lo, hi)))
         from jamctl.solvers.control.controller import solver_options
 
-        opti.solver("ipopt", solver_options(options))
+        # the cost is a chi-square (weights 1/sd^2, up to 1e12 on noise-free data), so IPOPT's
+        # tolerance is met on it scaled by 1e-6: the estimate is then converged to a chi-square
+        # change of ~1e-2, far below its statistical resolution of 1. Unscaled, noise-free fits
+        # stalled at a dual infeasibility of 1e-5 with the estimate already at 1e-9 (measured:
+        # 14 of 20 windows Maximum_Iterations_Exceeded; scaled, 20 of 20 in 6-32 iterations)
+        opti.solver("ipopt", solver_options({"ipopt.obj_scaling_factor": 1e-6, **options}))
         self.opti, self.v_xi0, self.v_w, self.states = opti, xi0, w, states
 
     def observe(self, tau0: float, tau1: float, y: np.ndarray) -> dict:
@@ -166,8 +181,19 @@ class MHE:
             yj = self.ys[j0 + j]
             ys[:, j] = yj
             wts[:, j] = 1.0 / self.ekf.measurement_sd(yj, yj)
+        while len(self.P_start) <= j0:  # the window slid: one filter step along the estimates
+            j = len(self.P_start)
+            self.P_start.append(
+                self.ekf.kalman(
+                    self.smoothed[j - 1],
+                    self.P_start[-1],
+                    self.taus[j - 1],
+                    self.taus[j],
+                    self.ys[j],
+                )[1]
+            )
         xbar = self.smoothed[j0]
-        P0 = self.ekf.history[j0]
+        P0 = self.P_start[j0]
         opti.set_value(self.p_xbar, xbar)
         opti.set_value(self.p_Lp, _inverse_sqrt(P0))
         opti.set_value(self.p_tau, taus)
@@ -176,19 +202,16 @@ class MHE:
         opti.set_value(self.p_wt, wts)
         opti.set_initial(self.v_xi0, xbar)
         opti.set_initial(self.v_w, np.zeros((4, W)))
-        from jamctl.solvers.control.controller import solve_quietly
-
-        sol, status, stats, wall = solve_quietly(opti)
-        traj = [np.array(sol.value(s)).ravel() for s in self.states[: m + 1]]
-        if status != "Solve_Succeeded":  # an estimate IPOPT could not find: keep the EKF's
-            traj = [*traj[:-1], ekf["xi"]]
-        for j, x in enumerate(traj):  # the window's smoothed estimates
-            if j0 + j < len(self.smoothed):
-                self.smoothed[j0 + j] = x
-            else:
-                self.smoothed.append(x)
-        self.xi = _admissible(traj[-1])
-        self.P = self.ekf.P
+        sol, status, stats, wall = run_ipopt(opti)
+        if status in SOLVED:
+            traj = [_admissible(np.array(sol.value(s)).ravel()) for s in self.states[: m + 1]]
+        else:  # no estimate from this window: the last one, one filter step on
+            traj = self.smoothed[j0:k] + [self.ekf.kalman(self.xi, self.P, tau0, tau1, y)[0]]
+        self.smoothed[j0:] = traj  # the window's smoothed estimates
+        P = self.P_start[j0]  # the covariance now: filter steps along them
+        for j in range(j0 + 1, k + 1):
+            P = self.ekf.kalman(traj[j - 1 - j0], P, self.taus[j - 1], self.taus[j], self.ys[j])[1]
+        self.xi, self.P = traj[-1], P
         return {"xi": self.xi.copy(), "P": self.P.copy(), "solve_s": wall,
                 "iterations": int(stats.get("iter_count", -1)), "status": status,
                 "ekf_xi": ekf["xi"]}  # fmt: skip
@@ -210,9 +233,9 @@ class TrueState:
 
 def _inverse_sqrt(P: np.ndarray) -> np.ndarray:
     """``P^-1/2`` of a covariance (its zero directions, e.g. the strain at the start, weighted
-    as known to 1e-8)."""
+    as known to 1e-6)."""
     vals, vecs = np.linalg.eigh((P + P.T) / 2)
-    vals = np.maximum(vals, 1e-16)
+    vals = np.maximum(vals, 1e-12)
     return (vecs / np.sqrt(vals)) @ vecs.T
 
 

@@ -100,7 +100,7 @@ def _covariance_ahead(est, e: dict, tau: float) -> np.ndarray:
     filt = est if est.kind == "ekf" else getattr(est, "ekf", None)
     if filt is None:
         return np.atleast_2d(e["P"])
-    return filt.predicted(tau, tau)
+    return filt.predicted(e["xi"], e["P"], tau, tau)
 
 
 def _plant(st: Setting, plant: PlantSettings) -> Plant:
@@ -152,8 +152,8 @@ def plant_record(pl: Plant) -> dict:
     strain, the work ``int |tau_b| d gamma`` (sigma_n x strain) and the smallest true margin
     over every recorded row after the reversal (the cell nearest to jamming)."""
     tr = pl.stepper.trajectory
-    t = np.asarray(tr.t)
-    keep = t > 0
+    # every row after the pre-shear: from the reversal at t = 0+ (the first row in direction s)
+    keep = np.cumsum(np.asarray(tr.sign) == pl.s) > 0
     lv = np.abs(np.asarray(tr.level))[keep] * pl.setup.tau_scale
     tcr = np.max(np.asarray(tr.tau_cr)[keep], axis=1)
     gam = pl.s * np.asarray(tr.x)[keep, -1]

@@ -205,10 +205,17 @@ def solve_ipopt(opti, expand: bool = False):
     in IPOPT instead of 1.0 s; multiple shooting with RK4 slower expanded, 1.2 s instead of 0.34 s,
     and impossible with CVODES)."""
     opti.solver("ipopt", {**IPOPT_OPTIONS, "expand": expand})
+    return run_ipopt(opti)
+
+
+def run_ipopt(opti):
+    """Solve an Opti problem whose solver is set (again: a parametric problem re-solved with
+    new values keeps its solver): ``(solution or last iterate, IPOPT's status, stats, wall s)``;
+    a failure is a status, never an exception (except an interruption)."""
     t0 = time.perf_counter()
     try:
         sol = opti.solve()
-        status = "Solve_Succeeded"
+        status = opti.stats().get("return_status", "Solve_Succeeded")
     except RuntimeError as err:
         interrupt.check(err)
         try:

@@ -244,3 +244,39 @@ def preshear(rg, gamma0, threshold):
     ax.set_xlabel(r"aspect ratio $r_g$")
     ax.set_ylabel(r"pre-shear $\gamma_0$ from isotropy")
     return fig
+
+
+@styled
+def control(steps: list[dict], margin_min: float, title: str):
+    """A closed loop, one point per sample: the applied traction, the shear rate (measured,
+    estimated, true), A_p (estimated, the EKF beside an MHE, true) and the margin
+    ``|tau_b|/tau_cr - 1`` (estimated and true) against the required margin."""
+    t = np.array([r["t_hat"] for r in steps])
+
+    def col(key):
+        return np.array([np.nan if r.get(key) is None else r[key] for r in steps], float)
+
+    fig, ax = subplots(4, 1, figsize=(7.5, 10), sharex=True)
+    ax[0].plot(t, col("level"), "o-", ms=3, color="C0", label="applied (closed loop)")
+    ax[0].set_ylabel(r"traction $|\tau_b|/\tau_{cr}^s$ (model)")
+    ax[0].legend(fontsize=7)
+    ax[1].plot(t, col("rate_measured"), "x", ms=4, color="C7", label="measured")
+    ax[1].plot(t, col("rate_estimated"), "o-", ms=3, color="C0", label="estimated")
+    ax[1].plot(t, col("rate_true"), "--", color="C3", label="true (plant)")
+    ax[1].set_ylabel(r"shear rate $d\gamma/d\hat t$")
+    ax[1].legend(fontsize=7)
+    ax[2].plot(t, col("A_p_estimated"), "o-", ms=3, color="C0", label="estimated")
+    if any(r.get("A_p_ekf") is not None for r in steps):
+        ax[2].plot(t, col("A_p_ekf"), "s:", ms=2, color="C2", label="EKF (baseline)")
+    ax[2].plot(t, col("A_p_true"), "--", color="C3", label="true (plant, layer mean)")
+    ax[2].set_ylabel(r"$A_p = A_{xx} + A_{yy}$")
+    ax[2].legend(fontsize=7)
+    ax[3].plot(t, col("margin_estimated"), "o-", ms=3, color="C0", label="estimated")
+    ax[3].plot(t, col("margin_true"), "--", color="C3", label="true (plant)")
+    ax[3].axhline(margin_min, color="k", ls=":", lw=0.8, label=f"required {margin_min:g}")
+    ax[3].axhline(0.0, color="k", lw=0.6)
+    ax[3].set_ylabel(r"margin $|\tau_b|/\tau_{cr} - 1$")
+    ax[3].set_xlabel(r"time $\hat t$ (samples)")
+    ax[3].legend(fontsize=7)
+    ax[0].set_title(wrap(title, 90), fontsize=9)
+    return fig

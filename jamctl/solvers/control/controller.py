@@ -110,6 +110,10 @@ class NMPC:
         return {"levels": levels, "status": status, "fallback": not ok, "solve_s": wall,
                 "iterations": int(stats.get("iter_count", -1)), "shortfall": shortfall}  # fmt: skip
 
+    def reset(self) -> None:
+        """Forget the previous plan (a new closed loop starts)."""
+        self._warm = None
+
     def _guess(self, xi, level_now, h):
         """The previous plan shifted by one sample, or a constant level from the estimate."""
         N = self.N

@@ -102,16 +102,63 @@ class MHE:
     kind = "mhe"
 
     def __init__(self, cm: ControlModel, spec: EstimatorSettings, noise: float, sample: float,
-                 solver_options: dict | None = None):  # fmt: skip
+                 problem: MHEProblem | None = None):  # fmt: skip
         self.cm, self.spec, self.h, self.W = cm, spec, sample, spec.window
         self.ekf = EKF(cm, spec, noise, sample)  # the baseline, and the filter step
         self.P_start = [self.ekf.P.copy()]  # arrival-cost covariance at each window start
         self.taus: list[float] = []  # traction at every sample instant (sigma_n units)
         self.ys: list[np.ndarray] = []  # measurement at every sample (index 0: none)
         self.smoothed: list[np.ndarray] = [cm.start()]  # best estimate of xi at each sample
-        self._build(solver_options or {})
+        self.nlp = problem or MHEProblem(cm, spec, sample)
         self.xi = cm.start()
         self.P = self.ekf.P.copy()
+
+    def observe(self, tau0: float, tau1: float, y: np.ndarray) -> dict:
+        """As :meth:`EKF.observe` (the EKF beside, stepped too, is the baseline reported)."""
+        if not self.taus:
+            self.taus.append(tau0)
+            self.ys.append(np.zeros_like(y))
+        self.taus.append(tau1)
+        self.ys.append(np.asarray(y, float))
+        ekf = self.ekf.observe(tau0, tau1, y)
+        k = len(self.taus) - 1
+        j0 = max(0, k - self.W)
+        while len(self.P_start) <= j0:  # the window slid: one filter step along the estimates
+            j = len(self.P_start)
+            self.P_start.append(
+                self.ekf.kalman(
+                    self.smoothed[j - 1],
+                    self.P_start[-1],
+                    self.taus[j - 1],
+                    self.taus[j],
+                    self.ys[j],
+                )[1]
+            )
+        weights = [np.zeros_like(y) if j == 0 else 1.0 / self.ekf.measurement_sd(self.ys[j],
+                   self.ys[j]) for j in range(j0, k + 1)]  # fmt: skip
+        traj, status, stats, wall = self.nlp.solve(
+            self.smoothed[j0], self.P_start[j0], self.taus[j0:], self.ys[j0:], weights
+        )
+        if status not in SOLVED:  # no estimate from this window: the last one, one filter step on
+            traj = self.smoothed[j0:k] + [self.ekf.kalman(self.xi, self.P, tau0, tau1, y)[0]]
+        self.smoothed[j0:] = traj  # the window's smoothed estimates
+        P = self.P_start[j0]  # the covariance now: filter steps along them
+        for j in range(j0 + 1, k + 1):
+            P = self.ekf.kalman(traj[j - 1 - j0], P, self.taus[j - 1], self.taus[j], self.ys[j])[1]
+        self.xi, self.P = traj[-1], P
+        return {"xi": self.xi.copy(), "P": self.P.copy(), "solve_s": wall,
+                "iterations": int(stats.get("iter_count", -1)), "status": status,
+                "ekf_xi": ekf["xi"]}  # fmt: skip
+
+
+class MHEProblem:
+    """The MHE's parametric NLP (built once per model and settings, re-solved every sample;
+    ``options``: further solver options, e.g. generated code)."""
+
+    def __init__(self, cm: ControlModel, spec: EstimatorSettings, sample: float,
+                 options: dict | None = None):  # fmt: skip
+        self.cm, self.spec, self.h, self.W = cm, spec, sample, spec.window
+        self._build(options or {})
 
     def _build(self, options: dict) -> None:
         cm, W, n = self.cm, self.W, self.cm.n_state
@@ -159,62 +206,29 @@ class MHE:
         opti.solver("ipopt", solver_options({"ipopt.obj_scaling_factor": 1e-6, **options}))
         self.opti, self.v_xi0, self.v_w, self.states = opti, xi0, w, states
 
-    def observe(self, tau0: float, tau1: float, y: np.ndarray) -> dict:
-        """As :meth:`EKF.observe`; the EKF runs beside (its estimate is reported as a
-        baseline, its covariance is the arrival cost's and the back-off's)."""
-        if not self.taus:
-            self.taus.append(tau0)
-            self.ys.append(np.zeros_like(y))
-        self.taus.append(tau1)
-        self.ys.append(np.asarray(y, float))
-        ekf = self.ekf.observe(tau0, tau1, y)
-        k = len(self.taus) - 1
-        j0 = max(0, k - self.W)
-        m = k - j0  # active samples in the window
+    def solve(self, xbar, P0, taus, ys, weights):
+        """The window from its prior ``(xbar, P0)``, the tractions at its sample instants and
+        the measurements with their weights (1/sd; 0: none): ``(estimates at the window's
+        samples, status, stats, wall s)``."""
         opti, W = self.opti, self.W
-        taus = self.taus[j0:] + [self.taus[-1]] * (W - m)
-        ys = np.zeros((len(self.cm.measure), W + 1))
-        wts = np.zeros_like(ys)
-        for j in range(m + 1):
-            if j0 + j == 0:
-                continue  # no measurement at the reversal
-            yj = self.ys[j0 + j]
-            ys[:, j] = yj
-            wts[:, j] = 1.0 / self.ekf.measurement_sd(yj, yj)
-        while len(self.P_start) <= j0:  # the window slid: one filter step along the estimates
-            j = len(self.P_start)
-            self.P_start.append(
-                self.ekf.kalman(
-                    self.smoothed[j - 1],
-                    self.P_start[-1],
-                    self.taus[j - 1],
-                    self.taus[j],
-                    self.ys[j],
-                )[1]
-            )
-        xbar = self.smoothed[j0]
-        P0 = self.P_start[j0]
+        m = len(taus) - 1  # active samples
+        ny = len(self.cm.measure)
+        Y, Wt = np.zeros((ny, W + 1)), np.zeros((ny, W + 1))
+        Y[:, : m + 1] = np.array(ys).T
+        Wt[:, : m + 1] = np.array(weights).T
         opti.set_value(self.p_xbar, xbar)
         opti.set_value(self.p_Lp, _inverse_sqrt(P0))
-        opti.set_value(self.p_tau, taus)
+        opti.set_value(self.p_tau, list(taus) + [taus[-1]] * (W - m))
         opti.set_value(self.p_h, [self.h] * m + [0.0] * (W - m))
-        opti.set_value(self.p_y, ys)
-        opti.set_value(self.p_wt, wts)
+        opti.set_value(self.p_y, Y)
+        opti.set_value(self.p_wt, Wt)
         opti.set_initial(self.v_xi0, xbar)
         opti.set_initial(self.v_w, np.zeros((4, W)))
         sol, status, stats, wall = run_ipopt(opti)
+        traj = []
         if status in SOLVED:
             traj = [_admissible(np.array(sol.value(s)).ravel()) for s in self.states[: m + 1]]
-        else:  # no estimate from this window: the last one, one filter step on
-            traj = self.smoothed[j0:k] + [self.ekf.kalman(self.xi, self.P, tau0, tau1, y)[0]]
-        self.smoothed[j0:] = traj  # the window's smoothed estimates
-        P = self.P_start[j0]  # the covariance now: filter steps along them
-        for j in range(j0 + 1, k + 1):
-            P = self.ekf.kalman(traj[j - 1 - j0], P, self.taus[j - 1], self.taus[j], self.ys[j])[1]
-        self.xi, self.P = traj[-1], P
-        return {"xi": self.xi.copy(), "P": self.P.copy(), "solve_s": wall,
-                "iterations": int(stats.get("iter_count", -1)), "status": status,
-                "ekf_xi": ekf["xi"]}  # fmt: skip
+        return traj, status, stats, wall
 
 
 class TrueState:
@@ -239,10 +253,11 @@ def _inverse_sqrt(P: np.ndarray) -> np.ndarray:
     return (vecs / np.sqrt(vals)) @ vecs.T
 
 
-def make(cm: ControlModel, spec: EstimatorSettings, noise: float, sample: float):
-    """The estimator a scene asks for."""
+def make(cm: ControlModel, spec: EstimatorSettings, noise: float, sample: float,
+         problem: MHEProblem | None = None):  # fmt: skip
+    """The estimator a scene asks for (``problem``: the MHE's NLP, built once)."""
     if spec.kind == "ekf":
         return EKF(cm, spec, noise, sample)
     if spec.kind == "mhe":
-        return MHE(cm, spec, noise, sample)
+        return MHE(cm, spec, noise, sample, problem)
     return TrueState(cm)

@@ -32,7 +32,8 @@ class Setting:
     cm: ControlModel
     plan: dict  # the open-loop nominal design (times, levels, its strain at the nodes)
     robust_plan: dict | None = None
-    nmpc: NMPC | None = None
+    nmpc: NMPC | None = None  # the controller's NLP, built on first use
+    mhe: estimators.MHEProblem | None = None  # the MHE's NLP, built on first use
     codegen: dict = field(default_factory=dict)  # solver options of generated code
 
     @property
@@ -50,10 +51,12 @@ def run_closed_loop(st: Setting, plant: PlantSettings | None = None) -> dict:
     spec, cm = st.control, st.cm
     if st.nmpc is None:
         st.nmpc = NMPC(cm, spec, st.codegen)
+    if st.mhe is None and st.estimator.kind == "mhe":
+        st.mhe = estimators.MHEProblem(cm, st.estimator, spec.sample, st.codegen)
     nmpc = st.nmpc
-    nmpc._warm = None
+    nmpc.reset()
     pl = _plant(st, plant)
-    est = estimators.make(cm, st.estimator, plant.noise, spec.sample)
+    est = estimators.make(cm, st.estimator, plant.noise, spec.sample, st.mhe)
     z = float(ndtri(spec.confidence))
     K, dt, T, N = spec.samples, spec.sample, spec.final_time, spec.horizon
     tau_s = cm.base.tau_s

@@ -1,0 +1,260 @@
+"""``jamctl control``: the closed loop on the scene's plant (control.json, control.csv,
+control.png), the open-loop designs on the same plant beside it, ``--plants N`` drawn from the
+plant's spread, and ``--codegen``."""
+
+from __future__ import annotations
+
+import shutil
+from dataclasses import replace
+
+import numpy as np
+
+from jamctl.errors import InputError, SolverError
+from jamctl.io.progress import log
+from jamctl.io.scene import Scene
+from jamctl.solvers.control import setting as settings
+from jamctl.solvers.control.loop import Setting, run_closed_loop, run_open_loop
+
+#: Plants accepted without ``force`` (each is a closed loop of one NLP solve per sample).
+MAX_PLANTS = 200
+#: Largest difference of a move with generated code from the interpreted one.
+CODEGEN_TOL = 1e-8
+
+
+def run_control(scene: Scene, out, plants: int | None = None, codegen: bool = False,
+                executor: str = "serial", workers: int | None = None,
+                scheduler: str | None = None, quiet: bool = False,
+                force: bool = False) -> dict:  # fmt: skip
+    """The closed loop of a ``kind = "control"`` scene and its comparison (files in ``out``)."""
+    from jamctl.io.output import write_csv, write_json
+
+    st = settings.read(scene)
+    res = run_closed_loop(st)
+    comparison = {"nominal": _brief(run_open_loop(st, st.plan))}
+    if st.robust_plan is not None:
+        comparison["robust"] = _brief(run_open_loop(st, st.robust_plan))
+    result = {
+        "scene": scene.name,
+        "description": scene.description,
+        "steps": res["steps"],
+        "summary": res["summary"],
+        "comparison": comparison,
+        "open_loop": _plans(st),
+        "provenance": provenance(st),
+    }
+    if codegen:
+        result["codegen"] = _codegen(st, res, quiet)
+    if plants:
+        result["plants"] = run_plants(st, plants, executor, workers, scheduler, quiet, force)
+        write_csv(out / "plants.csv", *_plants_table(result["plants"]))
+    write_json(out / "control.json", result)
+    write_csv(out / "control.csv", *steps_table(res["steps"]))
+    from jamctl.io import plots
+
+    plots.save(plots.control(res["steps"], st.control.margin, title(st)), out / "control.png")
+    if not quiet:
+        s = res["summary"]
+        log.info(f"  closed loop ({st.estimator.kind}): jammed {s['jammed']}, goal reached "
+                 f"{s['goal_reached']} (gamma {s['gamma_final']:.4g}), work {s['work']:.5g}, "
+                 f"min true margin {s['min_true_margin']:.4f}; open loop: "
+                 + ", ".join(f"{k} jammed {c['jammed']}, goal {c['goal_reached']}"
+                             for k, c in comparison.items()))  # fmt: skip
+    return result
+
+
+def _brief(rec: dict) -> dict:
+    keys = ("jammed", "goal_reached", "work", "min_true_margin", "gamma_final", "t_jam")
+    return {k: rec[k] for k in keys}
+
+
+def _plans(st: Setting) -> dict:
+    out = {}
+    for name, plan in (("nominal", st.plan), ("robust", st.robust_plan)):
+        if plan is not None:
+            out[name] = {
+                "schedule": [[float(t), float(lv)] for t, lv in zip(plan["times"], plan["levels"])],
+                "value_on_model": plan["value"],
+                "iterations": plan["iterations"],
+                **({"scenarios": plan["scenarios"]} if "scenarios" in plan else {}),
+            }
+    return out
+
+
+def title(st: Setting) -> str:
+    """The figure's title, from the parameters run: the model, the plant's differences."""
+    from jamctl.io import plots
+
+    diff = {k: val for k, val in st.plant.parameters.items()
+            if val != st.scene.parameters[k]}  # fmt: skip
+    plant = ", ".join(f"{k} = {val:g}" if isinstance(val, float) else f"{k} = {val}"
+                      for k, val in diff.items()) or "as the model"  # fmt: skip
+    return (f"model {plots.parameter_title(st.scene.parameters)}; plant ({st.plant.model}): "
+            f"{plant}, noise {st.plant.noise:g}; estimator {st.estimator.kind}")  # fmt: skip
+
+
+STEP_COLUMNS = ("t_hat", "tau_b", "level", "rate_measured", "rate_estimated", "rate_true",
+                "gamma_measured", "gamma_estimated", "gamma_true", "A_p_estimated", "A_p_true",
+                "margin_estimated", "margin_true", "back_off")  # fmt: skip
+
+
+def steps_table(steps: list[dict]):
+    """``control.csv``: one row per sample (solve statistics flattened)."""
+    extra = sorted({k for r in steps for k in r if k.endswith("_estimated")} - set(STEP_COLUMNS))
+    cols = [*STEP_COLUMNS, *extra, "A_p_ekf", "controller_status", "controller_fallback",
+            "controller_solve_s", "controller_iterations", "estimator_status",
+            "estimator_solve_s", "estimator_iterations"]  # fmt: skip
+    rows = []
+    for r in steps:
+        flat = {**r, **{f"controller_{k}": x for k, x in r["controller"].items()},
+                **{f"estimator_{k}": x for k, x in r["estimator"].items()}}  # fmt: skip
+        rows.append(["" if flat.get(c) is None else flat[c] for c in cols])
+    return cols, rows
+
+
+def provenance(st: Setting) -> dict:
+    """Versions, the controller's model, the plant and every setting used."""
+    from jamctl import provenance as prov
+    from jamctl.solvers.control.controller import solver_options
+
+    P = st.plant.parameters
+    plant = {"model": st.plant.model, "noise": st.plant.noise, "seed": st.plant.seed,
+             "reltol": st.plant.reltol, "parameters": prov.from_parameters(P),
+             "initial": dict(st.plant.initial), "spread": st.plant.spread}  # fmt: skip
+    ipopt = {k[6:]: x for k, x in solver_options().items() if k.startswith("ipopt.")}
+    return prov.block(
+        prov.from_parameters(st.scene.parameters),
+        {"control": dict(st.control), "estimator": dict(st.estimator), "plant": plant,
+         "ipopt": ipopt, "controller_model": "homogeneous planar cell, RK4 multiple shooting",
+         **dict(st.scene.solver)},
+    )  # fmt: skip
+
+
+# --------------------------------------------------------------------------------------------
+# many plants from the spread
+# --------------------------------------------------------------------------------------------
+def draws(st: Setting, n: int) -> list[dict]:
+    """``n`` parameter sets drawn uniformly from ``[plant.spread]`` (seeded by plant.seed)."""
+    spread = st.plant.spread
+    if not spread:
+        raise InputError(f"{st.scene.path}: plant.spread: --plants needs a [plant.spread] table "
+                         "of ranges, e.g. rg = [0.45, 0.75]")  # fmt: skip
+    rng = np.random.default_rng(st.plant.seed)
+    return [{k: float(rng.uniform(lo, hi)) for k, (lo, hi) in spread.items()} for _ in range(n)]
+
+
+def run_plants(st: Setting, n: int, executor: str, workers, scheduler, quiet: bool,
+               force: bool) -> dict:  # fmt: skip
+    """Closed loop, open-loop nominal and robust on ``n`` plants from the spread: each plant's
+    record and the counts per strategy."""
+    from jamctl.io import bounds
+    from jamctl.solvers.sweep import run_sweep
+
+    bounds.count(str(st.scene.path), "plants", n, MAX_PLANTS, "--plants", force)
+    items = [(st.scene, k, d) for k, d in enumerate(draws(st, n))]
+    recs = run_sweep(_plants_chunk, items, executor, scheduler, workers, chunk=1,
+                     label="plants", quiet=quiet)  # fmt: skip
+    strategies = ["closed_loop", "nominal"] + (["robust"] if st.robust_plan is not None else [])
+    summary = {}
+    for name in strategies:
+        rs = [r[name] for r in recs]
+        flowing = [r["work"] for r in rs if not r["jammed"] and r["goal_reached"]]
+        summary[name] = {
+            "jammed": sum(r["jammed"] for r in rs),
+            "goal_reached": sum(r["goal_reached"] for r in rs),
+            "median_work": float(np.median([r["work"] for r in rs])),
+            "median_work_flowing": float(np.median(flowing)) if flowing else None,
+        }
+    both = [r for r in recs if all(not r[s]["jammed"] and r[s]["goal_reached"]
+                                   for s in ("closed_loop", "robust") if s in r)]  # fmt: skip
+    if st.robust_plan is not None and both:
+        summary["closed_loop_vs_robust_on_common_plants"] = {
+            "plants": len(both),
+            "median_work_closed_loop": float(np.median([r["closed_loop"]["work"] for r in both])),
+            "median_work_robust": float(np.median([r["robust"]["work"] for r in both])),
+        }
+    return {"n": n, "summary": summary, "records": recs}
+
+
+_SETTINGS: dict = {}
+
+
+def _plants_chunk(items: list) -> list[dict]:
+    """Module-level (picklable) work of one chunk of plants: the scene's setting is built once
+    per process."""
+    out = []
+    for scene, k, values in items:
+        key = (str(scene.path), repr(scene.control), repr(scene.plant),
+               repr(scene.estimator), repr(dict(scene.parameters)))  # fmt: skip
+        st = _SETTINGS.get(key)
+        if st is None:
+            st = _SETTINGS[key] = settings.read(scene)
+        where = f"{scene.path}: plant draw {k}"
+        plant = replace(st.plant.with_parameters(values, where), seed=st.plant.seed + 1 + k)
+        cl = run_closed_loop(st, plant)["summary"]
+        rec = {"plant": k, "parameters": values,
+               "closed_loop": {**_brief(cl), "fallbacks": cl["fallbacks"],
+                               "A_p_max_error": cl["estimation_error"]["A_p_max_after_window"],
+                               "per_step_median_s": cl["solve_s"]["per_step_median"]},
+               "nominal": _brief(run_open_loop(st, st.plan, plant))}  # fmt: skip
+        if st.robust_plan is not None:
+            rec["robust"] = _brief(run_open_loop(st, st.robust_plan, plant))
+        out.append(rec)
+    return out
+
+
+def _plants_table(plants: dict):
+    recs = plants["records"]
+    names = list(recs[0]["parameters"])
+    strategies = [s for s in ("closed_loop", "nominal", "robust") if s in recs[0]]
+    cols = ["plant", *names] + [
+        f"{s}_{k}"
+        for s in strategies
+        for k in ("jammed", "goal_reached", "work", "min_true_margin")
+    ]
+    rows = [[r["plant"], *(r["parameters"][n] for n in names)]
+            + [r[s][k] for s in strategies
+               for k in ("jammed", "goal_reached", "work", "min_true_margin")]
+            for r in recs]  # fmt: skip
+    return cols, rows
+
+
+# --------------------------------------------------------------------------------------------
+# generated code
+# --------------------------------------------------------------------------------------------
+def compiler() -> str | None:
+    """The system C compiler (``cc``, ``gcc`` or ``clang``), or None."""
+    return next((c for c in ("cc", "gcc", "clang") if shutil.which(c)), None)
+
+
+def codegen_options(cc: str) -> dict:
+    """CasADi's options that generate the NLP's functions as C, compile them with ``cc`` and
+    load them back (its ``jit`` with the shell compiler)."""
+    return {"jit": True, "compiler": "shell",
+            "jit_options": {"compiler": cc, "flags": ["-O2"], "verbose": False}}  # fmt: skip
+
+
+def _codegen(st: Setting, interpreted: dict, quiet: bool) -> dict:
+    """The same closed loop with the controller's and the estimator's NLP functions as compiled
+    C: its moves must equal the interpreted ones to CODEGEN_TOL; the per-step speed-up."""
+    cc = compiler()
+    if cc is None:
+        raise InputError("--codegen: no C compiler found (cc, gcc or clang on PATH); allowed: "
+                         "run without --codegen, or install one")  # fmt: skip
+    if not quiet:
+        log.info(f"  generating and compiling the controller's and estimator's C code ({cc})")
+    gen = replace(st, nmpc=None, mhe=None, codegen=codegen_options(cc))
+    res = run_closed_loop(gen)
+    a = np.array([r["level"] for r in interpreted["steps"]])
+    b = np.array([r["level"] for r in res["steps"]])
+    diff = float(np.max(np.abs(a - b)))
+    if not diff <= CODEGEN_TOL:
+        raise SolverError(f"--codegen: the compiled controller's moves differ from the "
+                          f"interpreted ones by {diff:.3g} (allowed: {CODEGEN_TOL:g})")  # fmt: skip
+    si, sg = interpreted["summary"]["solve_s"], res["summary"]["solve_s"]
+    return {
+        "compiler": cc,
+        "max_move_difference": diff,
+        "per_step_median_s": {"interpreted": si["per_step_median"],
+                              "generated": sg["per_step_median"]},
+        "speed_up": si["per_step_median"] / sg["per_step_median"],
+    }  # fmt: skip

@@ -7,6 +7,7 @@ The public API (imported lazily, so ``import jamctl`` is cheap)::
     crit = jamctl.critical_shear(rg=0.6, levels=(1.1, 1.13))
     jamctl.phase_diagram(...), jamctl.design_protocol(scene), jamctl.export(scene, "out/x")
     jamctl.calibrate("problems/letter_fit.toml")  # fit Eq. (5) constants to data
+    jamctl.control("control_mismatch")  # NMPC + MHE on a plant unlike the model
     jamctl.load_result("out/fig4")
 """
 
@@ -25,6 +26,7 @@ _API = {
     "phase_diagram": "jamctl.api",
     "design_protocol": "jamctl.api",
     "calibrate": "jamctl.api",
+    "control": "jamctl.api",
     "SHAPE_KEYS": "jamctl.api",
     "export": "jamctl.api",
     "CriticalShear": "jamctl.job_results",
@@ -34,6 +36,7 @@ _API = {
     "ExportResult": "jamctl.job_results",
     "WorkPrecisionResult": "jamctl.job_results",
     "ProtocolDesign": "jamctl.job_results",
+    "ControlResult": "jamctl.job_results",
     "work_precision": "jamctl.bench.workprecision",
     "LETTER": "jamctl.api",
     "load_result": "jamctl.results",

@@ -25,6 +25,7 @@ if TYPE_CHECKING:
     from jamctl.io.scene import Scene
     from jamctl.job_results import (
         CalibrationResult,
+        ControlResult,
         CriticalShear,
         ExportResult,
         JobResult,
@@ -37,6 +38,7 @@ if TYPE_CHECKING:
 _JOB_RESULTS = (
     "CriticalShear",
     "CalibrationResult",
+    "ControlResult",
     "JobResult",
     "ExportResult",
     "WorkPrecisionResult",
@@ -61,12 +63,14 @@ __all__ = [
     "critical_shear",
     "phase_diagram",
     "design_protocol",
+    "control",
     "export",
     "load_result",
     "CriticalShear",
     "JobResult",
     "PhaseDiagram",
     "ProtocolDesign",
+    "ControlResult",
 ]
 
 
@@ -397,6 +401,8 @@ def run_scene(
         return design_protocol(scene, quiet=quiet)
     if scene.kind == "calibrate":
         return calibrate(scene, quiet=quiet)
+    if scene.kind == "control":
+        return control(scene, quiet=quiet)
     from jamctl.jobs.critical import run_critical_scene
 
     return _job("critical", lambda out: run_critical_scene(scene, out, quiet=quiet))
@@ -443,6 +449,41 @@ def design_protocol(
     return _job(
         "protocol", lambda out: run_protocol(scene, out, method, quiet, force), "ProtocolDesign"
     )
+
+
+def control(
+    scene: Scene | str | Path,
+    *,
+    plants: int | None = None,
+    codegen: bool = False,
+    executor: str = "serial",
+    workers: int | None = None,
+    scheduler: str | None = None,
+    quiet: bool = True,
+    force: bool = False,
+) -> ControlResult:
+    """Run the closed loop of a ``kind = "control"`` scene: NMPC with MHE (or an EKF, or the
+    true state) on the scene's plant, and the open-loop designs on the same plant
+    (``control.json``, ``control.csv``, ``control.png``). ``plants``: also N plants drawn from
+    ``[plant.spread]`` (``plants.csv``), through the sweep ``executor``; ``codegen``: the
+    controller's and estimator's NLP functions as compiled C as well, checked against the
+    interpreted moves; ``force``: more than 200 plants."""
+    from jamctl.io import validate as v
+    from jamctl.solvers.control.job import run_control
+
+    force = v.boolean("force", force)
+    codegen = v.boolean("codegen", codegen)
+    if plants is not None:
+        plants = v.number("plants", plants, v.COUNT)
+    scene = _as_scene(scene)
+    if scene.kind != "control":
+        raise InputError(f'{scene.path}: kind: {scene.kind!r}; control needs kind = "control"')
+    return _job(
+        "control",
+        lambda out: run_control(scene, out, plants, codegen, executor, workers, scheduler,
+                                quiet, force),
+        "ControlResult",
+    )  # fmt: skip
 
 
 def calibrate(

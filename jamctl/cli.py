@@ -133,7 +133,7 @@ def _parser() -> argparse.ArgumentParser:
 
     r = sub.add_parser("run", help="run a scene file and write its result files", epilog=EPILOG)
     r.add_argument("scene", help="scene file (TOML) or a bundled scene's name (jamctl scenes), "
-                   "kind simulate, critical or protocol")  # fmt: skip
+                   "of any kind")  # fmt: skip
     _add_out(r, "summary.json, CSV and PNG files")
     r.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help=SET_HELP)
     _add_reduction(r)
@@ -276,6 +276,26 @@ def _parser() -> argparse.ArgumentParser:
     pr.add_argument("--force", action="store_true",
                     help="a robust design with more than 25 scenarios")  # fmt: skip
     _add_quiet(pr)
+
+    ct = sub.add_parser(
+        "control", help="closed-loop traction control: NMPC with moving-horizon estimation",
+        epilog=EPILOG,
+    )  # fmt: skip
+    ct.add_argument("scene", help='scene file with kind = "control"')
+    _add_out(ct, "control.json, control.csv and control.png (plants.csv with --plants)")
+    ct.add_argument("--plants", type=int, default=None, metavar="N",
+                    help="also run N plants drawn from [plant.spread] (closed loop and the "
+                    "open-loop designs on each)")  # fmt: skip
+    ct.add_argument("--codegen", action="store_true",
+                    help="also run with the NLP functions generated as C and compiled (needs a "
+                    "C compiler); moves checked against the interpreted ones")  # fmt: skip
+    ct.add_argument("--executor", choices=("serial", "processes", "dask"), default="serial",
+                    help="where the --plants runs go")  # fmt: skip
+    ct.add_argument("--workers", type=int, default=None, help="processes or Dask workers")
+    ct.add_argument("--scheduler", default=None, help="Dask scheduler address")
+    ct.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help=SET_HELP)
+    ct.add_argument("--force", action="store_true", help="more than 200 plants")
+    _add_quiet(ct)
 
     c = sub.add_parser(
         "calibrate", help="fit the model's parameters to data (weighted least squares)",
@@ -459,6 +479,8 @@ def _run(args) -> int:
         return _protocol_status(res.data)
     if scene.kind == "calibrate":
         return _fit_status(res, args)
+    if scene.kind == "control":
+        return _control_status(res.data)
     if scene.kind == "simulate" and not args.quiet:
         for c in res.summary["cases"]:
             f = lambda v: "     —" if v is None else f"{v:6.4g}"  # noqa: E731
@@ -616,6 +638,39 @@ def _protocol(args) -> int:
     res = design_protocol(scene, method=args.method, quiet=args.quiet, force=args.force)
     res.save(args.out, args.overwrite)
     return _protocol_status(res.data)
+
+
+def _control_status(res: dict) -> int:
+    """Exit 4 when the closed loop jammed the plant or missed the goal (the files are written:
+    they show how); fallbacks to the safest move are reported."""
+    s = res["summary"]
+    if s["fallbacks"]:
+        print(f"jamctl: the controller's OCP failed at {s['fallbacks']} samples; the safest "
+              "admissible move (towards level_max) was applied there", file=sys.stderr)  # fmt: skip
+    if s["jammed"] or not s["goal_reached"]:
+        what = (f"jammed the plant at t_hat = {s['t_jam']:.6g}" if s["jammed"] else
+                f"missed the goal (gamma {s['gamma_final']:.4g})")  # fmt: skip
+        print(f"jamctl: check failed: the closed loop {what}", file=sys.stderr)
+        return 4
+    return 0
+
+
+def _control(args) -> int:
+    from jamctl.api import control
+    from jamctl.io.output import check_target
+    from jamctl.io.scene import load_scene
+
+    check_target(args.out, args.overwrite)
+    scene = load_scene(args.scene, _overrides(args.set))
+    if scene.kind != "control":
+        raise InputError(
+            f'{args.scene}: kind: {scene.kind!r}; jamctl control needs kind = "control"'
+        )
+    res = control(scene, plants=args.plants, codegen=args.codegen, executor=args.executor,
+                  workers=args.workers, scheduler=args.scheduler, quiet=args.quiet,
+                  force=args.force)  # fmt: skip
+    res.save(args.out, args.overwrite)
+    return _control_status(res.data)
 
 
 def _calibrate(args) -> int:
@@ -822,6 +877,7 @@ COMMANDS = {
     "export": _export,
     "protocol": _protocol,
     "calibrate": _calibrate,
+    "control": _control,
 }
 
 

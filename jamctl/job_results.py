@@ -332,6 +332,55 @@ class ProtocolDesign(JobResult):
 
 
 @dataclass(frozen=True, eq=False)
+class ControlResult(JobResult):
+    """A closed loop (``control.json`` as ``data``): one row per sample in :attr:`steps`,
+    columns as arrays by :meth:`column`, the summary and the open-loop comparison."""
+
+    @property
+    def steps(self) -> list[dict]:
+        return self.data["steps"]
+
+    @property
+    def summary(self) -> dict:
+        """``jammed``, ``goal_reached``, ``work``, ``min_true_margin``, estimation error, solve
+        times of the closed loop on the scene's plant."""
+        return self.data["summary"]
+
+    @property
+    def comparison(self) -> dict:
+        """The open-loop designs on the same plant: ``{nominal, robust?: {jammed, ...}}``."""
+        return self.data["comparison"]
+
+    @property
+    def plants(self) -> dict | None:
+        """``--plants N``: per-plant records and counts per strategy (else None)."""
+        return self.data.get("plants")
+
+    def column(self, name: str) -> np.ndarray:
+        """One quantity over the samples (``t_hat``, ``level``, ``A_p_true``, ...; NaN where a
+        sample has none, e.g. nothing is measured at the reversal)."""
+        row = self.steps[0]
+        if name not in row:
+            names = ", ".join(k for k, x in row.items() if not isinstance(x, dict))
+            raise KeyError(f"{name!r}; allowed: {names}")
+        return np.array([np.nan if r[name] is None else r[name] for r in self.steps], float)
+
+    def plot(self, name: str | None = None):
+        """Traction, shear rate, A_p and margin over the samples (``control.png``)."""
+        if name not in (None, "control.png"):
+            return super().plot(name)
+        from jamctl.provenance import scene_keys
+
+        ctl = self.data["provenance"]["solver"]
+        who = plots.parameter_title(scene_keys(self.data["provenance"]["model"]))
+        return plots.control(
+            self.steps,
+            ctl["control"]["margin"],
+            f"model {who}; estimator {ctl['estimator']['kind']}",
+        )
+
+
+@dataclass(frozen=True, eq=False)
 class CalibrationResult(JobResult):
     """A fit of the model to data: ``calibration.json`` as ``data``, and its pieces by name."""
 

@@ -1,0 +1,211 @@
+"""Closed-loop control: NMPC + MHE against the open-loop design, the estimator, the stepped
+plant, generated code, seeds, bad input and the controller's fallback."""
+
+import json
+import subprocess
+import sys
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+import jamctl
+from jamctl.io.scene import load_scene
+from jamctl.io.schedule import Schedule
+from jamctl.solvers.control import estimator, job, loop, setting
+from jamctl.solvers.control.controller import NMPC
+from jamctl.solvers.protocol.transcription import IPOPT_OPTIONS
+from jamctl.solvers.simulate import Simulator
+
+SMALL = """description = "small closed loop"
+kind = "control"
+[parameters]
+rg = 0.6
+[plant]
+{plant}
+[control]
+goal_strain = 2.0
+final_time = 200.0
+sample = 20.0
+horizon = {horizon}
+[estimator]
+{estimator}
+"""
+
+
+def small(write_scene, plant="rg = 0.55\nnoise = 0.01\nseed = 1", horizon=5,
+          est='kind = "mhe"\nwindow = 4', name="scene.toml"):  # fmt: skip
+    return write_scene(SMALL.format(plant=plant, horizon=horizon, estimator=est), name)
+
+
+@pytest.fixture(scope="module")
+def exact_loop(tmp_path_factory):
+    """Plant = model, no noise, the true state, a horizon over the whole run."""
+    path = tmp_path_factory.mktemp("exact") / "exact.toml"
+    path.write_text(SMALL.format(plant="noise = 0.0\nreltol = 1e-11", horizon=10,
+                                 estimator='kind = "none"'))  # fmt: skip
+    st = setting.read(load_scene(path))
+    return st, loop.run_closed_loop(st)
+
+
+def test_closed_loop_with_the_true_state_reproduces_the_open_loop_design(exact_loop):
+    """Principle of optimality: re-planned at every sample over the whole remaining time from
+    the true state of a plant equal to the model, the moves are the open-loop optimum. IPOPT
+    meets its tolerance (1e-8) on the objective's first-order conditions; where the work is
+    flat in the levels they are then known to about its square root, 1e-4 (measured 1.8e-6;
+    5.7e-8 at tol 1e-12). The work is the same to 1e-6 (measured 3e-9)."""
+    st, res = exact_loop
+    levels = np.array([r["level"] for r in res["steps"]])
+    assert np.max(np.abs(levels - st.plan["levels"])) <= np.sqrt(IPOPT_OPTIONS["ipopt.tol"])
+    s = res["summary"]
+    assert abs(s["work"] - st.plan["value"]) <= 1e-6 * st.plan["value"]
+    assert not s["jammed"] and s["goal_reached"] and s["fallbacks"] == 0
+    assert all(r["controller"]["status"] == "Solve_Succeeded" for r in res["steps"][:-1])
+
+
+def test_mhe_without_noise_recovers_the_orientation(write_scene):
+    """Exact data of the model from a start unlike the prior (A_xx - 0.01, A_xy + 0.01): once
+    the window has filled, the MHE's orientation is the truth to 1e-6 (measured 8e-10; the
+    EKF beside it is still 7e-4 off after 20 samples)."""
+    est = 'kind = "mhe"\nwindow = 5\nprocess_noise = 1e-5\nnoise_floor = 1e-4'
+    path = small(write_scene, plant="noise = 0.0", horizon=10, est=est)
+    sc = load_scene(path, [("control.sample", 10.0)])
+    st = setting.read(sc)
+    cm = st.cm
+    mhe = estimator.MHE(cm, st.estimator, 0.0, st.control.sample)
+    xi = cm.start() + np.r_[-0.01, 0.0, 0.01, 0.0]
+    taus = st.plan["levels"] * cm.base.tau_s
+    errors = []
+    for k in range(len(taus) - 1):
+        xi = np.array(cm.transition(xi, [st.control.sample, taus[k], taus[k + 1]])[0]).ravel()
+        e = mhe.observe(taus[k], taus[k + 1], np.array(cm.output(xi, taus[k + 1])[0]).ravel())
+        assert e["status"] in estimator.SOLVED
+        errors.append(np.max(np.abs(e["xi"][:3] - xi[:3])))
+    assert max(errors[st.estimator.window + 2 :]) <= 1e-6
+    assert errors[0] > 1e-3  # the prior was wrong: there was something to recover
+
+
+def test_plant_stepped_sample_by_sample_equals_one_simulation(write_scene):
+    """The plant advanced one ramp at a time is the simulator's run of the whole schedule:
+    bit for bit where the schedule starts with a ramp (one code path on one machine), and to
+    the integration tolerance where it starts with a hold (which a whole run decides in strain
+    space first)."""
+    st = setting.read(load_scene(small(write_scene, plant="model = \"layered\"\ncells = 8\n"
+                                       "band_width = 0.3\nband_disorder = 0.3")))  # fmt: skip
+    ramp = [(0.0, 1.2), (20.0, 1.3), (40.0, 1.25), (60.0, 1.25), (80.0, 1.4)]
+    hold = [(0.0, 1.3), (20.0, 1.3), (40.0, 1.25), (60.0, 1.4)]
+    for pts in (ramp, hold):
+        pl = loop._plant(st, st.plant)
+        for (_, a), (tb, b) in zip(pts, pts[1:]):
+            pl.apply(tb, a, b)
+        sc = pl.scale * st.cm.base.s
+        whole = Simulator(pl.setup).run(
+            Schedule(pre=pl.stepper.trajectory.level[0], points=tuple((t, sc * v) for t, v in pts))
+        )
+        a, b = pl.stepper.trajectory.arrays(), whole.arrays()
+        if pts is ramp:
+            assert all(np.array_equal(a[k], b[k]) for k in a)
+        else:
+            assert np.allclose(a["x"][-1], b["x"][-1], rtol=0, atol=1e-6)
+
+
+def test_seeds_make_runs_reproducible(write_scene):
+    st = setting.read(load_scene(small(write_scene)))
+    a, b = loop.run_closed_loop(st), loop.run_closed_loop(st)
+    plain = lambda res: [{k: v for k, v in r.items() if k not in ("controller", "estimator")}
+                         for r in res["steps"]]  # fmt: skip
+    assert plain(a) == plain(b)
+    other = loop.run_closed_loop(st, replace(st.plant, seed=2))
+    assert plain(other)[1]["rate_measured"] != plain(a)[1]["rate_measured"]
+
+
+def test_closed_loop_keeps_a_mismatched_plant_flowing_where_the_nominal_design_fails(
+    write_scene, tmp_path
+):
+    """Plant r_g = 0.55 under the model r_g = 0.6: the open-loop nominal design is too slow
+    for it (the goal is missed), the closed loop reaches the goal by final_time without a jam;
+    the files say what ran."""
+    res = jamctl.control(small(write_scene))
+    s = res.summary
+    assert not s["jammed"] and s["goal_reached"] and s["min_true_margin"] > 0
+    assert not res.comparison["nominal"]["goal_reached"]
+    assert set(res.files) == {"control.json", "control.csv", "control.png"}
+    keys = {"t_hat", "tau_b", "level", "rate_measured", "rate_estimated", "rate_true",
+            "A_p_estimated", "A_p_true", "margin_estimated", "margin_true", "controller",
+            "estimator"}  # fmt: skip
+    assert keys <= set(res.steps[1])
+    prov = res.data["provenance"]
+    assert prov["solver"]["plant"]["parameters"]["rg"] == 0.55
+    assert prov["solver"]["estimator"]["kind"] == "mhe" and "jamctl" in prov["produced_by"]
+    assert np.isfinite(res.column("A_p_estimated")).all()
+    out = res.save(tmp_path / "out")
+    assert json.loads((out / "control.json").read_text())["summary"]["jammed"] is False
+
+
+def test_an_infeasible_controller_ocp_falls_back_to_the_safest_move(write_scene):
+    """An estimate whose threshold exceeds what level_max can hold with the margin: IPOPT
+    reports the OCP infeasible, the move is towards level_max at the rate bound."""
+    st = setting.read(load_scene(small(write_scene)))
+    nmpc = NMPC(st.cm, st.control)
+    xi = st.cm.start()
+    h = [st.control.sample] * st.control.horizon
+    m = nmpc.move(xi, 1.3, h, 0.1, backoff=1.0)  # a back-off of 100 %: no level is enough
+    assert m["fallback"] and m["status"] != "Solve_Succeeded"
+    assert m["levels"][1] == pytest.approx(min(1.6, 1.3 + st.control.rate_max * h[0]))
+
+
+@pytest.mark.parametrize(
+    "key, value, words",
+    [
+        ("control.horizon", 50, "longer than the remaining time"),
+        ("estimator.window", 50, "estimator.window"),
+        ("plant.noise", -0.1, "plant.noise"),
+        ("estimator.estimate", ["beta"], "'beta' is not allowed"),
+        ("plant.rg", 0.2, "cannot flow at control.level_max"),
+        ("plant.colour", 1, "plant.colour: unknown key"),
+        ("control.sample", 7.0, "whole number of samples"),
+    ],
+)
+def test_bad_control_input_is_one_line_exit_2(write_scene, tmp_path, key, value, words):
+    path = small(write_scene)
+    out = tmp_path / "out"
+    val = json.dumps(value)
+    cmd = [sys.executable, "-m", "jamctl", "control", str(path), "--out", str(out)]
+    r = subprocess.run([*cmd, "--set", f"{key}={val}"], capture_output=True, text=True)
+    assert r.returncode == 2, r.stderr
+    assert words in r.stderr and len(r.stderr.strip().splitlines()) == 1
+    assert not out.exists()
+
+
+def test_codegen_without_a_compiler_says_so(write_scene, monkeypatch):
+    monkeypatch.setattr(job, "compiler", lambda: None)
+    with pytest.raises(jamctl.errors.InputError, match="no C compiler"):
+        jamctl.control(small(write_scene), codegen=True)
+
+
+@pytest.mark.skipif(job.compiler() is None, reason="no C compiler")
+def test_generated_code_gives_the_interpreted_moves(write_scene):
+    res = jamctl.control(small(write_scene), codegen=True)
+    cg = res.data["codegen"]
+    assert cg["max_move_difference"] <= job.CODEGEN_TOL
+    assert cg["speed_up"] > 0
+
+
+def test_plants_from_the_spread_run_in_processes_as_in_series(write_scene):
+    path = small(write_scene, plant="rg = 0.55\nnoise = 0.01\n[plant.spread]\n"
+                 "rg = [0.5, 0.7]")  # fmt: skip
+    st = setting.read(load_scene(path))
+    a = job.run_plants(st, 2, "serial", None, None, True, False)
+    b = job.run_plants(st, 2, "processes", 2, None, True, False)
+    assert a["records"] == b["records"] or _same_but_times(a["records"], b["records"])
+    s = a["summary"]
+    assert set(s) >= {"closed_loop", "nominal"} and s["closed_loop"]["jammed"] == 0
+    assert [r["parameters"]["rg"] for r in a["records"]] == [d["rg"] for d in job.draws(st, 2)]
+
+
+def _same_but_times(a, b):
+    def strip(rs):
+        return [{**r, "closed_loop": {k: v for k, v in r["closed_loop"].items()
+                                      if k != "per_step_median_s"}} for r in rs]  # fmt: skip
+
+    return strip(a) == strip(b)

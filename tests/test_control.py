@@ -185,7 +185,11 @@ def test_codegen_without_a_compiler_says_so(write_scene, monkeypatch):
 
 @pytest.mark.skipif(job.compiler() is None, reason="no C compiler")
 def test_generated_code_gives_the_interpreted_moves(write_scene):
-    res = jamctl.control(small(write_scene), codegen=True)
+    """Generated, compiled and loaded C (unoptimised here: it compiles in seconds) makes the
+    same moves as the interpreted NLP functions."""
+    path = small(write_scene, horizon=2, est='kind = "mhe"\nwindow = 2')
+    scene = load_scene(path, [("control.codegen_flags", "-O0")])
+    res = jamctl.control(scene, codegen=True)
     cg = res.data["codegen"]
     assert cg["max_move_difference"] <= job.CODEGEN_TOL
     assert cg["speed_up"] > 0

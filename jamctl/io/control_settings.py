@@ -61,6 +61,9 @@ class ControlSettings(Settings):
     goal_tolerance: float = _spec(
         0.01, v.Range(0, 1, False, True), "the goal counts as reached within this fraction"
     )
+    codegen_flags: str = _spec(
+        "-O1", ("-O0", "-O1", "-O2", "-O3"), "C compiler optimisation of --codegen"
+    )
     progress_weight: float = _spec(
         100.0, v.POSITIVE, "weight of a strain shortfall on the open-loop plan (work/strain)"
     )

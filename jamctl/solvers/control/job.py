@@ -63,7 +63,8 @@ def run_control(scene: Scene, out, plants: int | None = None, codegen: bool = Fa
 
 
 def _brief(rec: dict) -> dict:
-    keys = ("jammed", "goal_reached", "work", "min_true_margin", "gamma_final", "t_jam")
+    keys = ("jammed", "goal_reached", "work", "min_true_margin", "gamma_final", "t_jam",
+            "max_jammed_fraction", "t_first_cell_jam")
     return {k: rec[k] for k in keys}
 
 

@@ -151,25 +151,32 @@ def _num(x):
 
 
 def plant_record(pl: Plant) -> dict:
-    """What the plant did, read from its simulation: jammed (a jam event after t = 0), the final
-    strain, the work ``int |tau_b| d gamma`` (sigma_n x strain) and the smallest true margin
-    over every recorded row after the reversal (the cell nearest to jamming)."""
+    """What the plant did, read from its simulation (every recorded row from the reversal on).
+
+    ``jammed``: the layer stopped (every cell jammed), as in simulation summaries; a layered
+    plant can also jam in part (a band), reported as ``max_jammed_fraction`` and
+    ``t_first_cell_jam``. ``min_true_margin``: the smallest ``|tau_b|/tau_cr - 1`` of any cell
+    (at most the jamming tolerance where a cell jammed). Also the final strain and the work
+    ``int |tau_b| d gamma`` (sigma_n x strain)."""
     tr = pl.stepper.trajectory
     # every row after the pre-shear: from the reversal at t = 0+ (the first row in direction s)
     keep = np.cumsum(np.asarray(tr.sign) == pl.s) > 0
+    t = np.asarray(tr.t)[keep]
     lv = np.abs(np.asarray(tr.level))[keep] * pl.setup.tau_scale
-    tcr = np.max(np.asarray(tr.tau_cr)[keep], axis=1)
+    tcr = np.asarray(tr.tau_cr)[keep]
     gam = pl.s * np.asarray(tr.x)[keep, -1]
-    flowing = np.all(np.asarray(tr.flow)[keep] > 0, axis=1)
-    jammed = any(ev[1] == "jam" and ev[0] > 0 for ev in tr.events)
+    jam_frac = 1.0 - np.asarray(tr.flow)[keep].mean(axis=1)
+    stopped = np.nonzero(jam_frac >= 1.0)[0]
+    some = np.nonzero(jam_frac > 0.0)[0]
     work = float(np.sum(0.5 * (lv[1:] + lv[:-1]) * np.diff(gam)))
-    marg = lv / tcr - 1.0
     return {
-        "jammed": bool(jammed),
+        "jammed": bool(stopped.size),
+        "t_jam": float(t[stopped[0]]) if stopped.size else None,
+        "max_jammed_fraction": float(jam_frac.max()),
+        "t_first_cell_jam": float(t[some[0]]) if some.size else None,
         "gamma_final": float(gam[-1]),
         "work": work,
-        "min_true_margin": float(np.min(marg[flowing])) if flowing.any() else float(np.min(marg)),
-        "t_jam": next((float(ev[0]) for ev in tr.events if ev[1] == "jam" and ev[0] > 0), None),
+        "min_true_margin": float(np.min(lv[:, None] / tcr - 1.0)),
     }
 
 

@@ -40,7 +40,6 @@ class Plant:
         self.tau_s_model = tau_s_model
         self.rng = np.random.default_rng(plant.seed)
         self._level = pre_level
-        self.jammed_ever = False
 
     @property
     def t(self) -> float:
@@ -51,12 +50,6 @@ class Plant:
         ``s``) until ``t1``."""
         self.stepper.ramp(t1, self.s * level0 * self.scale, self.s * level1 * self.scale)
         self._level = level1
-        if self.stepper.jammed or any(e[1] == "jam" and e[0] > 0 for e in self.events):
-            self.jammed_ever = True
-
-    @property
-    def events(self) -> list:
-        return self.stepper.trajectory.events
 
     def truth(self) -> dict:
         """The true state now: the layer-mean orientation (planar vector) and A_p, the strain,

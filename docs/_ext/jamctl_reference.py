@@ -41,12 +41,14 @@ def _default(value) -> str:
 
 
 def scene_keys() -> str:
+    from jamctl.io.control_settings import ControlSettings, EstimatorSettings
     from jamctl.io.settings import InitialState, Parameters, ProtocolSettings, SolverSettings
 
     out = ["# Scene keys (generated)", "",
            "Generated from the typed settings that validate every scene, `--set` and API "
            "keyword: the allowed values are the ones checked.", ""]  # fmt: skip
-    for cls in (Parameters, SolverSettings, InitialState, ProtocolSettings):
+    for cls in (Parameters, SolverSettings, InitialState, ProtocolSettings, ControlSettings,
+                EstimatorSettings):  # fmt: skip
         out += [f"## `[{cls.TABLE}]`", "", (cls.__doc__ or "").strip().replace("``", "`"), "",
                 "| key | default | allowed | meaning |", "| --- | --- | --- | --- |"]  # fmt: skip
         for f in fields(cls):

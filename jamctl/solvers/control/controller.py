@@ -51,7 +51,7 @@ class NMPC:
         self.p_th = opti.parameter(cm.n_theta) if cm.n_theta else None
         self.p_h = opti.parameter(N)
         self.p_lo, self.p_hi = opti.parameter(), opti.parameter()
-        self.p_back = opti.parameter()
+        self.p_back = opti.parameter(N + 1)  # back-off of the margin at each node
         self.p_need = opti.parameter()
         self.p_first = opti.parameter()  # 1: the margin at node 0 is the controller's (reversal)
         th = [] if self.p_th is None else [self.p_th]
@@ -74,10 +74,11 @@ class NMPC:
         self.opti, self.L, self.X, self.short, self.q = opti, L, X, short, q
 
     def move(self, xi: np.ndarray, level_now: float | None, h: list[float], need: float,
-             backoff: float) -> dict:  # fmt: skip
+             backoff) -> dict:  # fmt: skip
         """The plan from the estimate ``xi`` with the level applied now (None at the reversal:
         free), sample lengths ``h`` of the horizon and the strain ``need``-ed over it. Returns the
-        planned levels (``levels[1]`` is the move), the status and the solve statistics; an
+        planned levels (``levels[1]`` is the move), the status and the solve statistics
+        (``backoff``: the margin's back-off, one for all nodes or one per node); an
         infeasible or failed solve gives the safest admissible move: towards level_max at the
         rate bound."""
         opti, spec = self.opti, self.spec
@@ -90,9 +91,9 @@ class NMPC:
         opti.set_value(self.p_lo, lo)
         opti.set_value(self.p_hi, hi)
         opti.set_value(self.p_first, 1.0 if first else 0.0)
-        opti.set_value(self.p_back, backoff)
+        opti.set_value(self.p_back, np.broadcast_to(backoff, (self.N + 1,)))
         opti.set_value(self.p_need, need)
-        gl, gX = self._guess(xi, level_now, h)
+        gl, gX = self.guess(xi, level_now, h)
         opti.set_initial(self.L, gl)
         opti.set_initial(self.X, gX)
         opti.set_initial(self.short, 0.0)
@@ -114,7 +115,7 @@ class NMPC:
         """Forget the previous plan (a new closed loop starts)."""
         self._warm = None
 
-    def _guess(self, xi, level_now, h):
+    def guess(self, xi, level_now, h):
         """The previous plan shifted by one sample, or a constant level from the estimate."""
         N = self.N
         if self._warm is not None:

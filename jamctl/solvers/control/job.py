@@ -63,8 +63,16 @@ def run_control(scene: Scene, out, plants: int | None = None, codegen: bool = Fa
 
 
 def _brief(rec: dict) -> dict:
-    keys = ("jammed", "goal_reached", "work", "min_true_margin", "gamma_final", "t_jam",
-            "max_jammed_fraction", "t_first_cell_jam")
+    keys = (
+        "jammed",
+        "goal_reached",
+        "work",
+        "min_true_margin",
+        "gamma_final",
+        "t_jam",
+        "max_jammed_fraction",
+        "t_first_cell_jam",
+    )
     return {k: rec[k] for k in keys}
 
 
@@ -162,6 +170,9 @@ def run_plants(st: Setting, n: int, executor: str, workers, scheduler, quiet: bo
         summary[name] = {
             "jammed": sum(r["jammed"] for r in rs),
             "goal_reached": sum(r["goal_reached"] for r in rs),
+            "goal_reached_where_reachable": sum(
+                r[name]["goal_reached"] for r in recs if r["goal_reachable"]
+            ),
             "median_work": float(np.median([r["work"] for r in rs])),
             "median_work_flowing": float(np.median(flowing)) if flowing else None,
         }
@@ -173,6 +184,7 @@ def run_plants(st: Setting, n: int, executor: str, workers, scheduler, quiet: bo
             "median_work_closed_loop": float(np.median([r["closed_loop"]["work"] for r in both])),
             "median_work_robust": float(np.median([r["robust"]["work"] for r in both])),
         }
+    summary["goal_reachable"] = sum(r["goal_reachable"] for r in recs)
     return {"n": n, "summary": summary, "records": recs}
 
 
@@ -192,7 +204,7 @@ def _plants_chunk(items: list) -> list[dict]:
         where = f"{scene.path}: plant draw {k}"
         plant = replace(st.plant.with_parameters(values, where), seed=st.plant.seed + 1 + k)
         cl = run_closed_loop(st, plant)["summary"]
-        rec = {"plant": k, "parameters": values,
+        rec = {"plant": k, "parameters": values, "goal_reachable": goal_reachable(st, plant),
                "closed_loop": {**_brief(cl), "fallbacks": cl["fallbacks"],
                                "A_p_max_error": cl["estimation_error"]["A_p_max_after_window"],
                                "per_step_median_s": cl["solve_s"]["per_step_median"]},
@@ -201,6 +213,17 @@ def _plants_chunk(items: list) -> list[dict]:
             rec["robust"] = _brief(run_open_loop(st, st.robust_plan, plant))
         out.append(rec)
     return out
+
+
+def goal_reachable(st: Setting, plant) -> bool:
+    """Whether the plant can reach the goal by final_time at all: its fastest reversal, at
+    level_max throughout (its own strain path, exact), is fast enough."""
+    from jamctl.solvers.protocol.problem import path_facts, problem_from_scene
+
+    view = settings.protocol_view(replace(st.scene, parameters=plant.parameters), st.control)
+    prob = problem_from_scene(view, "multiple-shooting")
+    top = st.control.level_max * st.cm.base.tau_s / prob.tau_s  # level_max, the plant's units
+    return bool(path_facts(replace(prob, level_max=top))["T_fastest"] <= st.control.final_time)
 
 
 def _plants_table(plants: dict):
@@ -212,7 +235,7 @@ def _plants_table(plants: dict):
         for s in strategies
         for k in ("jammed", "goal_reached", "work", "min_true_margin")
     ]
-    rows = [[r["plant"], *(r["parameters"][n] for n in names)]
+    rows = [[r["plant"], *(r["parameters"][n] for n in names), r["goal_reachable"]]
             + [r[s][k] for s in strategies
                for k in ("jammed", "goal_reached", "work", "min_true_margin")]
             for r in recs]  # fmt: skip

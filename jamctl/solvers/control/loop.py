@@ -75,21 +75,19 @@ def run_closed_loop(st: Setting, plant: PlantSettings | None = None) -> dict:
             y = pl.measure(cm.measure, truth)
             e = est.observe(*prev, y)
         xi = e["xi"]
-        P = _covariance_ahead(est, e, (spec.level_max if level_now is None else level_now) * tau_s)
-        g = np.array(cm.log_tau_cr(xi)).ravel()
-        sd = float(np.sqrt(max(g @ P @ g, 0.0)))
-        back = z * sd
         row = {"t_hat": t, "k": k}
         if k < K:
             h = [dt if t + (j + 1) * dt <= T * (1 + 1e-12) else 0.0 for j in range(N)]
             t_end = t + sum(h)
             target = spec.goal_strain if t_end >= T * (1 - 1e-12) else st.plan_strain(t_end)
+            back = backoffs(st, est, e, nmpc.guess(xi, level_now, h)[0], h, z)
             m = nmpc.move(xi, level_now, h, target - xi[3], back)
             L0, L1 = float(m["levels"][0]), float(m["levels"][1])
         else:  # the final instant: nothing more to decide
             m = {"status": "end", "fallback": False, "solve_s": 0.0, "iterations": 0}
             L0 = L1 = level_now
-        row.update(_row(st, pl, truth, y, xi, L0, back, e, m, k))
+            back = np.zeros(1)
+        row.update(_row(st, pl, truth, y, xi, L0, float(back[min(1, len(back) - 1)]), e, m, k))
         rows.append(row)
         if k < K:
             pl.apply(t + dt, L0, L1)
@@ -97,13 +95,28 @@ def run_closed_loop(st: Setting, plant: PlantSettings | None = None) -> dict:
     return {"steps": rows, "summary": _summary(st, pl, rows, est)}
 
 
-def _covariance_ahead(est, e: dict, tau: float) -> np.ndarray:
-    """The estimate's covariance one sample ahead (the traction held at ``tau``): the back-off
-    covers the uncertainty of the state at the next node, the first the controller decides."""
+def backoffs(st: Setting, est, e: dict, levels, h: list[float], z: float) -> np.ndarray:
+    """The back-off of the margin at every node of the horizon: ``z`` sd of log tau_cr under the
+    estimate's covariance propagated along the planned levels (the previous plan shifted, the
+    linearised model and its model error per sample), so that what the estimate does not know
+    (an estimated parameter above all) is covered where it matters, e.g. at the threshold's peak
+    after the reversal, before it is reached."""
+    cm = st.cm
     filt = est if est.kind == "ekf" else getattr(est, "ekf", None)
-    if filt is None:
-        return np.atleast_2d(e["P"])
-    return filt.predicted(e["xi"], e["P"], tau, tau)
+    P = np.atleast_2d(np.asarray(e["P"], float))
+    if filt is None or not P.any():
+        return np.zeros(len(h) + 1)
+    xi, tau = np.asarray(e["xi"], float), np.asarray(levels) * cm.base.tau_s
+    out = []
+    for j in range(len(h) + 1):
+        g = np.array(cm.log_tau_cr(xi)).ravel()
+        out.append(z * float(np.sqrt(max(g @ P @ g, 0.0))))
+        if j < len(h) and h[j] > 0:
+            nxt, F = cm.transition(xi, [h[j], tau[j], tau[j + 1]])
+            nxt, F = np.array(nxt).ravel(), np.array(F)
+            P = F @ P @ F.T + filt.Q(nxt[3] - xi[3])
+            xi = nxt
+    return np.array(out)
 
 
 def _plant(st: Setting, plant: PlantSettings) -> Plant:

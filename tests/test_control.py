@@ -213,3 +213,23 @@ def _same_but_times(a, b):
                                       if k != "per_step_median_s"}} for r in rs]  # fmt: skip
 
     return strip(a) == strip(b)
+
+
+def test_plants_drawn_from_a_calibration_follow_its_covariance(write_scene, tmp_path):
+    """``[plant.spread] calibration = ...``: normal draws with the fit's means and covariance
+    (500 draws: the sample means within 4 standard errors, the correlation within 0.1), beside
+    a uniform range."""
+    fit = {"parameters": {"psi_c": {"value": 0.8, "stderr": 0.02},
+                          "eta_c": {"value": 0.7, "stderr": 0.01}},
+           "correlation": [[1.0, 0.6], [0.6, 1.0]]}  # fmt: skip
+    (tmp_path / "fit.json").write_text(json.dumps(fit))
+    path = small(write_scene, plant=f'noise = 0.01\n[plant.spread]\nrg = [0.5, 0.7]\n'
+                 f'calibration = "{tmp_path / "fit.json"}"')  # fmt: skip
+    st = setting.read(load_scene(path))
+    d = job.draws(st, 500)
+    psi, eta, rg = (np.array([x[k] for x in d]) for k in ("psi_c", "eta_c", "rg"))
+    assert abs(psi.mean() - 0.8) < 4 * 0.02 / np.sqrt(500)
+    assert abs(eta.mean() - 0.7) < 4 * 0.01 / np.sqrt(500)
+    assert abs(np.corrcoef(psi, eta)[0, 1] - 0.6) < 0.1
+    assert 0.5 <= rg.min() and rg.max() <= 0.7
+    assert job.draws(st, 3) == job.draws(st, 3)  # seeded

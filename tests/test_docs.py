@@ -45,10 +45,12 @@ def test_the_site_builds_with_warnings_as_errors_and_the_gallery_shows_figures(s
 
 def test_generated_references_cover_every_key_and_command(site):
     from jamctl.cli import _parser
+    from jamctl.io.control_settings import ControlSettings, EstimatorSettings
     from jamctl.io.settings import InitialState, Parameters, ProtocolSettings, SolverSettings
 
     keys = (site / "reference" / "scenes.html").read_text()
-    for cls in (Parameters, SolverSettings, InitialState, ProtocolSettings):
+    for cls in (Parameters, SolverSettings, InitialState, ProtocolSettings, ControlSettings,
+                EstimatorSettings):  # fmt: skip
         for f in fields(cls):
             assert f"<code class=\"docutils literal notranslate\"><span class=\"pre\">{f.name}" \
                 in keys, (cls.TABLE, f.name)  # fmt: skip

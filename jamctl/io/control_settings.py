@@ -184,15 +184,22 @@ class PlantSettings:
 
 
 def _spread(table, params: Parameters, where: str) -> dict:
-    """``[plant.spread]``: ``{key: [lo, hi]}`` uniform ranges of numeric model parameters."""
+    """``[plant.spread]``: ``{key: [lo, hi]}`` uniform ranges of numeric model parameters, and/or
+    ``calibration = "calibration.json"``: normal draws from a fit's values and covariance."""
     if not isinstance(table, dict):
         raise v.InputError(f"{where}: plant.spread: must be a table of [lo, hi] ranges")
     out = {}
     for key, rng in table.items():
         k = f"plant.spread.{key}"
+        if key == "calibration":  # normal draws from a fit's values and covariance
+            if not isinstance(rng, str):
+                raise v.InputError(f"{where}: {k}: allowed: the path of a calibration.json")
+            out[key] = rng
+            continue
         if key not in ESTIMABLE:
             raise v.InputError(
-                f"{where}: {k}: unknown key; allowed: {', '.join(ESTIMABLE)} (numeric parameters)"
+                f"{where}: {k}: unknown key; allowed: {', '.join(ESTIMABLE)} (numeric parameters), "
+                "calibration"
             )
         if not (isinstance(rng, list) and len(rng) == 2):
             raise v.InputError(f"{where}: {k}: allowed: [lo, hi], two numbers")

@@ -142,13 +142,41 @@ def provenance(st: Setting) -> dict:
 # many plants from the spread
 # --------------------------------------------------------------------------------------------
 def draws(st: Setting, n: int) -> list[dict]:
-    """``n`` parameter sets drawn uniformly from ``[plant.spread]`` (seeded by plant.seed)."""
-    spread = st.plant.spread
+    """``n`` parameter sets from ``[plant.spread]`` (seeded by plant.seed): uniform in its
+    ranges and, with ``calibration``, normal from that fit's values and covariance, redrawn
+    where a draw leaves the admissible set."""
+    from jamctl.io.settings import Parameters
+
+    spread, where = dict(st.plant.spread), str(st.scene.path)
     if not spread:
-        raise InputError(f"{st.scene.path}: plant.spread: --plants needs a [plant.spread] table "
-                         "of ranges, e.g. rg = [0.45, 0.75]")  # fmt: skip
+        raise InputError(f"{where}: plant.spread: --plants needs a [plant.spread] table of "
+                         "ranges (e.g. rg = [0.45, 0.75]) or a calibration")  # fmt: skip
+    fit = spread.pop("calibration", None)
+    unc = None
+    if fit is not None:
+        from pathlib import Path
+
+        from jamctl.solvers.uncertainty import load
+
+        path = Path(fit) if Path(fit).is_absolute() else st.scene.path.parent / fit
+        unc = load(path)
     rng = np.random.default_rng(st.plant.seed)
-    return [{k: float(rng.uniform(lo, hi)) for k, (lo, hi) in spread.items()} for _ in range(n)]
+    out = []
+    for _ in range(n):
+        for _attempt in range(100):
+            d = {k: float(rng.uniform(lo, hi)) for k, (lo, hi) in spread.items()}
+            if unc is not None:
+                d.update(zip(unc.names, map(float, rng.multivariate_normal(unc.mean, unc.cov))))
+            try:
+                Parameters.from_table({**st.plant.parameters.to_dict(), **d}, where)
+                break
+            except InputError:
+                continue
+        else:
+            raise InputError(f"{where}: plant.spread: 100 draws in a row left the admissible "
+                             "set; allowed: a spread mostly inside it")  # fmt: skip
+        out.append(d)
+    return out
 
 
 def run_plants(st: Setting, n: int, executor: str, workers, scheduler, quiet: bool,

@@ -90,7 +90,9 @@ def run_closed_loop(st: Setting, plant: PlantSettings | None = None) -> dict:
         row.update(_row(st, pl, truth, y, xi, L0, float(back[min(1, len(back) - 1)]), e, m, k))
         rows.append(row)
         if k < K:
+            t0 = time.perf_counter()
             pl.apply(t + dt, L0, L1)
+            row["plant_s"] = time.perf_counter() - t0  # the plant's simulation of this sample
             prev, level_now = (L0 * tau_s, L1 * tau_s), L1
     return {"steps": rows, "summary": _summary(st, pl, rows, est)}
 
@@ -218,6 +220,7 @@ def _summary(st: Setting, pl: Plant, rows: list, est) -> dict:
             "estimator_median": float(np.median(est_s)) if est_s else 0.0,
             "estimator_max": float(np.max(est_s)) if est_s else 0.0,
             "per_step_median": float(np.median(per)) if per else float(np.median(ctl)),
+            "plant_sample_median": float(np.median([r["plant_s"] for r in rows[:-1]])),
         },
     }
 

@@ -112,7 +112,7 @@ def test_plant_stepped_sample_by_sample_equals_one_simulation(write_scene):
 def test_seeds_make_runs_reproducible(write_scene):
     st = setting.read(load_scene(small(write_scene)))
     a, b = loop.run_closed_loop(st), loop.run_closed_loop(st)
-    plain = lambda res: [{k: v for k, v in r.items() if k not in ("controller", "estimator")}
+    plain = lambda res: [{k: v for k, v in r.items() if not isinstance(v, dict)}
                          for r in res["steps"]]  # fmt: skip
     assert plain(a) == plain(b)
     other = loop.run_closed_loop(st, replace(st.plant, seed=2))

@@ -29,8 +29,12 @@ from jamctl.solvers.protocol.transcription import IPOPT_OPTIONS, run_ipopt, shoo
 
 def solver_options(extra: dict | None = None) -> dict:
     """IPOPT's options of the controller and the estimator: the protocol designs' (simple
-    bounds as variable bounds, quiet), and ``extra`` (e.g. code generation)."""
-    return {**IPOPT_OPTIONS, "ipopt.max_iter": 500, **(extra or {})}
+    bounds as variable bounds, quiet), a small initial barrier parameter, and ``extra`` (e.g.
+    code generation). Both NLPs start next to their solution (the previous plan shifted, the
+    previous window's estimate): IPOPT's default mu_init = 0.1 first pushes such a start into
+    the interior. Measured on the mismatch scene: median iterations 14 -> 8 (controller) and
+    17 -> 5 (estimator) with mu_init = 1e-4, the same moves (work equal to 1e-8)."""
+    return {**IPOPT_OPTIONS, "ipopt.max_iter": 500, "ipopt.mu_init": 1e-4, **(extra or {})}
 
 
 class NMPC:
@@ -70,7 +74,9 @@ class NMPC:
         opti.subject_to(q[0] + short >= self.p_need)
         obj = q[1] if spec.objective == "work" else q[2]
         opti.minimize(obj + spec.progress_weight * cm.base.tau_s * short)
-        opti.solver("ipopt", solver_options(options))
+        # expanded into one SX graph: measured 0.155 -> 0.097 s per solve on the mismatch scene
+        # (the estimator's single-shooting window is slower expanded, and is not)
+        opti.solver("ipopt", solver_options({"expand": True, **options}))
         self.opti, self.L, self.X, self.short, self.q = opti, L, X, short, q
 
     def move(self, xi: np.ndarray, level_now: float | None, h: list[float], need: float,

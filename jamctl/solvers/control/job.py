@@ -29,7 +29,7 @@ def run_control(scene: Scene, out, plants: int | None = None, codegen: bool = Fa
     from jamctl.io.output import write_csv, write_json
 
     st = settings.read(scene)
-    res = run_closed_loop(st)
+    res = run_closed_loop(st, quiet=quiet)
     comparison = {"nominal": _brief(run_open_loop(st, st.plan))}
     if st.robust_plan is not None:
         comparison["robust"] = _brief(run_open_loop(st, st.robust_plan))
@@ -111,11 +111,12 @@ def steps_table(steps: list[dict]):
     extra = sorted({k for r in steps for k in r if k.endswith("_estimated")} - set(STEP_COLUMNS))
     cols = [*STEP_COLUMNS, *extra, "A_p_ekf", "controller_status", "controller_fallback",
             "controller_solve_s", "controller_iterations", "estimator_status",
-            "estimator_solve_s", "estimator_iterations"]  # fmt: skip
+            "estimator_solve_s", "estimator_iterations", "plant_simulate_s"]  # fmt: skip
     rows = []
     for r in steps:
         flat = {**r, **{f"controller_{k}": x for k, x in r["controller"].items()},
-                **{f"estimator_{k}": x for k, x in r["estimator"].items()}}  # fmt: skip
+                **{f"estimator_{k}": x for k, x in r["estimator"].items()},
+                **{f"plant_{k}": x for k, x in r.get("plant", {}).items()}}  # fmt: skip
         rows.append(["" if flat.get(c) is None else flat[c] for c in cols])
     return cols, rows
 

@@ -45,8 +45,11 @@ class Setting:
         return float(np.interp(t, self.plan["times"], self.plan["gamma"]))
 
 
-def run_closed_loop(st: Setting, plant: PlantSettings | None = None) -> dict:
-    """One closed-loop run on ``plant`` (default: the scene's): ``{"steps", "summary"}``."""
+def run_closed_loop(st: Setting, plant: PlantSettings | None = None, quiet: bool = True) -> dict:
+    """One closed-loop run on ``plant`` (default: the scene's): ``{"steps", "summary"}``
+    (``quiet=False``: a progress line on a terminal, and to ``jamctl.on_progress``)."""
+    from jamctl.io.progress import ProgressLine
+
     plant = plant or st.plant
     spec, cm = st.control, st.cm
     if st.nmpc is None:
@@ -61,6 +64,7 @@ def run_closed_loop(st: Setting, plant: PlantSettings | None = None) -> dict:
     K, dt, T, N = spec.samples, spec.sample, spec.final_time, spec.horizon
     tau_s = cm.base.tau_s
     rows, level_now, prev = [], None, None
+    bar = ProgressLine(K, "closed loop", quiet, unit=" samples")
     for k in range(K + 1):
         t = k * dt
         truth = pl.truth()
@@ -92,8 +96,10 @@ def run_closed_loop(st: Setting, plant: PlantSettings | None = None) -> dict:
         if k < K:
             t0 = time.perf_counter()
             pl.apply(t + dt, L0, L1)
-            row["plant_s"] = time.perf_counter() - t0  # the plant's simulation of this sample
+            row["plant"] = {"simulate_s": time.perf_counter() - t0}  # this sample's simulation
             prev, level_now = (L0 * tau_s, L1 * tau_s), L1
+            bar.update()
+    bar.close()
     return {"steps": rows, "summary": _summary(st, pl, rows, est)}
 
 
@@ -220,7 +226,7 @@ def _summary(st: Setting, pl: Plant, rows: list, est) -> dict:
             "estimator_median": float(np.median(est_s)) if est_s else 0.0,
             "estimator_max": float(np.max(est_s)) if est_s else 0.0,
             "per_step_median": float(np.median(per)) if per else float(np.median(ctl)),
-            "plant_sample_median": float(np.median([r["plant_s"] for r in rows[:-1]])),
+            "plant_sample_median": float(np.median([r["plant"]["simulate_s"] for r in rows[:-1]])),
         },
     }
 

@@ -647,6 +647,9 @@ def _control_status(res: dict) -> int:
     if s["fallbacks"]:
         print(f"jamctl: the controller's OCP failed at {s['fallbacks']} samples; the safest "
               "admissible move (towards level_max) was applied there", file=sys.stderr)  # fmt: skip
+    if s["estimator_failures"]:
+        print(f"jamctl: the MHE's NLP failed at {s['estimator_failures']} samples; the estimate "
+              "moved on by one filter step there", file=sys.stderr)  # fmt: skip
     if s["jammed"] or not s["goal_reached"]:
         what = (f"jammed the plant at t_hat = {s['t_jam']:.6g}" if s["jammed"] else
                 f"missed the goal (gamma {s['gamma_final']:.4g})")  # fmt: skip

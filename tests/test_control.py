@@ -128,6 +128,7 @@ def test_closed_loop_keeps_a_mismatched_plant_flowing_where_the_nominal_design_f
     res = jamctl.control(small(write_scene))
     s = res.summary
     assert not s["jammed"] and s["goal_reached"] and s["min_true_margin"] > 0
+    assert s["estimator_failures"] == 0
     assert not res.comparison["nominal"]["goal_reached"]
     assert set(res.files) == {"control.json", "control.csv", "control.png"}
     keys = {"t_hat", "tau_b", "level", "rate_measured", "rate_estimated", "rate_true",

@@ -214,6 +214,11 @@ def _summary(st: Setting, pl: Plant, rows: list, est) -> dict:
         **rec,
         "goal_reached": bool(rec["gamma_final"] >= spec.goal_strain * (1 - spec.goal_tolerance)),
         "fallbacks": sum(r["controller"]["fallback"] for r in rows),
+        # MHE windows IPOPT did not solve (the estimate then moved on by one filter step)
+        "estimator_failures": sum(
+            r["estimator"]["status"] not in (*estimators.SOLVED, "ok", "prior", "true state")
+            for r in rows
+        ),  # fmt: skip
         "estimator": est.kind,
         "estimation_error": {
             "A_p_max_after_window": max(err) if err else None,

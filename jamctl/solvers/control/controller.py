@@ -106,7 +106,10 @@ class NMPC:
         sol, status, stats, wall = run_ipopt(opti)
         ok = status == "Solve_Succeeded"
         if ok:
-            levels = np.array(sol.value(self.L)).ravel()
+            # IPOPT relaxes bounds by ~1e-8 (bound_relax_factor): the moves are clipped to the
+            # actuator's range, else the next solve's fixed first level can lie just outside it
+            # (an empty bound: Invalid_Problem_Definition)
+            levels = np.clip(np.array(sol.value(self.L)).ravel(), spec.level_min, spec.level_max)
             self._warm = (levels, np.array(sol.value(self.X)))
             shortfall = float(sol.value(self.short))
         else:

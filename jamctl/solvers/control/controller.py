@@ -75,8 +75,12 @@ class NMPC:
         obj = q[1] if spec.objective == "work" else q[2]
         opti.minimize(obj + spec.progress_weight * cm.base.tau_s * short)
         # expanded into one SX graph: measured 0.155 -> 0.097 s per solve on the mismatch scene
-        # (the estimator's single-shooting window is slower expanded, and is not)
-        opti.solver("ipopt", solver_options({"expand": True, **options}))
+        # (the estimator's single-shooting window is slower expanded, and is not). Not for
+        # generated code: expanded, the horizon's 20 copies of the interval and their
+        # derivatives are inlined (31 MB of assembly, minutes of gcc at -O1), where the
+        # unexpanded NLP generates each function once and calls it
+        expand = not options.get("jit", False)
+        opti.solver("ipopt", solver_options({"expand": expand, **options}))
         self.opti, self.L, self.X, self.short, self.q = opti, L, X, short, q
 
     def move(self, xi: np.ndarray, level_now: float | None, h: list[float], need: float,

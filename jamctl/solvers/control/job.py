@@ -281,9 +281,8 @@ def compiler() -> str | None:
 
 def codegen_options(cc: str, flags: str = "-O1") -> dict:
     """CasADi's options that generate the NLP's functions as C, compile them with ``cc`` and
-    load them back (its ``jit`` with the shell compiler). Measured on a 5-sample horizon and a
-    4-sample window: -O0 compiles in seconds for a 2.4x faster step, -O1 in ~20 s for 2.9x,
-    -O2 in ~90 s for 7x."""
+    load them back (its ``jit`` with the shell compiler). Measured on the mismatch scene: -O1
+    compiles in ~95 s for a 5.7x faster decision (docs: Closed-loop control)."""
     return {"jit": True, "compiler": "shell",
             "jit_options": {"compiler": cc, "flags": [flags], "verbose": False}}  # fmt: skip
 

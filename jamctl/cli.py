@@ -289,10 +289,7 @@ def _parser() -> argparse.ArgumentParser:
     ct.add_argument("--codegen", action="store_true",
                     help="also run with the NLP functions generated as C and compiled (needs a "
                     "C compiler); moves checked against the interpreted ones")  # fmt: skip
-    ct.add_argument("--executor", choices=("serial", "processes", "dask"), default="serial",
-                    help="where the --plants runs go")  # fmt: skip
-    ct.add_argument("--workers", type=int, default=None, help="processes or Dask workers")
-    ct.add_argument("--scheduler", default=None, help="Dask scheduler address")
+    _add_executor(ct, "where the --plants runs go")
     ct.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help=SET_HELP)
     ct.add_argument("--force", action="store_true", help="more than 200 plants")
     _add_quiet(ct)
@@ -303,10 +300,7 @@ def _parser() -> argparse.ArgumentParser:
     )  # fmt: skip
     c.add_argument("scene", help='scene file with kind = "calibrate"')
     _add_out(c, "calibration.json, residuals.csv, fit.png and fitted.toml")
-    c.add_argument("--executor", choices=("serial", "processes", "dask"), default="serial",
-                   help="how the starts run (calibrate.starts of the scene)")  # fmt: skip
-    c.add_argument("--workers", type=int, default=None, help="processes or Dask workers")
-    c.add_argument("--scheduler", default=None, help="Dask scheduler address")
+    _add_executor(c, "how the starts run (calibrate.starts of the scene)")
     c.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help=SET_HELP)
     c.add_argument("--force", action="store_true", help="more than 64 starts")
     _add_quiet(c)
@@ -533,6 +527,15 @@ def _critical(args) -> int:
     return 0
 
 
+def _add_executor(p, what: str) -> None:
+    """``--executor``, ``--workers``, ``--scheduler`` of a command whose work runs through the
+    sweep executor (``what`` it runs)."""
+    p.add_argument("--executor", choices=("serial", "processes", "dask"), default="serial",
+                   help=what)  # fmt: skip
+    p.add_argument("--workers", type=int, default=None, help="processes or Dask workers")
+    p.add_argument("--scheduler", default=None, help="Dask scheduler address")
+
+
 def _check_executor_flags(args) -> None:
     """--scheduler and --workers only with an executor that uses them."""
     if args.scheduler is not None and args.executor != "dask":
@@ -624,17 +627,25 @@ def _protocol_status(res: dict) -> int:
     return 0
 
 
-def _protocol(args) -> int:
-    from jamctl.api import design_protocol
+def _scene_of_kind(args, kind: str):
+    """The scene of a command for one kind of scene: ``--out`` checked first, then the scene
+    loaded with its ``--set`` overrides and its kind checked."""
     from jamctl.io.output import check_target
     from jamctl.io.scene import load_scene
 
     check_target(args.out, args.overwrite)
     scene = load_scene(args.scene, _overrides(args.set))
-    if scene.kind != "protocol":
+    if scene.kind != kind:
         raise InputError(
-            f'{args.scene}: kind: {scene.kind!r}; jamctl protocol needs kind = "protocol"'
+            f'{args.scene}: kind: {scene.kind!r}; jamctl {args.cmd} needs kind = "{kind}"'
         )
+    return scene
+
+
+def _protocol(args) -> int:
+    from jamctl.api import design_protocol
+
+    scene = _scene_of_kind(args, "protocol")
     res = design_protocol(scene, method=args.method, quiet=args.quiet, force=args.force)
     res.save(args.out, args.overwrite)
     return _protocol_status(res.data)
@@ -660,15 +671,9 @@ def _control_status(res: dict) -> int:
 
 def _control(args) -> int:
     from jamctl.api import control
-    from jamctl.io.output import check_target
-    from jamctl.io.scene import load_scene
 
-    check_target(args.out, args.overwrite)
-    scene = load_scene(args.scene, _overrides(args.set))
-    if scene.kind != "control":
-        raise InputError(
-            f'{args.scene}: kind: {scene.kind!r}; jamctl control needs kind = "control"'
-        )
+    _check_executor_flags(args)
+    scene = _scene_of_kind(args, "control")
     res = control(scene, plants=args.plants, codegen=args.codegen, executor=args.executor,
                   workers=args.workers, scheduler=args.scheduler, quiet=args.quiet,
                   force=args.force)  # fmt: skip

@@ -276,7 +276,7 @@ def control(steps: list[dict], margin_min: float, title: str):
     ax[3].axhline(margin_min, color="k", ls=":", lw=0.8, label=f"required {margin_min:g}")
     ax[3].axhline(0.0, color="k", lw=0.6)
     ax[3].set_ylabel(r"margin $|\tau_b|/\tau_{cr} - 1$")
-    ax[3].set_xlabel(r"time $\hat t$ (samples)")
+    ax[3].set_xlabel(r"time $\hat t$ (one point per sample)")
     ax[3].legend(fontsize=7)
     ax[0].set_title(wrap(title, 90), fontsize=9)
     return fig

@@ -93,10 +93,9 @@ def title(st: Setting) -> str:
     """The figure's title, from the parameters run: the model, the plant's differences."""
     from jamctl.io import plots
 
-    diff = {k: val for k, val in st.plant.parameters.items()
-            if val != st.scene.parameters[k]}  # fmt: skip
-    plant = ", ".join(f"{k} = {val:g}" if isinstance(val, float) else f"{k} = {val}"
-                      for k, val in diff.items()) or "as the model"  # fmt: skip
+    P = st.plant.parameters
+    same = all(P[k] == st.scene.parameters[k] for k in P)
+    plant = "as the model" if same else plots.parameter_title(P)
     return (f"model {plots.parameter_title(st.scene.parameters)}; plant ({st.plant.model}): "
             f"{plant}, noise {st.plant.noise:g}; estimator {st.estimator.kind}")  # fmt: skip
 

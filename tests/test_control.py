@@ -166,6 +166,7 @@ def test_an_infeasible_controller_ocp_falls_back_to_the_safest_move(write_scene)
         ("plant.rg", 0.2, "cannot flow at control.level_max"),
         ("plant.colour", 1, "plant.colour: unknown key"),
         ("control.sample", 7.0, "whole number of samples"),
+        ("control.goal_strain", 50.0, "open-loop design on the model is infeasible"),
     ],
 )
 def test_bad_control_input_is_one_line_exit_2(write_scene, tmp_path, key, value, words):

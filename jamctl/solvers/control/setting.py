@@ -35,7 +35,12 @@ def read(scene: Scene) -> Setting:
     check_plant(plant, nominal, control, where)
     cm = ControlModel(nominal, est.estimate, est.measure, control.shooting_steps)
     st = Setting(scene=scene, control=control, estimator=est, plant=plant, cm=cm, plan={})
-    st.plan = open_loop_design(st, nominal)
+    from jamctl.solvers.protocol.problem import Infeasible
+
+    try:
+        st.plan = open_loop_design(st, nominal)
+    except Infeasible as e:  # the plan paces the closed loop: without one there is no run
+        raise Infeasible(f"{where}: control: the open-loop design on the model is {e}") from None
     if "robust" in scene.control:
         st.robust_plan = robust_design(st, view, nominal, scene.control["robust"])
     return st

@@ -42,16 +42,6 @@ def run_control(scene: Scene, out, plants: int | None = None, codegen: bool = Fa
         "open_loop": _plans(st),
         "provenance": provenance(st),
     }
-    if codegen:
-        result["codegen"] = _codegen(st, res, quiet)
-    if plants:
-        result["plants"] = run_plants(st, plants, executor, workers, scheduler, quiet, force)
-        write_csv(out / "plants.csv", *_plants_table(result["plants"]))
-    write_json(out / "control.json", result)
-    write_csv(out / "control.csv", *steps_table(res["steps"]))
-    from jamctl.io import plots
-
-    plots.save(plots.control(res["steps"], st.control.margin, title(st)), out / "control.png")
     if not quiet:
         s = res["summary"]
         log.info(f"  closed loop ({st.estimator.kind}): jammed {s['jammed']}, goal reached "
@@ -59,6 +49,23 @@ def run_control(scene: Scene, out, plants: int | None = None, codegen: bool = Fa
                  f"min true margin {s['min_true_margin']:.4f}; open loop: "
                  + ", ".join(f"{k} jammed {c['jammed']}, goal {c['goal_reached']}"
                              for k, c in comparison.items()))  # fmt: skip
+    if codegen:
+        result["codegen"] = _codegen(st, res, quiet)
+    if plants:
+        result["plants"] = run_plants(st, plants, executor, workers, scheduler, quiet, force)
+        write_csv(out / "plants.csv", *_plants_table(result["plants"]))
+        if not quiet:
+            summ = result["plants"]["summary"]
+            log.info(f"  {plants} plants ({summ['goal_reachable']} can reach the goal): "
+                     + "; ".join(f"{k.replace('_', ' ')} jammed {v['jammed']}, goal "
+                                 f"{v['goal_reached']}, median work {v['median_work']:.4g}"
+                                 for k, v in summ.items() if isinstance(v, dict)
+                                 and "jammed" in v))  # fmt: skip
+    write_json(out / "control.json", result)
+    write_csv(out / "control.csv", *steps_table(res["steps"]))
+    from jamctl.io import plots
+
+    plots.save(plots.control(res["steps"], st.control.margin, title(st)), out / "control.png")
     return result
 
 

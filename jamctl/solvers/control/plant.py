@@ -17,7 +17,8 @@ from jamctl.solvers.simulate import Simulator, Stepper
 class Plant:
     """One plant: ``apply`` a traction ramp (levels in units of the *controller's* tau_cr^s,
     direction ``s``), read its true state (``truth``) and its noisy measurements
-    (``measure``)."""
+    (``measure``). It starts in the steady shear at ``pre_level`` of its own tau_cr^s in
+    direction ``-s`` (its steady orientation does not depend on the level)."""
 
     def __init__(self, scene: Scene, plant: PlantSettings, tau_s_model: float, s: float,
                  pre_level: float, output_dt: float):  # fmt: skip
@@ -37,9 +38,7 @@ class Plant:
         self.s = s
         #: levels of the controller's units -> the plant's (tau_b / tau_cr^s of the plant)
         self.scale = tau_s_model / self.setup.tau_scale
-        self.tau_s_model = tau_s_model
         self.rng = np.random.default_rng(plant.seed)
-        self._level = pre_level
 
     @property
     def t(self) -> float:
@@ -49,22 +48,17 @@ class Plant:
         """The traction linear from ``level0`` to ``level1`` (controller's units, direction
         ``s``) until ``t1``."""
         self.stepper.ramp(t1, self.s * level0 * self.scale, self.s * level1 * self.scale)
-        self._level = level1
 
     def truth(self) -> dict:
         """The true state now: the layer-mean orientation (planar vector) and A_p, the strain,
-        the overall shear rate, and the smallest margin ``|tau_b|/tau_cr - 1`` over the cells
-        (the cell nearest to jamming)."""
+        the overall shear rate, whether a cell is jammed."""
         x = self.stepper.x
         a = x[:-1].reshape(self.setup.cells, 3)
-        tcr = self.sim.critical_shear(x, self.s)
-        tau = self._level * self.tau_s_model
         return {
             "a": a.mean(axis=0),
             "A_p": float(np.mean(a[:, 0] + a[:, 1])),
             "gamma": float(self.s * x[-1]),
             "rate": self.stepper.rate,
-            "margin": float(np.min(tau / np.asarray(tcr)) - 1.0),
             "jammed": self.stepper.jammed,
         }
 

@@ -95,11 +95,15 @@ class Schedule:
             pts.insert(0, (0.0, self.pre))
         out = []
         for (ta, va), (tb, vb) in zip(pts, pts[1:]):
-            if tb == ta:
-                continue
-            if va * vb < 0:  # direction changes inside a ramp: split at the zero
-                tz = ta + (tb - ta) * va / (va - vb)
-                out += [Segment(ta, tz, va, 0.0), Segment(tz, tb, 0.0, vb)]
-            else:
-                out.append(Segment(ta, tb, va, vb))
+            if tb != ta:
+                out += ramp(ta, tb, va, vb)
         return out
+
+
+def ramp(ta: float, tb: float, va: float, vb: float) -> list[Segment]:
+    """The level linear from ``va`` at ``ta`` to ``vb`` at ``tb`` as integration segments: one,
+    or two where the direction changes inside it (split at the zero)."""
+    if va * vb < 0:
+        tz = ta + (tb - ta) * va / (va - vb)
+        return [Segment(ta, tz, va, 0.0), Segment(tz, tb, 0.0, vb)]
+    return [Segment(ta, tb, va, vb)]

@@ -25,7 +25,7 @@ import numpy as np
 from jamctl import buffers, interrupt
 from jamctl.discretise import layer as daemod
 from jamctl.discretise.setup import Setup
-from jamctl.io.schedule import Schedule, Segment
+from jamctl.io.schedule import Schedule, Segment, ramp
 from jamctl.model import equations as model
 from jamctl.model.strain import SolverError
 from jamctl.solvers import jamming
@@ -503,12 +503,9 @@ class Stepper:
     def ramp(self, t1: float, v0: float, v1: float) -> None:
         """Advance to ``t1`` under the level linear from ``v0`` to ``v1`` (split where it
         changes sign, as a schedule is)."""
-        if v0 * v1 < 0:  # the direction changes inside the ramp: split at the zero
-            tz = self.t + (t1 - self.t) * v0 / (v0 - v1)
-            self.advance(Segment(self.t, tz, v0, 0.0))
-            self.advance(Segment(tz, t1, 0.0, v1))
-        elif t1 > self.t:
-            self.advance(Segment(self.t, t1, v0, v1))
+        if t1 > self.t:
+            for seg in ramp(self.t, t1, v0, v1):
+                self.advance(seg)
 
     @property
     def jammed(self) -> bool:

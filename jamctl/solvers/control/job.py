@@ -253,12 +253,8 @@ def _plants_chunk(items: list) -> list[dict]:
 def goal_reachable(st: Setting, plant) -> bool:
     """Whether the plant can reach the goal by final_time at all: its fastest reversal, at
     level_max throughout (its own strain path, exact), is fast enough."""
-    from jamctl.solvers.protocol.problem import path_facts, problem_from_scene
-
-    view = settings.protocol_view(replace(st.scene, parameters=plant.parameters), st.control)
-    prob = problem_from_scene(view, "multiple-shooting")
-    top = st.control.level_max * st.cm.base.tau_s / prob.tau_s  # level_max, the plant's units
-    return bool(path_facts(replace(prob, level_max=top))["T_fastest"] <= st.control.final_time)
+    facts = settings.plant_facts(st.scene, plant, st.control, st.cm.base.tau_s)
+    return bool(facts["T_fastest"] <= st.control.final_time)
 
 
 def _plants_table(plants: dict):

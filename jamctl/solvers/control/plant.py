@@ -68,20 +68,3 @@ class Plant:
         tr = truth or self.truth()
         y = np.array([tr["rate"] if m == "rate" else tr["gamma"] for m in what])
         return y * (1.0 + self.settings.noise * self.rng.standard_normal(len(y)))
-
-
-def plant_threshold(plant: PlantSettings, s: float, gamma_goal: float) -> float:
-    """The largest tau_cr (sigma_n units) along the homogeneous plant's reversal path to
-    ``gamma_goal``: a traction at or below it jams the plant on the way."""
-    from jamctl.model import strain
-    from jamctl.solvers.critical import Reversal
-
-    P = plant.parameters
-    shape = tuple(P.shape_vector())
-    a0 = strain.steady_state(P["rg"], -s, shape=shape)
-    R = Reversal(P["rg"], P["mu_s"], P["normal_stress_coupling"], s=s, a0=a0, shape=shape)
-    ex = R.extrema(minimum=False)
-    ratios = [ex["tau_cr_0_ratio"], R.ratio(R.state(gamma_goal))]
-    if 0 < ex["gamma_at_max"] <= gamma_goal:
-        ratios.append(ex["tau_cr_max_ratio"])
-    return float(max(ratios) * R.tau_s)

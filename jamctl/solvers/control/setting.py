@@ -13,7 +13,6 @@ from jamctl.io.control_settings import ControlSettings, EstimatorSettings, Plant
 from jamctl.io.scene import Scene, merge_table
 from jamctl.solvers.control.loop import Setting
 from jamctl.solvers.control.model import ControlModel
-from jamctl.solvers.control.plant import plant_threshold
 
 
 def read(scene: Scene) -> Setting:
@@ -32,7 +31,7 @@ def read(scene: Scene) -> Setting:
     from jamctl.solvers.protocol.problem import problem_from_scene
 
     nominal = problem_from_scene(view, "multiple-shooting")
-    check_plant(plant, nominal, control, where)
+    check_plant(scene, plant, nominal, control, where)
     cm = ControlModel(nominal, est.estimate, est.measure, control.shooting_steps)
     st = Setting(scene=scene, control=control, estimator=est, plant=plant, cm=cm, plan={})
     from jamctl.solvers.protocol.problem import Infeasible
@@ -60,9 +59,25 @@ def protocol_view(scene: Scene, control: ControlSettings, robust: dict | None = 
     return replace(scene, kind="protocol", protocol=table)
 
 
-def check_plant(plant: PlantSettings, nominal, control: ControlSettings, where: str) -> None:
+def plant_facts(scene: Scene, plant: PlantSettings, control: ControlSettings,
+                tau_s_model: float) -> dict:  # fmt: skip
+    """What the plant's own strain path says before any run (:func:`.problem.path_facts` of
+    its homogeneous protocol problem, ``level_max`` converted to its units): the largest
+    threshold on the way to the goal (``threshold_max``, units of its tau_cr^s, and
+    ``threshold_sigma_n``) and the fastest reversal at level_max (``T_fastest``)."""
+    from jamctl.solvers.protocol.problem import path_facts, problem_from_scene
+
+    view = protocol_view(replace(scene, parameters=plant.parameters), control)
+    prob = problem_from_scene(view, "multiple-shooting")
+    top = control.level_max * tau_s_model / prob.tau_s
+    facts = path_facts(replace(prob, level_max=top))
+    return {**facts, "threshold_sigma_n": facts["threshold_max"] * prob.tau_s}
+
+
+def check_plant(scene, plant: PlantSettings, nominal, control: ControlSettings,
+                where: str) -> None:  # fmt: skip
     """A plant that jams at level_max on its own reversal path cannot be kept flowing."""
-    thr = plant_threshold(plant, nominal.s, control.goal_strain)
+    thr = plant_facts(scene, plant, control, nominal.tau_s)["threshold_sigma_n"]
     if control.level_max * nominal.tau_s <= thr:
         raise SceneError(
             f"{where}: plant: it cannot flow at control.level_max = {control.level_max:g}: its "

@@ -84,11 +84,12 @@ class NMPC:
         self.opti, self.L, self.X, self.short, self.q = opti, L, X, short, q
 
     def move(self, xi: np.ndarray, level_now: float | None, h: list[float], need: float,
-             backoff) -> dict:  # fmt: skip
+             backoff, start: tuple | None = None) -> dict:  # fmt: skip
         """The plan from the estimate ``xi`` with the level applied now (None at the reversal:
         free), sample lengths ``h`` of the horizon and the strain ``need``-ed over it. Returns the
         planned levels (``levels[1]`` is the move), the status and the solve statistics
-        (``backoff``: the margin's back-off, one for all nodes or one per node); an
+        (``backoff``: the margin's back-off, one for all nodes or one per node; ``start``:
+        :meth:`guess` of these arguments, if the caller has it already); an
         infeasible or failed solve gives the safest admissible move: towards level_max at the
         rate bound."""
         opti, spec = self.opti, self.spec
@@ -103,7 +104,7 @@ class NMPC:
         opti.set_value(self.p_first, 1.0 if first else 0.0)
         opti.set_value(self.p_back, np.broadcast_to(backoff, (self.N + 1,)))
         opti.set_value(self.p_need, need)
-        gl, gX = self.guess(xi, level_now, h)
+        gl, gX = start if start is not None else self.guess(xi, level_now, h)
         opti.set_initial(self.L, gl)
         opti.set_initial(self.X, gX)
         opti.set_initial(self.short, 0.0)

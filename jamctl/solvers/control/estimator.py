@@ -58,13 +58,6 @@ class EKF:
         Q[3, 3] = (self.spec.strain_noise * abs(d_gamma)) ** 2
         return Q
 
-    def predicted(self, xi, P, tau0: float, tau1: float) -> np.ndarray:
-        """The covariance of estimate ``(xi, P)`` one sample ahead under a traction from
-        ``tau0`` to ``tau1``."""
-        xi_m, F = self.cm.transition(xi, [self.h, tau0, tau1])
-        F = np.array(F)
-        return F @ P @ F.T + self.Q(float(xi_m[3]) - xi[3])
-
     def measurement_sd(self, y, yhat) -> np.ndarray:
         """The sd assumed of each measurement (relative to its size)."""
         return self.rel_sd * np.maximum(np.abs(y), np.abs(yhat)) + 1e-12

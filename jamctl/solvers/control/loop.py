@@ -84,8 +84,9 @@ def run_closed_loop(st: Setting, plant: PlantSettings | None = None, quiet: bool
             h = [dt if t + (j + 1) * dt <= T * (1 + 1e-12) else 0.0 for j in range(N)]
             t_end = t + sum(h)
             target = spec.goal_strain if t_end >= T * (1 - 1e-12) else st.plan_strain(t_end)
-            back = backoffs(st, est, e, nmpc.guess(xi, level_now, h)[0], h, z)
-            m = nmpc.move(xi, level_now, h, target - xi[3], back)
+            start = nmpc.guess(xi, level_now, h)  # the plan the back-off is propagated along
+            back = backoffs(st, est, e, start[0], h, z)
+            m = nmpc.move(xi, level_now, h, target - xi[3], back, start)
             L0, L1 = float(m["levels"][0]), float(m["levels"][1])
         else:  # the final instant: nothing more to decide
             m = {"status": "end", "fallback": False, "solve_s": 0.0, "iterations": 0}

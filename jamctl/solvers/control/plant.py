@@ -40,10 +40,6 @@ class Plant:
         self.scale = tau_s_model / self.setup.tau_scale
         self.rng = np.random.default_rng(plant.seed)
 
-    @property
-    def t(self) -> float:
-        return self.stepper.t
-
     def apply(self, t1: float, level0: float, level1: float) -> None:
         """The traction linear from ``level0`` to ``level1`` (controller's units, direction
         ``s``) until ``t1``."""

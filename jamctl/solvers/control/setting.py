@@ -87,16 +87,14 @@ def check_plant(scene, plant: PlantSettings, nominal, control: ControlSettings,
 
 
 def _with_strain(st: Setting, times, levels) -> dict:
-    """A schedule and the model's strain at its nodes (the controller's RK4 interval)."""
-    cm, g, gam = st.cm, 0.0, [0.0]
-    a = np.asarray(cm.base.a0, float)
-    tau = np.asarray(levels) * cm.base.tau_s
-    for k in range(len(times) - 1):
-        r = cm.interval(x0=a, p=np.r_[times[k + 1] - times[k], tau[k], tau[k + 1], cm.theta0])
-        a, g = np.array(r["xf"]).ravel(), g + float(r["qf"][0])
-        gam.append(g)
+    """A schedule (uniform nodes) and the model's strain at its nodes (the shooting
+    integrator of the nominal problem: the controller's RK4 interval)."""
+    from jamctl.solvers.protocol.transcription import simulate_nodes
+
+    base = st.cm.base
+    _, Q = simulate_nodes(base, float(times[-1]), np.asarray(levels) * base.tau_s, True)
     return {"times": np.asarray(times, float), "levels": np.asarray(levels, float),
-            "gamma": np.array(gam)}  # fmt: skip
+            "gamma": Q[0]}  # fmt: skip
 
 
 def open_loop_design(st: Setting, nominal) -> dict:

@@ -294,15 +294,16 @@ def _guess(prob, facts, warm):
     return levels, X, T
 
 
-def simulate_nodes(prob: Problem, T: float, taus):
+def simulate_nodes(prob: Problem, T: float, taus, every_node: bool = False):
     """The node states (3 x K+1) and the integrals [gamma, work, effort] of ``prob`` under the
     piecewise-linear traction ``taus`` (sigma_n units, K+1 nodes on [0, T]), by the shooting
-    integrator: a start for IPOPT and a cheap check of a candidate schedule."""
+    integrator: a start for IPOPT and a cheap check of a candidate schedule. ``every_node``:
+    the integrals from 0 to every node (3 x K+1) instead of their totals."""
     f, z0f, _ = _cell(prob)
     F = _shooting_integrator(prob, f, z0f)
-    xs, q = [np.asarray(prob.a0, float)], np.zeros(3)
+    xs, qs = [np.asarray(prob.a0, float)], [np.zeros(3)]
     for k in range(prob.K):
         r = F(x0=xs[-1], p=[T / prob.K, taus[k], taus[k + 1]])
         xs.append(np.array(r["xf"]).ravel())
-        q += np.array(r["qf"]).ravel()
-    return np.array(xs).T, q
+        qs.append(qs[-1] + np.array(r["qf"]).ravel())
+    return np.array(xs).T, (np.array(qs).T if every_node else qs[-1])

@@ -61,7 +61,21 @@ def test_closed_loop_with_the_true_state_reproduces_the_open_loop_design(exact_l
     s = res["summary"]
     assert abs(s["work"] - st.plan["value"]) <= 1e-6 * st.plan["value"]
     assert not s["jammed"] and s["goal_reached"] and s["fallbacks"] == 0
-    assert all(r["controller"]["status"] == "Solve_Succeeded" for r in res["steps"][:-1])
+    # every plan solved (by the SQP, or by IPOPT where the SQP stalled: counted as a rescue)
+    statuses = [r["controller"]["status"] for r in res["steps"][:-1]]
+    assert all(x.endswith(": Solve_Succeeded") for x in statuses)
+    assert s["rescues"] == sum("; ipopt: " in x for x in statuses)
+
+
+def test_sqp_and_ipopt_give_the_same_moves(exact_loop):
+    """The controller's two NLP solvers, an active-set SQP and an interior point, on the same
+    closed loop: the same moves to the open-loop comparison's tolerance, sqrt(1e-8)."""
+    st, res = exact_loop
+    alt = replace(st, control=replace(st.control, solver="ipopt"), nmpc=None)
+    other = loop.run_closed_loop(alt)
+    a, b = (np.array([r["level"] for r in x["steps"]]) for x in (res, other))
+    assert np.max(np.abs(a - b)) <= np.sqrt(IPOPT_OPTIONS["ipopt.tol"])
+    assert all(r["controller"]["status"] == "ipopt: Solve_Succeeded" for r in other["steps"][:-1])
 
 
 def test_mhe_without_noise_recovers_the_orientation(write_scene):
@@ -145,14 +159,16 @@ def test_closed_loop_keeps_a_mismatched_plant_flowing_where_the_nominal_design_f
 
 
 def test_an_infeasible_controller_ocp_falls_back_to_the_safest_move(write_scene):
-    """An estimate whose threshold exceeds what level_max can hold with the margin: IPOPT
-    reports the OCP infeasible, the move is towards level_max at the rate bound."""
+    """An estimate whose threshold exceeds what level_max can hold with the margin: the SQP
+    fails, IPOPT from the same start reports the OCP infeasible, the move is towards level_max
+    at the rate bound."""
     st = setting.read(load_scene(small(write_scene)))
     nmpc = NMPC(st.cm, st.control)
     xi = st.cm.start()
     h = [st.control.sample] * st.control.horizon
     m = nmpc.move(xi, 1.3, h, 0.1, backoff=1.0)  # a back-off of 100 %: no level is enough
-    assert m["fallback"] and m["status"] != "Solve_Succeeded"
+    assert m["fallback"] and m["status"].startswith("sqp: ")
+    assert m["status"].endswith("ipopt: Infeasible_Problem_Detected")
     assert m["levels"][1] == pytest.approx(min(1.6, 1.3 + st.control.rate_max * h[0]))
 
 

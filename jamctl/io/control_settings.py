@@ -57,7 +57,10 @@ class ControlSettings(Settings):
     level_max: float = _spec(1.6, v.POSITIVE, "highest traction level")
     rate_max: float = _spec(0.01, v.POSITIVE, "bound of |d level / d t_hat|")
     objective: str = _spec("work", ("work", "effort"), "what is minimised over the horizon")
-    shooting_steps: int = _spec(4, v.Range(1, 64, integer=True), "RK4 steps per sample")
+    shooting_steps: int = _spec(2, v.Range(1, 64, integer=True), "RK4 steps per sample")
+    solver: str = _spec(
+        "sqp", ("sqp", "ipopt"), "the NLP solver: warm-started SQP (IPOPT on failure), or IPOPT"
+    )
     goal_tolerance: float = _spec(
         0.01, v.Range(0, 1, False, True), "the goal counts as reached within this fraction"
     )

@@ -19,69 +19,116 @@ beyond it have zero length). One parametric NLP of fixed size is built once.
 
 from __future__ import annotations
 
+import time
+
 import casadi as ca
 import numpy as np
 
+from jamctl import interrupt
 from jamctl.io.control_settings import ControlSettings
 from jamctl.solvers.control.model import ControlModel
-from jamctl.solvers.protocol.transcription import IPOPT_OPTIONS, run_ipopt, shoot
+from jamctl.solvers.protocol.transcription import IPOPT_OPTIONS, shoot
 
 
 def solver_options(extra: dict | None = None) -> dict:
-    """IPOPT's options of the controller and the estimator: the protocol designs' (simple
-    bounds as variable bounds, quiet), a small initial barrier parameter, and ``extra`` (e.g.
-    code generation). Both NLPs start next to their solution (the previous plan shifted, the
-    previous window's estimate): IPOPT's default mu_init = 0.1 first pushes such a start into
-    the interior. Measured on the mismatch scene: median iterations 14 -> 8 (controller) and
-    17 -> 5 (estimator) with mu_init = 1e-4, the same moves (work equal to 1e-8)."""
+    """IPOPT's options of the controller (its ``solver = "ipopt"``, and the rescue of a failed
+    SQP solve): the protocol designs' (simple bounds as variable bounds, quiet), a small initial
+    barrier parameter, and ``extra`` (e.g. code generation). The NLP starts next to its
+    solution (the previous plan shifted): IPOPT's default mu_init = 0.1 first pushes such a
+    start into the interior. Measured on the mismatch scene: median iterations 14 -> 8 with
+    mu_init = 1e-4, the same moves (work equal to 1e-8)."""
     return {**IPOPT_OPTIONS, "ipopt.max_iter": 500, "ipopt.mu_init": 1e-4, **(extra or {})}
 
 
+#: CasADi's SQP (``sqpmethod``, exact Hessian, line search) with its active-set QP solver
+#: ``qrqp``, converged to 1e-9 in primal and dual infeasibility. From the previous plan shifted,
+#: the active set barely changes between samples: measured on the layered scene, median 3 SQP
+#: iterations against IPOPT's 11, 0.021 s per solve against 0.075 s, the same moves (work
+#: equal to 2e-7). qpOASES was as fast; OSQP, DAQP and PROXQP failed on these QPs.
+SQP_OPTIONS = {
+    "qpsol": "qrqp",
+    "qpsol_options": {"print_iter": False, "print_header": False, "error_on_fail": False},
+    "max_iter": 100,
+    "tol_pr": 1e-9,
+    "tol_du": 1e-9,
+    "detect_simple_bounds": True,
+    "print_header": False,
+    "print_iteration": False,
+    "print_status": False,
+    "print_time": False,
+    "error_on_fail": False,
+}
+
+
+def sqp_options(extra: dict | None = None) -> dict:
+    """The controller's SQP options (:data:`SQP_OPTIONS`) and ``extra``."""
+    return {**SQP_OPTIONS, **(extra or {})}
+
+
 class NMPC:
-    """The controller of one control scene (its model ``cm`` and ``[control]`` settings)."""
+    """The controller of one control scene (its model ``cm`` and ``[control]`` settings;
+    ``solver``: further NLP options, e.g. generated code)."""
 
     def __init__(self, cm: ControlModel, spec: ControlSettings, solver: dict | None = None):
         self.cm, self.spec, self.N = cm, spec, spec.horizon
-        self._build(solver or {})
+        self._extra = dict(solver or {})
+        self._build()
+        self._solvers: dict[str, ca.Function] = {}
         self._warm = None
 
-    def _build(self, options: dict) -> None:
+    def _build(self) -> None:
         cm, spec, N = self.cm, self.spec, self.N
         opti = ca.Opti()
         L = opti.variable(N + 1)
         X = opti.variable(3, N + 1)
         short = opti.variable()
-        self.p_a0 = opti.parameter(3)
-        self.p_th = opti.parameter(cm.n_theta) if cm.n_theta else None
-        self.p_h = opti.parameter(N)
-        self.p_lo, self.p_hi = opti.parameter(), opti.parameter()
-        self.p_back = opti.parameter(N + 1)  # back-off of the margin at each node
-        self.p_need = opti.parameter()
-        self.p_first = opti.parameter()  # 1: the margin at node 0 is the controller's (reversal)
-        th = [] if self.p_th is None else [self.p_th]
+        p_a0 = opti.parameter(3)
+        p_th = opti.parameter(cm.n_theta) if cm.n_theta else None
+        p_h = opti.parameter(N)
+        p_lo, p_hi = opti.parameter(), opti.parameter()
+        p_back = opti.parameter(N + 1)  # back-off of the margin at each node
+        p_need = opti.parameter()
+        # 1 where a node's margin is a constraint: node 0 only at the reversal (later, its level
+        # is the one applied), the others unless a zero-length sample repeats the node before
+        # (duplicate active constraints make the QPs degenerate)
+        p_on = opti.parameter(N + 1)
+        th = [] if p_th is None else [p_th]
         tau = L * cm.base.tau_s
-        opti.subject_to(X[:, 0] == self.p_a0)
-        q = shoot(opti, cm.interval, X, [self.p_h[j] for j in range(N)], tau, th)
+        opti.subject_to(X[:, 0] == p_a0)
+        q = shoot(opti, cm.interval, X, [p_h[j] for j in range(N)], tau, th)
         tcr = [cm.tau_cr(X[:, j], *(th or [ca.DM.zeros(0, 1)])) for j in range(N + 1)]
-        need = (1 + spec.margin + self.p_back) * ca.vertcat(*tcr)
-        opti.subject_to(tau[0] >= self.p_first * need[0])
-        opti.subject_to(tau[1:] >= need[1:])
+        need = (1 + spec.margin + p_back) * ca.vertcat(*tcr)
+        opti.subject_to(tau >= p_on * need)
         opti.subject_to(opti.bounded(spec.level_min, L, spec.level_max))
-        opti.subject_to(opti.bounded(self.p_lo, L[0], self.p_hi))
+        opti.subject_to(opti.bounded(p_lo, L[0], p_hi))
         dL = L[1:] - L[:-1]
-        opti.subject_to(opti.bounded(-spec.rate_max * self.p_h, dL, spec.rate_max * self.p_h))
+        opti.subject_to(opti.bounded(-spec.rate_max * p_h, dL, spec.rate_max * p_h))
         opti.subject_to(short >= 0)
-        opti.subject_to(q[0] + short >= self.p_need)
+        opti.subject_to(q[0] + short >= p_need)
         obj = q[1] if spec.objective == "work" else q[2]
         opti.minimize(obj + spec.progress_weight * cm.base.tau_s * short)
-        # expanded into one SX graph: measured 0.155 -> 0.097 s per solve on the mismatch scene
-        # (the estimator's single-shooting window is slower expanded, and is not). Not for
-        # generated code: expanded, the horizon's 20 copies of the interval and their
-        # derivatives are inlined (31 MB of assembly, minutes of gcc at -O1), where the
-        # unexpanded NLP generates each function once and calls it
-        expand = not options.get("jit", False)
-        opti.solver("ipopt", solver_options({"expand": expand, **options}))
-        self.opti, self.L, self.X, self.short, self.q = opti, L, X, short, q
+        # Opti states the problem; it is solved as a plain NLP (no Opti overhead per sample,
+        # and the same problem for SQP and for IPOPT)
+        self.nlp = {"x": opti.x, "p": opti.p, "f": opti.f, "g": opti.g}
+        pars = [p_a0, *th, p_h, p_lo, p_hi, p_back, p_need, p_on]
+        self._pack_p = ca.Function("pack_p", pars, [opti.p])
+        self._pack_x = ca.Function("pack_x", [L, X, short], [opti.x])
+        self._unpack_x = ca.Function("unpack_x", [opti.x], [L, X, short])
+        self._g_bounds = ca.Function("g_bounds", [opti.p], [opti.lbg, opti.ubg])
+
+    def solver(self, kind: str) -> ca.Function:
+        """The NLP solver ``kind`` ("sqp" or "ipopt"), built on first use. Expanded into one SX
+        graph: measured 0.155 -> 0.097 s per IPOPT solve on the mismatch scene. Not for
+        generated code: expanded, the horizon's copies of the interval and their derivatives
+        are inlined (31 MB of assembly, minutes of gcc at -O1), where the unexpanded NLP
+        generates each function once and calls it. IPOPT as a rescue runs interpreted."""
+        if kind not in self._solvers:
+            extra = self._extra if kind == self.spec.solver else {}
+            opts = {"expand": not extra.get("jit", False), **extra}
+            opts = sqp_options(opts) if kind == "sqp" else solver_options(opts)
+            plugin = "sqpmethod" if kind == "sqp" else "ipopt"
+            self._solvers[kind] = ca.nlpsol(f"nmpc_{kind}", plugin, self.nlp, opts)
+        return self._solvers[kind]
 
     def move(self, xi: np.ndarray, level_now: float | None, h: list[float], need: float,
              backoff, start: tuple | None = None) -> dict:  # fmt: skip
@@ -89,41 +136,50 @@ class NMPC:
         free), sample lengths ``h`` of the horizon and the strain ``need``-ed over it. Returns the
         planned levels (``levels[1]`` is the move), the status and the solve statistics
         (``backoff``: the margin's back-off, one for all nodes or one per node; ``start``:
-        :meth:`guess` of these arguments, if the caller has it already); an
-        infeasible or failed solve gives the safest admissible move: towards level_max at the
-        rate bound."""
-        opti, spec = self.opti, self.spec
-        opti.set_value(self.p_a0, xi[:3])
-        if self.p_th is not None:
-            opti.set_value(self.p_th, xi[4:])
-        opti.set_value(self.p_h, h)
+        :meth:`guess` of these arguments, if the caller has it already). A failed SQP solve is
+        solved again by IPOPT from the same start; if that fails too (an infeasible OCP), the
+        move is the safest admissible one: towards level_max at the rate bound."""
+        spec = self.spec
         first = level_now is None
         lo, hi = (spec.level_min, spec.level_max) if first else (level_now, level_now)
-        opti.set_value(self.p_lo, lo)
-        opti.set_value(self.p_hi, hi)
-        opti.set_value(self.p_first, 1.0 if first else 0.0)
-        opti.set_value(self.p_back, np.broadcast_to(backoff, (self.N + 1,)))
-        opti.set_value(self.p_need, need)
+        th = [xi[4:]] if self.cm.n_theta else []
+        back = np.broadcast_to(backoff, (self.N + 1,))
+        on = np.r_[1.0 if first else 0.0, [1.0 if hj > 0 else 0.0 for hj in h]]
+        p = self._pack_p(xi[:3], *th, h, lo, hi, back, need, on)
+        lbg, ubg = self._g_bounds(p)
         gl, gX = start if start is not None else self.guess(xi, level_now, h)
-        opti.set_initial(self.L, gl)
-        opti.set_initial(self.X, gX)
-        opti.set_initial(self.short, 0.0)
-        sol, status, stats, wall = run_ipopt(opti)
-        ok = status == "Solve_Succeeded"
+        x0 = self._pack_x(gl, gX, 0.0)
+        wall, iters, tried = 0.0, 0, []
+        for kind in [spec.solver] + (["ipopt"] if spec.solver == "sqp" else []):
+            solver = self.solver(kind)
+            t0 = time.perf_counter()
+            try:
+                sol = solver(x0=x0, p=p, lbg=lbg, ubg=ubg)
+            except RuntimeError as err:  # a solver that stopped on an error: its status
+                interrupt.check(err)
+                sol = None
+            wall += time.perf_counter() - t0
+            stats = solver.stats()
+            iters += int(stats.get("iter_count", 0))
+            status = stats.get("return_status", "failed")
+            tried.append(f"{kind}: {status}")
+            ok = sol is not None and bool(stats.get("success", False))
+            if ok:
+                break
         if ok:
-            # IPOPT relaxes bounds by ~1e-8 (bound_relax_factor): the moves are clipped to the
-            # actuator's range, else the next solve's fixed first level can lie just outside it
-            # (an empty bound: Invalid_Problem_Definition)
-            levels = np.clip(np.array(sol.value(self.L)).ravel(), spec.level_min, spec.level_max)
-            self._warm = (levels, np.array(sol.value(self.X)))
-            shortfall = float(sol.value(self.short))
+            L, X, short = (np.array(v) for v in self._unpack_x(sol["x"]))
+            # the solvers relax bounds by ~1e-8: the moves are clipped to the actuator's range,
+            # else the next solve's fixed first level can lie just outside it (an empty bound)
+            levels = np.clip(L.ravel(), spec.level_min, spec.level_max)
+            self._warm = (levels, X)
+            shortfall = float(short.item())
         else:
             self._warm = None
             start = spec.level_max if first else level_now
             levels = np.array([start, min(spec.level_max, start + spec.rate_max * h[0])])
             shortfall = float("nan")
-        return {"levels": levels, "status": status, "fallback": not ok, "solve_s": wall,
-                "iterations": int(stats.get("iter_count", -1)), "shortfall": shortfall}  # fmt: skip
+        return {"levels": levels, "status": "; ".join(tried), "fallback": not ok,
+                "solve_s": wall, "iterations": iters, "shortfall": shortfall}  # fmt: skip
 
     def reset(self) -> None:
         """Forget the previous plan (a new closed loop starts)."""

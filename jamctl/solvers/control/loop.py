@@ -215,7 +215,14 @@ def _summary(st: Setting, pl: Plant, rows: list, est) -> dict:
         **rec,
         "goal_reached": bool(rec["gamma_final"] >= spec.goal_strain * (1 - spec.goal_tolerance)),
         "fallbacks": sum(r["controller"]["fallback"] for r in rows),
-        # MHE windows IPOPT did not solve (the estimate then moved on by one filter step)
+        # samples whose SQP solve failed and IPOPT, from the same start, solved
+        "rescues": sum(
+            r["controller"]["status"].startswith("sqp: ")
+            and "; ipopt: " in r["controller"]["status"]
+            and not r["controller"]["fallback"]
+            for r in rows
+        ),  # fmt: skip
+        # MHE windows whose fit did not converge (the estimate then moved on by one filter step)
         "estimator_failures": sum(
             r["estimator"]["status"] not in (*estimators.SOLVED, "ok", "prior", "true state")
             for r in rows

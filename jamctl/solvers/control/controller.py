@@ -52,6 +52,7 @@ SQP_OPTIONS = {
     "tol_pr": 1e-9,
     "tol_du": 1e-9,
     "detect_simple_bounds": True,
+    "show_eval_warnings": False,  # NaN trial points are the line search's to handle
     "print_header": False,
     "print_iteration": False,
     "print_status": False,

@@ -130,17 +130,20 @@ def steps_table(steps: list[dict]):
 def provenance(st: Setting) -> dict:
     """Versions, the controller's model, the plant and every setting used."""
     from jamctl import provenance as prov
-    from jamctl.solvers.control.controller import solver_options
+    from jamctl.solvers.control.controller import SQP_OPTIONS, solver_options
 
     P = st.plant.parameters
     plant = {"model": st.plant.model, "noise": st.plant.noise, "seed": st.plant.seed,
              "reltol": st.plant.reltol, "parameters": prov.from_parameters(P),
              "initial": dict(st.plant.initial), "spread": st.plant.spread}  # fmt: skip
     ipopt = {k[6:]: x for k, x in solver_options().items() if k.startswith("ipopt.")}
+    sqp = {k: x for k, x in SQP_OPTIONS.items() if not k.startswith("print")}
+    mhe = "Levenberg-Marquardt (scipy least_squares 'lm'; 'trf' with bounds), tolerances 1e-10"
     return prov.block(
         prov.from_parameters(st.scene.parameters),
         {"control": dict(st.control), "estimator": dict(st.estimator), "plant": plant,
-         "ipopt": ipopt, "controller_model": "homogeneous planar cell, RK4 multiple shooting",
+         "controller_solver": {"sqp": sqp, "ipopt": ipopt}, "mhe_solver": mhe,
+         "controller_model": "homogeneous planar cell, RK4 multiple shooting",
          **dict(st.scene.solver)},
     )  # fmt: skip
 
@@ -241,6 +244,7 @@ def _plants_chunk(items: list) -> list[dict]:
         cl = run_closed_loop(st, plant)["summary"]
         rec = {"plant": k, "parameters": values, "goal_reachable": goal_reachable(st, plant),
                "closed_loop": {**_brief(cl), "fallbacks": cl["fallbacks"],
+                               "rescues": cl["rescues"],
                                "A_p_max_error": cl["estimation_error"]["A_p_max_after_window"],
                                "per_step_median_s": cl["solve_s"]["per_step_median"]},
                "nominal": _brief(run_open_loop(st, st.plan, plant))}  # fmt: skip

@@ -52,9 +52,8 @@ def test_closed_loop_with_the_true_state_reproduces_the_open_loop_design(exact_l
     """Principle of optimality: re-planned at every sample over the whole remaining time from
     the true state of a plant equal to the model, the moves are the open-loop optimum. IPOPT
     meets its tolerance (1e-8) on the objective's first-order conditions; where the work is
-    flat in the levels they are then known to about its square root, 1e-4 (measured 6e-7; 5.7e-8
-    at tol 1e-12 with IPOPT's default barrier start). The work is the same to 1e-6 (measured
-    4e-9)."""
+    flat in the levels they are then known to about its square root, 1e-4 (measured 1.1e-6).
+    The work is the same to 1e-6 (measured 6e-8)."""
     st, res = exact_loop
     levels = np.array([r["level"] for r in res["steps"]])
     assert np.max(np.abs(levels - st.plan["levels"])) <= np.sqrt(IPOPT_OPTIONS["ipopt.tol"])
@@ -69,7 +68,8 @@ def test_closed_loop_with_the_true_state_reproduces_the_open_loop_design(exact_l
 
 def test_sqp_and_ipopt_give_the_same_moves(exact_loop):
     """The controller's two NLP solvers, an active-set SQP and an interior point, on the same
-    closed loop: the same moves to the open-loop comparison's tolerance, sqrt(1e-8)."""
+    closed loop: the same moves to the open-loop comparison's tolerance, sqrt(1e-8) (measured
+    1.4e-7)."""
     st, res = exact_loop
     alt = replace(st, control=replace(st.control, solver="ipopt"), nmpc=None)
     other = loop.run_closed_loop(alt)

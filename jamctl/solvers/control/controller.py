@@ -44,7 +44,8 @@ def solver_options(extra: dict | None = None) -> dict:
 #: ``qrqp``, converged to 1e-9 in primal and dual infeasibility. From the previous plan shifted,
 #: the active set barely changes between samples: measured on the layered scene, median 3 SQP
 #: iterations against IPOPT's 11, 0.021 s per solve against 0.075 s, the same moves (work
-#: equal to 2e-7). qpOASES was as fast; OSQP, DAQP and PROXQP failed on these QPs.
+#: equal to 2e-7). qpOASES was about as fast; OSQP missed its tolerance on 2 of 60 plans,
+#: DAQP and PROXQP failed on all.
 SQP_OPTIONS = {
     "qpsol": "qrqp",
     "qpsol_options": {"print_iter": False, "print_header": False, "error_on_fail": False},

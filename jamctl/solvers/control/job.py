@@ -117,11 +117,13 @@ def steps_table(steps: list[dict]):
     extra = sorted({k for r in steps for k in r if k.endswith("_estimated")} - set(STEP_COLUMNS))
     cols = [*STEP_COLUMNS, *extra, "A_p_ekf", "controller_status", "controller_fallback",
             "controller_solve_s", "controller_iterations", "estimator_status",
-            "estimator_solve_s", "estimator_iterations", "plant_simulate_s"]  # fmt: skip
+            "estimator_solve_s", "estimator_iterations", "decision_s",
+            "plant_simulate_s"]  # fmt: skip
     rows = []
     for r in steps:
         flat = {**r, **{f"controller_{k}": x for k, x in r["controller"].items()},
                 **{f"estimator_{k}": x for k, x in r["estimator"].items()},
+                **r.get("timing", {}),
                 **{f"plant_{k}": x for k, x in r.get("plant", {}).items()}}  # fmt: skip
         rows.append(["" if flat.get(c) is None else flat[c] for c in cols])
     return cols, rows

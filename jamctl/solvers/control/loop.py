@@ -68,6 +68,7 @@ def run_closed_loop(st: Setting, plant: PlantSettings | None = None, quiet: bool
     for k in range(K + 1):
         t = k * dt
         truth = pl.truth()
+        t_decide = time.perf_counter()  # from the measurement to the move: all the user waits for
         if est.kind == "none":
             y = pl.measure(cm.measure, truth) if k else np.full(len(cm.measure), np.nan)
             e = est.observe_truth(truth)
@@ -92,7 +93,9 @@ def run_closed_loop(st: Setting, plant: PlantSettings | None = None, quiet: bool
             m = {"status": "end", "fallback": False, "solve_s": 0.0, "iterations": 0}
             L0 = L1 = level_now
             back = np.zeros(1)
+        decide_s = time.perf_counter() - t_decide
         row.update(_row(st, pl, truth, y, xi, L0, float(back[min(1, len(back) - 1)]), e, m, k))
+        row["timing"] = {"decision_s": decide_s}  # measured, so not part of a reproducible row
         rows.append(row)
         if k < K:
             t0 = time.perf_counter()
@@ -210,7 +213,8 @@ def _summary(st: Setting, pl: Plant, rows: list, est) -> dict:
     ekf = [abs(r["A_p_ekf"] - r["A_p_true"]) for r in after if "A_p_ekf" in r]
     ctl = [r["controller"]["solve_s"] for r in rows[:-1]]
     est_s = [r["estimator"]["solve_s"] for r in rows[1:]]
-    per = [a + b for a, b in zip(ctl[1:], est_s)]
+    # the whole step (estimator with its filter steps, back-off, controller), samples 1 on
+    per = [r["timing"]["decision_s"] for r in rows[1:-1]]
     return {
         **rec,
         "goal_reached": bool(rec["gamma_final"] >= spec.goal_strain * (1 - spec.goal_tolerance)),

@@ -290,7 +290,7 @@ def compiler() -> str | None:
 def codegen_options(cc: str, flags: str = "-O1") -> dict:
     """CasADi's options that generate the NLP's functions as C, compile them with ``cc`` and
     load them back (its ``jit`` with the shell compiler). Measured on the mismatch scene: -O1
-    compiles in ~30 s for a 2.7x faster decision (docs: Closed-loop control)."""
+    compiles in ~30 s for a 1.9x faster decision (docs: Closed-loop control)."""
     return {"jit": True, "compiler": "shell",
             "jit_options": {"compiler": cc, "flags": [flags], "verbose": False}}  # fmt: skip
 

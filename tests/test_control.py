@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 import jamctl
+from jamctl.buffers import call
 from jamctl.io.scene import load_scene
 from jamctl.io.schedule import Schedule
 from jamctl.solvers.control import estimator, job, loop, setting
@@ -87,7 +88,9 @@ def test_mhe_without_noise_recovers_the_orientation(write_scene):
     sc = load_scene(path, [("control.sample", 10.0)])
     st = setting.read(sc)
     cm = st.cm
-    mhe = estimator.MHE(cm, st.estimator, 0.0, st.control.sample)
+    steps = estimator.FilterSteps(cm, st.estimator, st.control.sample, st.estimator.window,
+                                  st.control.horizon)  # fmt: skip
+    mhe = estimator.MHE(cm, st.estimator, 0.0, st.control.sample, steps)
     xi = cm.start() + np.r_[-0.01, 0.0, 0.01, 0.0]
     taus = st.plan["levels"] * cm.base.tau_s
     errors = []
@@ -98,6 +101,69 @@ def test_mhe_without_noise_recovers_the_orientation(write_scene):
         errors.append(np.max(np.abs(e["xi"][:3] - xi[:3])))
     assert max(errors[st.estimator.window + 2 :]) <= 1e-6
     assert errors[0] > 1e-3  # the prior was wrong: there was something to recover
+
+
+def test_filter_steps_equal_the_textbook_kalman_filter(write_scene):
+    """The filter's compiled steps (one CasADi call each) against the Kalman filter written out
+    in NumPy from the model's one-sample transition and output: a predict-update step in
+    Joseph form, the covariance along a window with zero-length samples at its end, and the
+    back-off's prediction along a plan, equal to roundoff."""
+    path = small(write_scene, est='kind = "mhe"\nwindow = 4\nestimate = ["rg"]')
+    st = setting.read(load_scene(path))
+    cm, spec, h = st.cm, st.estimator, st.control.sample
+    steps = estimator.FilterSteps(cm, spec, h, 4, 3)
+    rel = 0.02
+    rng = np.random.default_rng(3)
+    B = rng.normal(size=(cm.n_state, cm.n_state))
+    P0 = 1e-4 * (B @ B.T)
+    xi0 = cm.start() + np.r_[0.01, -0.005, 0.004, 0.0, 0.0]
+
+    def textbook(xi, P, u, y):
+        nxt, F = (np.array(v) for v in cm.transition(xi, u))
+        nxt = nxt.ravel()
+        Q = np.diag([spec.process_noise**2] * 3
+                    + [(spec.strain_noise * abs(nxt[3] - xi[3])) ** 2]
+                    + list((1e-4 * cm.theta0) ** 2))  # fmt: skip
+        Pm = F @ P @ F.T + Q
+        yhat, H = (np.array(v) for v in cm.output(nxt, u[2]))
+        yhat = yhat.ravel()
+        R = np.diag((rel * np.maximum(np.abs(y), np.abs(yhat)) + 1e-12) ** 2)
+        K = Pm @ H.T @ np.linalg.inv(H @ Pm @ H.T + R)
+        IKH = np.eye(len(xi)) - K @ H
+        return nxt + K @ (y - yhat), IKH @ Pm @ IKH.T + K @ R @ K.T, Pm, nxt
+
+    taus = [0.5, 0.52, 0.55, 0.56]
+    U = [[h, taus[k], taus[k + 1]] for k in range(3)]
+    Ys = [np.array([0.03, 0.4]) * (1 + 0.1 * k) for k in range(3)]
+    # one step: the compiled step from the same (xi, P) as the textbook's
+    x1, P1 = textbook(xi0, P0, U[0], Ys[0])[:2]
+    Pc, xc = call(steps.kalman, P0, xi0, U[0], Ys[0], rel)
+    assert np.allclose(xc.ravel(), x1, rtol=1e-12, atol=1e-14)
+    assert np.allclose(Pc, P1, rtol=1e-10, atol=1e-16)
+    xs, P = [xi0], P0  # a window's estimates: the textbook filter's
+    for k in range(2):
+        x, P = textbook(xs[-1], P, U[k], Ys[k])[:2]
+        xs.append(x)
+    # the window: 3 active samples, the fourth of zero length (no change)
+    X = np.c_[np.array(xs[:3]).T, np.zeros(cm.n_state)]
+    Um = np.c_[np.array(U).T, [0.0, taus[3], taus[3]]]
+    Y = np.c_[np.array(Ys).T, np.zeros(2)]
+    P = P0
+    for k in range(3):
+        P = textbook(X[:, k], P, Um[:, k], Y[:, k])[1]
+    Pw = call(steps.covariance, P0, X, Um, Y, rel)[0]
+    assert np.allclose(Pw, P, rtol=1e-9, atol=1e-16)
+    # the back-off's prediction: no measurements, a zero-length last sample
+    g = lambda x: np.array(cm.log_tau_cr(x)).ravel()  # noqa: E731
+    Up = np.array([[h, 0.5, 0.52], [h, 0.52, 0.55], [0.0, 0.55, 0.55]]).T
+    x, P, want = xi0, P0, []
+    for k in range(3):
+        want.append(np.sqrt(g(x) @ P @ g(x)))
+        if Up[0, k] > 0:
+            _, _, P, x = textbook(x, P, Up[:, k], Ys[0])
+    want.append(np.sqrt(g(x) @ P @ g(x)))
+    got = call(steps.spread, xi0, P0, Up)[0].ravel()
+    assert np.allclose(got, want, rtol=1e-10)
 
 
 def test_plant_stepped_sample_by_sample_equals_one_simulation(write_scene):

@@ -24,7 +24,7 @@ import time
 import casadi as ca
 import numpy as np
 
-from jamctl import interrupt
+from jamctl import buffers, interrupt
 from jamctl.io.control_settings import ControlSettings
 from jamctl.solvers.control.model import ControlModel
 from jamctl.solvers.protocol.transcription import IPOPT_OPTIONS, shoot
@@ -147,29 +147,32 @@ class NMPC:
         th = [xi[4:]] if self.cm.n_theta else []
         back = np.broadcast_to(backoff, (self.N + 1,))
         on = np.r_[1.0 if first else 0.0, [1.0 if hj > 0 else 0.0 for hj in h]]
-        p = self._pack_p(xi[:3], *th, h, lo, hi, back, need, on)
-        lbg, ubg = self._g_bounds(p)
+        # every call on NumPy buffers: a plain CasADi call converts each value (measured: 30
+        # against 130 us for the window's residuals, a tenth of a generated decision)
+        p = buffers.call(self._pack_p, xi[:3], *th, h, lo, hi, back, need, on)[0]
+        lbg, ubg = buffers.call(self._g_bounds, p)
         gl, gX = start if start is not None else self.guess(xi, level_now, h)
-        x0 = self._pack_x(gl, gX, 0.0)
+        x0 = buffers.call(self._pack_x, gl, gX, 0.0)[0]
+        free = np.full(x0.size, np.inf)
         wall, iters, tried = 0.0, 0, []
         for kind in [spec.solver] + (["ipopt"] if spec.solver == "sqp" else []):
             solver = self.solver(kind)
             t0 = time.perf_counter()
             try:
-                sol = solver(x0=x0, p=p, lbg=lbg, ubg=ubg)
+                x = buffers.call(solver, x0=x0, p=p, lbx=-free, ubx=free, lbg=lbg, ubg=ubg)[0]
             except RuntimeError as err:  # a solver that stopped on an error: its status
                 interrupt.check(err)
-                sol = None
+                x = None
             wall += time.perf_counter() - t0
-            stats = solver.stats()
+            stats = buffers.stats(solver) or {}
             iters += int(stats.get("iter_count", 0))
             status = stats.get("return_status", "failed")
             tried.append(f"{kind}: {status}")
-            ok = sol is not None and bool(stats.get("success", False))
+            ok = x is not None and bool(stats.get("success", False))
             if ok:
                 break
         if ok:
-            L, X, short = (np.array(v) for v in self._unpack_x(sol["x"]))
+            L, X, short = buffers.call(self._unpack_x, x)
             # the solvers relax bounds by ~1e-8: the moves are clipped to the actuator's range,
             # else the next solve's fixed first level can lie just outside it (an empty bound)
             levels = np.clip(L.ravel(), spec.level_min, spec.level_max)

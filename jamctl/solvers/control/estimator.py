@@ -16,6 +16,7 @@ import time
 import casadi as ca
 import numpy as np
 
+from jamctl.buffers import call
 from jamctl.io.control_settings import EstimatorSettings
 from jamctl.solvers.control.model import ControlModel
 
@@ -36,26 +37,71 @@ def _admissible(xi: np.ndarray) -> np.ndarray:
     return xi
 
 
+class FilterSteps:
+    """The filter's steps as CasADi functions of the one model, built once per scene (and
+    generated as C with the controller's code; ``options``), each one call per sample:
+
+    - ``kalman(P, xi, u, y, rel_sd) -> (P+, xi+)``: one predict-update step (Joseph form) over a
+      sample ``u = [h, tau_0, tau_1]`` (traction linear over it, sigma_n units) with ``y``
+      measured at its end; a zero-length sample (h = 0) changes nothing;
+    - ``covariance(P, X, U, Y, rel_sd) -> P``: such steps along given states ``X`` (one column
+      per sample; the MHE's covariance along its smoothed estimates);
+    - ``spread(xi, P, U) -> sd``: the sd of log tau_cr at each node of a plan, the covariance
+      predicted along it without measurements (the controller's back-off).
+
+    Noise model as in the module docstring."""
+
+    def __init__(self, cm: ControlModel, spec: EstimatorSettings, sample: float,
+                 W: int, N: int, options: dict | None = None):  # fmt: skip
+        n, ny = cm.n_state, len(cm.measure)
+        xi, P, u = ca.SX.sym("xi", n), ca.SX.sym("P", n, n), ca.SX.sym("u", 3)
+        y, rel = ca.SX.sym("y", ny), ca.SX.sym("rel_sd")
+        on = u[0] > 0
+        nxt, F = cm.transition(xi, u)
+        q0 = [spec.process_noise**2] * 3 + [0.0] + list((1e-4 * cm.theta0) ** 2)
+        q0[3] = (spec.strain_noise * ca.fabs(nxt[3] - xi[3])) ** 2
+        P_m = F @ P @ F.T + ca.diag(ca.vertcat(*q0))
+        yhat, H = cm.output(nxt, u[2])
+        R = ca.diag((rel * ca.fmax(ca.fabs(y), ca.fabs(yhat)) + 1e-12) ** 2)
+        K = ca.solve(H @ P_m @ H.T + R, H @ P_m).T
+        IKH = ca.DM.eye(n) - K @ H
+        P_u = IKH @ P_m @ IKH.T + K @ R @ K.T
+        step = ca.Function(
+            "kalman",
+            [P, xi, u, y, rel],
+            [ca.if_else(on, P_u, P), ca.if_else(on, nxt + K @ (y - yhat), xi)],
+        )
+        g = cm.log_tau_cr(xi)
+        sd = ca.sqrt(ca.fmax(g @ P @ g.T, 0))
+        pred = ca.Function(
+            "predict", [xi, P, u], [ca.if_else(on, nxt, xi), ca.if_else(on, P_m, P), sd]
+        )
+        opts = options or {}
+        self.kalman = ca.Function("kalman_step", [P, xi, u, y, rel], step(P, xi, u, y, rel), opts)
+        Pm, Xm, Um, Ym, rm = (ca.MX.sym(k, *s) for k, s in
+                              [("P", (n, n)), ("X", (n, W)), ("U", (3, W)), ("Y", (ny, W)),
+                               ("rel", (1, 1))])  # fmt: skip
+        Pk = step.mapaccum("kalman_window", W)(Pm, Xm, Um, Ym, ca.repmat(rm, 1, W))[0]
+        self.covariance = ca.Function("covariance", [Pm, Xm, Um, Ym, rm], [Pk[:, -n:]], opts)
+        x0, P0, Un = ca.MX.sym("xi", n), ca.MX.sym("P", n, n), ca.MX.sym("U", 3, N)
+        xN, PN, sds = pred.mapaccum("predict_plan", N, 2)(x0, P0, Un)
+        last = pred(xN[:, -1], PN[:, -n:], ca.DM.zeros(3))[2]
+        self.spread = ca.Function("spread", [x0, P0, Un], [ca.horzcat(sds, last)], opts)
+
+
 class EKF:
     """Extended Kalman filter (predict with one sample of the model, update with the
     measurements at its end)."""
 
     kind = "ekf"
 
-    def __init__(self, cm: ControlModel, spec: EstimatorSettings, noise: float, sample: float):
-        self.cm, self.spec, self.h = cm, spec, sample
+    def __init__(self, cm: ControlModel, spec: EstimatorSettings, noise: float, sample: float,
+                 steps: FilterSteps):  # fmt: skip
+        self.cm, self.spec, self.h, self.steps = cm, spec, sample, steps
         self.rel_sd = max(noise, spec.noise_floor)
         th = cm.theta0
         self.xi = cm.start()
         self.P = np.diag([spec.prior_sd**2] * 3 + [0.0] + list((spec.parameter_sd * th) ** 2))
-        self.Q0 = np.diag([spec.process_noise**2] * 3 + [0.0] + list((1e-4 * th) ** 2))
-
-    def Q(self, d_gamma: float) -> np.ndarray:
-        """Covariance of the model error over a sample whose predicted strain increment is
-        ``d_gamma`` (the strain's error relative to it)."""
-        Q = self.Q0.copy()
-        Q[3, 3] = (self.spec.strain_noise * abs(d_gamma)) ** 2
-        return Q
 
     def measurement_sd(self, y, yhat) -> np.ndarray:
         """The sd assumed of each measurement (relative to its size)."""
@@ -64,16 +110,9 @@ class EKF:
     def kalman(self, xi, P, tau0: float, tau1: float, y: np.ndarray):
         """One predict-update step from ``(xi, P)``: the traction went linearly from ``tau0`` to
         ``tau1`` (sigma_n units) and ``y`` was measured at the sample's end. Returns the new
-        ``(xi, P)`` (Joseph form)."""
-        xi_m, F = self.cm.transition(xi, [self.h, tau0, tau1])
-        xi_m, F = np.array(xi_m).ravel(), np.array(F)
-        P_m = F @ P @ F.T + self.Q(xi_m[3] - xi[3])
-        yhat, H = self.cm.output(xi_m, tau1)
-        yhat, H = np.array(yhat).ravel(), np.array(H)
-        R = np.diag(self.measurement_sd(y, yhat) ** 2)
-        K = np.linalg.solve(H @ P_m @ H.T + R, H @ P_m).T
-        IKH = np.eye(len(xi_m)) - K @ H
-        return _admissible(xi_m + K @ (y - yhat)), IKH @ P_m @ IKH.T + K @ R @ K.T
+        ``(xi, P)``."""
+        P, xi = call(self.steps.kalman, P, xi, [self.h, tau0, tau1], y, self.rel_sd)
+        return _admissible(xi.ravel()), P
 
     def observe(self, tau0: float, tau1: float, y: np.ndarray) -> dict:
         """One sample (as :meth:`kalman`): the estimate and its statistics."""
@@ -94,9 +133,9 @@ class MHE:
     kind = "mhe"
 
     def __init__(self, cm: ControlModel, spec: EstimatorSettings, noise: float, sample: float,
-                 problem: MHEProblem | None = None):  # fmt: skip
+                 steps: FilterSteps, problem: MHEProblem | None = None):  # fmt: skip
         self.cm, self.spec, self.h, self.W = cm, spec, sample, spec.window
-        self.ekf = EKF(cm, spec, noise, sample)  # the baseline, and the filter step
+        self.ekf = EKF(cm, spec, noise, sample, steps)  # the baseline, and the filter step
         self.P_start = [self.ekf.P.copy()]  # arrival-cost covariance at each window start
         self.taus: list[float] = []  # traction at every sample instant (sigma_n units)
         self.ys: list[np.ndarray] = []  # measurement at every sample (index 0: none)
@@ -134,13 +173,21 @@ class MHE:
         if status not in SOLVED:  # no estimate from this window: the last one, one filter step on
             traj = self.smoothed[j0:k] + [self.ekf.kalman(self.xi, self.P, tau0, tau1, y)[0]]
         self.smoothed[j0:] = traj  # the window's smoothed estimates
-        P = self.P_start[j0]  # the covariance now: filter steps along them
-        for j in range(j0 + 1, k + 1):
-            P = self.ekf.kalman(traj[j - 1 - j0], P, self.taus[j - 1], self.taus[j], self.ys[j])[1]
-        self.xi, self.P = traj[-1], P
+        self.xi, self.P = traj[-1], self._covariance(j0, traj)
         return {"xi": self.xi.copy(), "P": self.P.copy(), "solve_s": wall,
                 "iterations": int(stats.get("iter_count", -1)), "status": status,
                 "ekf_xi": ekf["xi"]}  # fmt: skip
+
+    def _covariance(self, j0: int, traj: list) -> np.ndarray:
+        """The covariance now: filter steps from the window's start along its estimates."""
+        m, W, n = len(traj) - 1, self.W, self.cm.n_state
+        X, U = np.zeros((n, W)), np.zeros((3, W))  # zero-length samples beyond the m active
+        Y = np.zeros((len(self.cm.measure), W))
+        for i in range(m):
+            j = j0 + 1 + i
+            X[:, i], Y[:, i] = traj[i], self.ys[j]
+            U[:, i] = (self.h, self.taus[j - 1], self.taus[j])
+        return call(self.ekf.steps.covariance, self.P_start[j0], X, U, Y, self.ekf.rel_sd)[0]
 
 
 class MHEProblem:
@@ -212,8 +259,8 @@ class MHEProblem:
         lo, hi = self.bounds
         v0 = np.clip(np.r_[xbar, np.zeros(4 * W)], lo + 1e-12, hi - 1e-12)
         t0 = time.perf_counter()
-        fun = lambda v: np.array(self.residuals(v, *pars)).ravel()  # noqa: E731
-        jac = lambda v: np.array(self.jacobian(v, *pars))  # noqa: E731
+        fun = lambda v: call(self.residuals, v, *pars)[0].ravel()  # noqa: E731
+        jac = lambda v: call(self.jacobian, v, *pars)[0]  # noqa: E731
         tol = {"ftol": 1e-10, "xtol": 1e-10, "gtol": 1e-10}
         # Levenberg-Marquardt (MINPACK) without the bounds, which are rarely active; where
         # its solution leaves them, the bounded trust-region fit from the same start
@@ -225,7 +272,7 @@ class MHEProblem:
         status = SOLVED[0] if fit.status > 0 else f"not converged: {fit.message}"
         traj = []
         if status in SOLVED:
-            S = np.array(self.trajectory(fit.x, *pars))
+            S = call(self.trajectory, fit.x, *pars)[0]
             traj = [_admissible(S[:, j]) for j in range(m + 1)]
         return traj, status, {"iter_count": int(fit.nfev)}, wall
 
@@ -253,10 +300,11 @@ def _inverse_sqrt(P: np.ndarray) -> np.ndarray:
 
 
 def make(cm: ControlModel, spec: EstimatorSettings, noise: float, sample: float,
-         problem: MHEProblem | None = None):  # fmt: skip
-    """The estimator a scene asks for (``problem``: the MHE's NLP, built once)."""
+         steps: FilterSteps, problem: MHEProblem | None = None):  # fmt: skip
+    """The estimator a scene asks for (``steps``: the filter's functions and ``problem``: the
+    MHE's NLP, built once)."""
     if spec.kind == "ekf":
-        return EKF(cm, spec, noise, sample)
+        return EKF(cm, spec, noise, sample, steps)
     if spec.kind == "mhe":
-        return MHE(cm, spec, noise, sample, problem)
+        return MHE(cm, spec, noise, sample, steps, problem)
     return TrueState(cm)

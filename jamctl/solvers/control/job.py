@@ -304,7 +304,8 @@ def _codegen(st: Setting, interpreted: dict, quiet: bool) -> dict:
                          "run without --codegen, or install one")  # fmt: skip
     if not quiet:
         log.info(f"  generating and compiling the controller's and estimator's C code ({cc})")
-    gen = replace(st, nmpc=None, mhe=None, codegen=codegen_options(cc, st.control.codegen_flags))
+    gen = replace(st, nmpc=None, mhe=None, filters=None,
+                  codegen=codegen_options(cc, st.control.codegen_flags))  # fmt: skip
     res = run_closed_loop(gen)
     a = np.array([r["level"] for r in interpreted["steps"]])
     b = np.array([r["level"] for r in res["steps"]])

@@ -9,6 +9,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.special import ndtri
 
+from jamctl.buffers import call
 from jamctl.io.control_settings import ControlSettings, EstimatorSettings, PlantSettings
 from jamctl.io.scene import Scene
 from jamctl.solvers.control import estimator as estimators
@@ -34,6 +35,7 @@ class Setting:
     robust_plan: dict | None = None
     nmpc: NMPC | None = None  # the controller's NLP, built on first use
     mhe: estimators.MHEProblem | None = None  # the MHE's NLP, built on first use
+    filters: estimators.FilterSteps | None = None  # the filter's steps, built on first use
     codegen: dict = field(default_factory=dict)  # solver options of generated code
 
     @property
@@ -56,10 +58,13 @@ def run_closed_loop(st: Setting, plant: PlantSettings | None = None, quiet: bool
         st.nmpc = NMPC(cm, spec, st.codegen)
     if st.mhe is None and st.estimator.kind == "mhe":
         st.mhe = estimators.MHEProblem(cm, st.estimator, spec.sample, st.codegen)
+    if st.filters is None:
+        st.filters = estimators.FilterSteps(cm, st.estimator, spec.sample, st.estimator.window,
+                                            spec.horizon, st.codegen)  # fmt: skip
     nmpc = st.nmpc
     nmpc.reset()
     pl = _plant(st, plant)
-    est = estimators.make(cm, st.estimator, plant.noise, spec.sample, st.mhe)
+    est = estimators.make(cm, st.estimator, plant.noise, spec.sample, st.filters, st.mhe)
     z = float(ndtri(spec.confidence))
     K, dt, T, N = spec.samples, spec.sample, spec.final_time, spec.horizon
     tau_s = cm.base.tau_s
@@ -113,22 +118,12 @@ def backoffs(st: Setting, est, e: dict, levels, h: list[float], z: float) -> np.
     linearised model and its model error per sample), so that what the estimate does not know
     (an estimated parameter above all) is covered where it matters, e.g. at the threshold's peak
     after the reversal, before it is reached."""
-    cm = st.cm
-    filt = est if est.kind == "ekf" else getattr(est, "ekf", None)
     P = np.atleast_2d(np.asarray(e["P"], float))
-    if filt is None or not P.any():
+    if est.kind == "none" or not P.any():
         return np.zeros(len(h) + 1)
-    xi, tau = np.asarray(e["xi"], float), np.asarray(levels) * cm.base.tau_s
-    out = []
-    for j in range(len(h) + 1):
-        g = np.array(cm.log_tau_cr(xi)).ravel()
-        out.append(z * float(np.sqrt(max(g @ P @ g, 0.0))))
-        if j < len(h) and h[j] > 0:
-            nxt, F = cm.transition(xi, [h[j], tau[j], tau[j + 1]])
-            nxt, F = np.array(nxt).ravel(), np.array(F)
-            P = F @ P @ F.T + filt.Q(nxt[3] - xi[3])
-            xi = nxt
-    return np.array(out)
+    tau = np.asarray(levels, float) * st.cm.base.tau_s
+    U = np.vstack([h, tau[:-1], tau[1:]])
+    return z * call(st.filters.spread, e["xi"], P, U)[0].ravel()
 
 
 def _plant(st: Setting, plant: PlantSettings) -> Plant:

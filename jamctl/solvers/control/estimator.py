@@ -246,7 +246,7 @@ class MHEProblem:
         samples, status, stats, wall s)``; the status is in :data:`SOLVED` when the fit
         converged (a relative change of the chi-square, of the unknowns or of the gradient
         below 1e-10)."""
-        from scipy.optimize import least_squares
+        from scipy.optimize import least_squares, leastsq
 
         W = self.W
         m = len(taus) - 1  # active samples
@@ -262,19 +262,24 @@ class MHEProblem:
         fun = lambda v: call(self.residuals, v, *pars)[0].ravel()  # noqa: E731
         jac = lambda v: call(self.jacobian, v, *pars)[0]  # noqa: E731
         tol = {"ftol": 1e-10, "xtol": 1e-10, "gtol": 1e-10}
-        # Levenberg-Marquardt (MINPACK) without the bounds, which are rarely active; where
-        # its solution leaves them, the bounded trust-region fit from the same start
-        fit = least_squares(fun, v0, jac=jac, method="lm", max_nfev=200, **tol)
-        if not (fit.status > 0 and np.all(fit.x >= lo) and np.all(fit.x <= hi)):
+        # Levenberg-Marquardt (MINPACK's lmder, through its thin wrapper: least_squares' "lm"
+        # runs the same iterations at 1 ms more per window) without the bounds, which are
+        # rarely active; where its solution leaves them, the bounded trust-region fit
+        v, _, info, message, ier = leastsq(fun, v0, Dfun=jac, full_output=True, maxfev=200,
+                                           **tol)  # fmt: skip
+        nfev = int(info["nfev"])
+        ok = ier in (1, 2, 3, 4)
+        if not (ok and np.all(v >= lo) and np.all(v <= hi)):
             fit = least_squares(fun, v0, jac=jac, bounds=(lo, hi), method="trf", max_nfev=100,
                                 **tol)  # fmt: skip
+            v, ok, message, nfev = fit.x, fit.status > 0, fit.message, nfev + int(fit.nfev)
         wall = time.perf_counter() - t0
-        status = SOLVED[0] if fit.status > 0 else f"not converged: {fit.message}"
+        status = SOLVED[0] if ok else f"not converged: {message}"
         traj = []
         if status in SOLVED:
-            S = call(self.trajectory, fit.x, *pars)[0]
+            S = call(self.trajectory, v, *pars)[0]
             traj = [_admissible(S[:, j]) for j in range(m + 1)]
-        return traj, status, {"iter_count": int(fit.nfev)}, wall
+        return traj, status, {"iter_count": nfev}, wall
 
 
 class TrueState:

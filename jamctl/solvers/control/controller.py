@@ -36,8 +36,13 @@ def solver_options(extra: dict | None = None) -> dict:
     barrier parameter, and ``extra`` (e.g. code generation). The NLP starts next to its
     solution (the previous plan shifted): IPOPT's default mu_init = 0.1 first pushes such a
     start into the interior. Measured on the mismatch scene: median iterations 14 -> 8 with
-    mu_init = 1e-4, the same moves (work equal to 1e-8)."""
-    return {**IPOPT_OPTIONS, "ipopt.max_iter": 500, "ipopt.mu_init": 1e-4, **(extra or {})}
+    mu_init = 1e-4, the same moves (work equal to 1e-8). A rescue solves the SQP's problem to
+    the SQP's accuracy: tolerance 1e-10 and no relaxation of the bounds (IPOPT's default
+    relaxes them by 1e-8, so a move on the rate bound came 1e-8 off it, and the generated
+    code's moves, rescued on a sample where the interpreted SQP was not, differed by 1e-8
+    where both are otherwise equal to 5e-10)."""
+    return {**IPOPT_OPTIONS, "ipopt.max_iter": 500, "ipopt.mu_init": 1e-4, "ipopt.tol": 1e-10,
+            "ipopt.bound_relax_factor": 0.0, **(extra or {})}  # fmt: skip
 
 
 #: CasADi's SQP (``sqpmethod``, exact Hessian, line search) with its active-set QP solver

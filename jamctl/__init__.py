@@ -22,6 +22,7 @@ _API = {
     "simulate": "jamctl.api",
     "run_scene": "jamctl.api",
     "on_progress": "jamctl.io.progress",
+    "show_progress": "jamctl.io.progress",
     "critical_shear": "jamctl.api",
     "phase_diagram": "jamctl.api",
     "design_protocol": "jamctl.api",

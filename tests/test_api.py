@@ -173,6 +173,26 @@ def test_result_objects_are_uniform(tmp_path):
     assert not {"annotations", "teardown"} & set(dir(jamctl))
 
 
+def test_protocol_design_reports_ipopt_iterations_and_draws_bars():
+    """A design's IPOPT iterations count up through on_progress (their total sent at the end,
+    equal to the iterations the result reports), and show_progress draws them as a tqdm bar."""
+    import io
+
+    seen, buf = [], io.StringIO()
+    jamctl.on_progress(lambda label, done, total: seen.append((label, done, total)))
+    jamctl.show_progress(file=buf)
+    try:
+        res = jamctl.design_protocol("protocol_least_work")
+    finally:
+        jamctl.show_progress(False)
+        jamctl.on_progress(None)
+    ipopt = [(d, t) for lab, d, t in seen if lab == "IPOPT"]
+    n = res["solver"]["iterations"]
+    assert [d for d, _ in ipopt] == list(range(n + 1)) + [n]
+    assert all(t is None for _, t in ipopt[:-1]) and ipopt[-1][1] == n
+    assert "IPOPT: 100%" in buf.getvalue() and f"{n}/{n}" in buf.getvalue()
+
+
 def test_progress_callback_reports_long_work():
     seen = []
     jamctl.on_progress(lambda label, done, total: seen.append((label, done, total)))

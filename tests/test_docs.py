@@ -60,6 +60,29 @@ def test_generated_references_cover_every_key_and_command(site):
     assert "jamctl" in (site / "reference" / "api.html").read_text()
 
 
+def test_every_python_example_of_the_user_guide_runs(tmp_path, monkeypatch, capsys):
+    """Each guide page's Python blocks, in order, as written, from a folder with the bundled
+    scenes; where a page's example reads what its shell command wrote (an export), that folder
+    comes from the API first (the homogeneous Fig. 4 scene: the same functions as the page's
+    64-cell scene, 6x faster to export). The README's example has its own test (test_api)."""
+    import jamctl
+
+    shutil.copytree(ROOT / "problems", tmp_path / "problems")
+    monkeypatch.chdir(tmp_path)
+    ran = []
+    for page in sorted((ROOT / "docs" / "guide").glob("*.md")):
+        blocks = re.findall(r"```python\n(.*?)```", page.read_text(), re.S)
+        if "out/export/" in "".join(blocks):
+            jamctl.export("fig4_double_reversal", tmp_path / "out" / "export")
+        for i, code in enumerate(blocks):
+            exec(compile(code, f"{page.name}, example {i + 1}", "exec"), {})
+            ran.append(page.name)
+    jamctl.show_progress(False)
+    assert {"calibrate.md", "export.md", "python.md"} <= set(ran)
+    out = capsys.readouterr().out
+    assert "ok" in out and "DM(" in out  # the fit's status and the exported function's value
+
+
 def test_readme_is_a_front_page_with_the_quick_start_unchanged():
     text = (ROOT / "README.md").read_text()
     assert len(text.splitlines()) <= 250

@@ -89,15 +89,87 @@ def on_progress(callback=None) -> None:
         _CALLBACKS.append(callback)
 
 
+def show_progress(on: bool = True, file=None) -> None:
+    """Progress bars for long work started from Python (a notebook above all): every update of
+    :func:`on_progress` drives a ``tqdm`` bar per label (a widget where ``ipywidgets`` is
+    installed, else a text bar; ``file``: where text bars go, default stderr); work whose end
+    is not known in advance (IPOPT's iterations) counts up. ``on=False`` closes and removes
+    them. Needs ``tqdm`` (the ``notebooks`` extra)."""
+    global _BARS
+    if _BARS is not None:
+        _BARS.close_all()
+        if _BARS.callback in _CALLBACKS:
+            _CALLBACKS.remove(_BARS.callback)
+        _BARS = None
+    if not on:
+        return
+    try:
+        import tqdm  # noqa: F401
+    except ImportError:
+        from jamctl.errors import InputError
+
+        msg = ("show_progress: tqdm is not installed; allowed: pip install tqdm, or "
+               "jamctl.on_progress(callback) with a bar of your own")  # fmt: skip
+        raise InputError(msg) from None
+    _BARS = _Bars(file)
+    _CALLBACKS.append(_BARS.callback)
+
+
+class _Bars:
+    """The tqdm bars of :func:`show_progress`, one per label, closed when done."""
+
+    def __init__(self, file):
+        try:
+            import ipywidgets  # noqa: F401
+            from tqdm.notebook import tqdm
+        except ImportError:
+            from tqdm import tqdm
+        self.tqdm, self.file, self.open = tqdm, file, {}
+
+    def callback(self, label: str, done: float, total: float | None) -> None:
+        bar = self.open.get(label)
+        if bar is not None and done < bar.n:  # the same label again: a new piece of work
+            bar.close()
+            bar = None
+        if bar is None:
+            bar = self.open[label] = self.tqdm(total=total, desc=label, file=self.file,
+                                               leave=True)  # fmt: skip
+        if bar.total is None and total is not None:  # open-ended work that has ended
+            bar.total = total
+        bar.update(done - bar.n)
+        if total is not None and done >= total:
+            bar.close()
+            del self.open[label]
+
+    def close_all(self) -> None:
+        for bar in self.open.values():
+            bar.close()
+        self.open.clear()
+
+
+_BARS: _Bars | None = None
+
+
+def verbose() -> bool:
+    """Whether jamctl's INFO messages are shown (the CLI without ``--quiet``): where work that
+    has no ``quiet`` of its own draws its terminal line."""
+    if "logging" not in sys.modules:
+        return False
+    import logging
+
+    return log.logger().isEnabledFor(logging.INFO)
+
+
 class ProgressLine:
-    """``label: done/total (percent, elapsed s)`` redrawn in place on a terminal only.
+    """``label: done/total (percent, elapsed s)`` redrawn in place on a terminal only (``total``
+    None: work whose end is not known, ``label: done unit (elapsed s)``).
 
     Drawn at most every ``interval`` seconds and only after ``delay`` seconds of work (short jobs
     stay silent); :meth:`close` ends the line."""
 
     def __init__(
         self,
-        total: float,
+        total: float | None,
         label: str,
         quiet: bool = False,
         unit: str = "",
@@ -112,6 +184,11 @@ class ProgressLine:
         self.drawn = False
         self.done = 0.0
 
+    @property
+    def watched(self) -> bool:
+        """Whether anyone sees this line: a terminal, or a callback (:func:`on_progress`)."""
+        return self.show or bool(_CALLBACKS)
+
     def update(self, n: float = 1.0) -> None:
         self.set(self.done + n)
 
@@ -124,15 +201,21 @@ class ProgressLine:
         if not self.show or now - self.t0 < self.delay or now - self.last < self.interval:
             return
         self.last = now
-        pct = 100.0 * done / self.total if self.total else 100.0
-        sys.stderr.write(
-            f"\r  {self.label}: {done:.4g}/{self.total:.4g}{self.unit} "
-            f"({pct:.0f} %, {now - self.t0:.1f} s)\033[K"
-        )
+        if self.total is None:
+            text = f"{self.label}: {done:.4g}{self.unit} ({now - self.t0:.1f} s)"
+        else:
+            pct = 100.0 * done / self.total if self.total else 100.0
+            text = (f"{self.label}: {done:.4g}/{self.total:.4g}{self.unit} "
+                    f"({pct:.0f} %, {now - self.t0:.1f} s)")  # fmt: skip
+        sys.stderr.write(f"\r  {text}\033[K")
         sys.stderr.flush()
         self.drawn = True
 
     def close(self) -> None:
+        if self.total is None and self.done:  # the end of open-ended work: its total is known
+            self.total = self.done
+            for cb in _CALLBACKS:
+                cb(self.label, self.done, self.total)
         if self.drawn:
             sys.stderr.write("\n")
             sys.stderr.flush()

@@ -212,6 +212,14 @@ def run_ipopt(opti):
     """Solve an Opti problem whose solver is set (again: a parametric problem re-solved with
     new values keeps its solver): ``(solution or last iterate, IPOPT's status, stats, wall s)``;
     a failure is a status, never an exception (except an interruption)."""
+    from jamctl.io.progress import ProgressLine, verbose
+
+    # IPOPT's iterations as progress (a robust design takes minutes): on a terminal where
+    # jamctl's messages show, and to jamctl.on_progress / show_progress; only where someone
+    # watches (Opti's callback cost 2.5 ms per iteration, 20 % of the least-work design)
+    bar = ProgressLine(None, "IPOPT", not verbose(), unit=" iterations", delay=2.0)
+    if bar.watched:
+        opti.callback(bar.set)  # called with the iteration count, from 0
     t0 = time.perf_counter()
     try:
         sol = opti.solve()
@@ -224,6 +232,10 @@ def run_ipopt(opti):
             raise SolverError(f"IPOPT did not start: {' '.join(str(err).split())[-200:]}") from None
         sol = opti.debug
         status = stats.get("return_status", "failed")
+    finally:
+        if bar.watched:
+            opti.callback()
+        bar.close()
     return sol, status, opti.stats(), time.perf_counter() - t0
 
 

@@ -41,6 +41,17 @@ class _Parser(argparse.ArgumentParser):
     """argparse with one-line errors (``jamctl: error: ...``, exit 2) instead of usage dumps."""
 
     def error(self, message: str):
+        import re
+
+        bad = re.match(r"argument COMMAND: invalid choice: '([^']*)' \(choose from (.*)\)", message)
+        if bad:  # a mistyped command: the nearest one
+            import difflib
+
+            names = re.findall(r"'([^']*)'", bad.group(2))
+            near = difflib.get_close_matches(bad.group(1), names, n=1)
+            message = (f"unknown command '{bad.group(1)}'"
+                       + (f"; did you mean {near[0]}?" if near else "")
+                       + f"; allowed: {', '.join(names)}")  # fmt: skip
         self.exit(2, f"jamctl: error: {message} (see {self.prog} --help)\n")
 
 

@@ -184,6 +184,9 @@ def test_conventions_version_usage_and_suggestions():
     assert r.returncode == 2 and r.stderr.count("\n") == 1
     assert r.stderr.startswith("jamctl: error: ") and "jamctl: error: jamctl" not in r.stderr
     assert "did you mean --levels?" in r.stderr and "jamctl critical --help" in r.stderr
+    r = jamctl("protocl", "problems/protocol_least_work.toml")
+    assert r.returncode == 2 and r.stderr.count("\n") == 1
+    assert "unknown command 'protocl'; did you mean protocol?; allowed: run, " in r.stderr
 
 
 @pytest.mark.parametrize(

@@ -103,6 +103,16 @@ def test_mhe_without_noise_recovers_the_orientation(write_scene):
     assert errors[0] > 1e-3  # the prior was wrong: there was something to recover
 
 
+def test_figure_title_names_the_parameters_run(write_scene, exact_loop):
+    """control.png's title: the model's and the plant's parameters, the noise in percent and
+    the estimator in words (no code identifiers)."""
+    st = setting.read(load_scene(small(write_scene)))
+    t = job.title(st)
+    assert t.startswith("model $r_g$ = 0.6") and "plant (homogeneous): $r_g$ = 0.55" in t
+    assert "1 % noise" in t and t.endswith("moving-horizon estimate")
+    assert job.title(exact_loop[0]).endswith("as the model, 0 % noise; true state")
+
+
 def test_filter_steps_equal_the_textbook_kalman_filter(write_scene):
     """The filter's compiled steps (one CasADi call each) against the Kalman filter written out
     in NumPy from the model's one-sample transition and output: a predict-update step in

@@ -103,8 +103,10 @@ def title(st: Setting) -> str:
     P = st.plant.parameters
     same = all(P[k] == st.scene.parameters[k] for k in P)
     plant = "as the model" if same else plots.parameter_title(P)
+    est = {"mhe": "moving-horizon estimate", "ekf": "extended Kalman filter",
+           "none": "true state"}[st.estimator.kind]  # fmt: skip
     return (f"model {plots.parameter_title(st.scene.parameters)}; plant ({st.plant.model}): "
-            f"{plant}, noise {st.plant.noise:g}; estimator {st.estimator.kind}")  # fmt: skip
+            f"{plant}, {100 * st.plant.noise:g} % noise; {est}")  # fmt: skip
 
 
 STEP_COLUMNS = ("t_hat", "tau_b", "level", "rate_measured", "rate_estimated", "rate_true",

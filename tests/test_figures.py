@@ -16,6 +16,7 @@ def _texts(fig) -> list[str]:
     out = [fig._suptitle.get_text()] if fig._suptitle is not None else []
     for ax in fig.axes:
         out += [ax.get_title(), ax.get_xlabel(), ax.get_ylabel()]
+        out += [t.get_text() for t in ax.get_xticklabels() + ax.get_yticklabels()]
         leg = ax.get_legend()
         if leg is not None:
             out += [t.get_text() for t in leg.get_texts()]
@@ -53,6 +54,26 @@ def test_strain_space_and_phase_figures_name_the_pressure_reading(tmp_path):
     title = fig.axes[0].get_title()
     assert r"$\psi_c$ = 0.7" in title and r"$p = \sigma_n$" in title
     _no_code(_texts(fig))
+
+
+def test_fit_to_targets_names_what_was_fitted_and_each_target(monkeypatch):
+    """fit.png of a fit to named targets: the free constants in the title, every target's tick
+    in notation with its r_g, the fitted values with their intervals in the figure."""
+    from jamctl.jobs import calibrate as job
+
+    figs = []
+    draw = job._plot
+    monkeypatch.setattr(job, "_plot", lambda *a: figs.append(draw(*a)) or figs[-1])
+    fit = jamctl.calibrate("letter_fit")
+    fig = figs[0]
+    texts = _texts(fig)
+    assert texts[0].startswith(r"$\lambda_k$, $\psi_c$, $\eta_c$ fitted to 4 data points")
+    ticks = [t.get_text() for t in fig.axes[0].get_xticklabels()]
+    assert ticks[0] == "$\\tau_{cr}^{max}/\\tau_{cr}^s$\n($r_g$ = 0.6)"
+    assert ticks[2] == "$\\gamma_{cr}$ at 1.1\n($r_g$ = 0.6)"
+    box = " ".join(t.get_text() for t in fig.axes[0].texts)
+    assert "95 %" in box and f"{fit['parameters']['psi_c']['value']:.4g}" in box
+    _no_code(texts)
 
 
 def test_ordered_parameter_gets_an_ordered_colormap():

@@ -151,6 +151,29 @@ _YLABEL = {"tau_cr_ratio": r"critical shear $\tau_{cr}/\tau_{cr}^s$",
            "shear_rate": r"shear rate $d\gamma/d\hat t$", "gamma": r"strain $\gamma$"}  # fmt: skip
 
 
+_TARGET = {"tau_cr_max_ratio": r"$\tau_{cr}^{max}/\tau_{cr}^s$",
+           "tau_cr_min_ratio": r"$\tau_{cr}^{min}/\tau_{cr}^s$",
+           "A_xx": r"steady $A_{xx}$", "A_yy": r"steady $A_{yy}$",
+           "A_xy": r"steady $A_{xy}$"}  # fmt: skip
+
+
+def _target_label(t) -> str:
+    """A target's tick label in mathtext: the quantity (gamma_cr with its level) and r_g."""
+    what = (rf"$\gamma_{{cr}}$ at {t.level:g}" if t.what == "gamma_cr"
+            else _TARGET.get(t.what, t.what))  # fmt: skip
+    return f"{what}\n($r_g$ = {t.rg:g})"
+
+
+def _title(prob, stats) -> str:
+    """What was fitted to what, and how it ended."""
+    names = ", ".join(f"${plots.SYMBOLS.get(n, n.replace('_', chr(92) + '_'))}$"
+                      for n in stats["parameters"])  # fmt: skip
+    n = sum(len(s.y) for s in prob.series) + len(prob.targets)
+    n += sum(len(ts.y) for ts in prob.runs)
+    status = "converged" if stats["status"] == "ok" else stats["status"]
+    return f"{names} fitted to {n} data points: {status}"
+
+
 @plots.styled
 def _plot(prob, vals, r, stats):
     """Data and fit against strain (or time), the weighted residuals, and the fitted values
@@ -181,14 +204,12 @@ def _plot(prob, vals, r, stats):
         idx = np.arange(nt)
         ax[0].errorbar(idx, y, yerr=s, fmt="o", color="C0", label="data (tolerance)")
         ax[0].plot(idx, mod, "x", color="C3", ms=8, label="fit")
-        ax[0].set_xticks(idx, [t.label.split(":", 1)[-1] for t in prob.targets], rotation=20,
-                         fontsize=7, ha="right")  # fmt: skip
+        ax[0].set_xticks(idx, [_target_label(t) for t in prob.targets], fontsize=8)
         ax[0].set_ylabel("target value")
         ax[0].legend(fontsize=7)
         k0 = sum(len(s.y) for s in prob.series)
         ax[1].plot(idx, r[k0 : k0 + nt], "o", color="C0")
-        ax[1].set_xticks(idx, [t.label.split(":", 1)[-1] for t in prob.targets], rotation=20,
-                         fontsize=7, ha="right")  # fmt: skip
+        ax[1].set_xticks(idx, [_target_label(t) for t in prob.targets], fontsize=8)
     lines = []
     for name, p in stats["parameters"].items():
         sym = plots.SYMBOLS.get(name, name.replace("_", r"\_"))
@@ -198,9 +219,10 @@ def _plot(prob, vals, r, stats):
             lo, hi = p["ci95"]
             lines.append(rf"${sym}$ = {p['value']:.4g} $\pm$ {p['stderr']:.2g}, "
                          f"95 %: [{lo:.3g}, {hi:.3g}]")  # fmt: skip
-    ax[0].text(0.02, 0.02, "\n".join(lines), transform=ax[0].transAxes, fontsize=7,
-               va="bottom", bbox={"fc": "white", "alpha": 0.8, "lw": 0})  # fmt: skip
-    ax[0].set_title(plots.wrap(f"fit: {stats['status']}", 70))
+    at = (0.02, 0.02, "bottom") if curves else (0.22, 0.97, "top")  # clear of the data
+    ax[0].text(at[0], at[1], "\n".join(lines), transform=ax[0].transAxes, fontsize=7,
+               va=at[2], bbox={"fc": "white", "alpha": 0.8, "lw": 0})  # fmt: skip
+    fig.suptitle(plots.wrap(_title(prob, stats), 110), fontsize=10)
     ax[1].axhline(0, color="k", lw=0.5)
     ax[1].set(xlabel=r"shear strain $\gamma$ (or time $\hat t$)" if curves else "target",
               ylabel="(model − data)/σ", title="weighted residuals")  # fmt: skip

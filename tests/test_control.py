@@ -287,7 +287,10 @@ def test_generated_code_gives_the_interpreted_moves(write_scene):
     res = jamctl.control(scene, codegen=True)
     cg = res.data["codegen"]
     assert cg["max_move_difference"] <= job.CODEGEN_TOL
-    assert cg["speed_up"] > 0
+    assert cg["speed_up"] > 0 and cg["plant_sample_median_s"] > 0
+    assert cg["generated_over_plant_sample"] == pytest.approx(
+        cg["per_step_median_s"]["generated"] / cg["plant_sample_median_s"], rel=1e-12
+    )
 
 
 def test_plants_from_the_spread_run_in_processes_as_in_series(write_scene):

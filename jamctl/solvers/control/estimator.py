@@ -197,8 +197,9 @@ class MHEProblem:
     The unknowns ``v = [xi at the window's start, model errors w]`` (each error scaled by its
     sd: orientation; strain relative to its increment), so that every residual is of order one:
     the arrival cost ``P^-1/2 (xi_0 - xbar)``, the errors ``w`` and the weighted measurements
-    ``(y_j - h(xi_j)) / sd_j``. Solved by Levenberg-Marquardt (``scipy.optimize.least_squares``,
-    "lm"), and by its bounded trust-region method ("trf") where that solution leaves the bounds;
+    ``(y_j - h(xi_j)) / sd_j``. Solved by Levenberg-Marquardt (MINPACK through
+    ``scipy.optimize.leastsq``), and by ``least_squares``' bounded trust-region method ("trf")
+    where that solution leaves the bounds;
     the residuals and their exact Jacobian are CasADi functions of the one model. The
     orientation's last constraint, A_xx + A_yy <= 1, is left to :func:`_admissible` (it is never
     near active in a shear flow, where A_zz > 0.1). Measured on the layered scene: 0.009 s per

@@ -142,7 +142,8 @@ def provenance(st: Setting) -> dict:
              "initial": dict(st.plant.initial), "spread": st.plant.spread}  # fmt: skip
     ipopt = {k[6:]: x for k, x in solver_options().items() if k.startswith("ipopt.")}
     sqp = {k: x for k, x in SQP_OPTIONS.items() if not k.startswith("print")}
-    mhe = "Levenberg-Marquardt (scipy least_squares 'lm'; 'trf' with bounds), tolerances 1e-10"
+    mhe = ("Levenberg-Marquardt (MINPACK lmder through scipy leastsq; least_squares 'trf' with "
+           "bounds where its solution leaves them), tolerances 1e-10")  # fmt: skip
     return prov.block(
         prov.from_parameters(st.scene.parameters),
         {"control": dict(st.control), "estimator": dict(st.estimator), "plant": plant,
@@ -292,7 +293,7 @@ def compiler() -> str | None:
 def codegen_options(cc: str, flags: str = "-O1") -> dict:
     """CasADi's options that generate the NLP's functions as C, compile them with ``cc`` and
     load them back (its ``jit`` with the shell compiler). Measured on the mismatch scene: -O1
-    compiles in ~30 s for a 1.9x faster decision (docs: Closed-loop control)."""
+    compiles in ~30 s for a 1.9-2.1x faster decision (docs: Closed-loop control)."""
     return {"jit": True, "compiler": "shell",
             "jit_options": {"compiler": cc, "flags": [flags], "verbose": False}}  # fmt: skip
 
@@ -323,4 +324,7 @@ def _codegen(st: Setting, interpreted: dict, quiet: bool) -> dict:
         "per_step_median_s": {"interpreted": si["per_step_median"],
                               "generated": sg["per_step_median"]},
         "speed_up": si["per_step_median"] / sg["per_step_median"],
+        # the plant's simulation of one sample in the generated run, and the decision against it
+        "plant_sample_median_s": sg["plant_sample_median"],
+        "generated_over_plant_sample": sg["per_step_median"] / sg["plant_sample_median"],
     }  # fmt: skip

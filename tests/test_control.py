@@ -88,8 +88,7 @@ def test_mhe_without_noise_recovers_the_orientation(write_scene):
     sc = load_scene(path, [("control.sample", 10.0)])
     st = setting.read(sc)
     cm = st.cm
-    steps = estimator.FilterSteps(cm, st.estimator, st.control.sample, st.estimator.window,
-                                  st.control.horizon)  # fmt: skip
+    steps = estimator.FilterSteps(cm, st.estimator, st.estimator.window, st.control.horizon)
     mhe = estimator.MHE(cm, st.estimator, 0.0, st.control.sample, steps)
     xi = cm.start() + np.r_[-0.01, 0.0, 0.01, 0.0]
     taus = st.plan["levels"] * cm.base.tau_s
@@ -121,7 +120,7 @@ def test_filter_steps_equal_the_textbook_kalman_filter(write_scene):
     path = small(write_scene, est='kind = "mhe"\nwindow = 4\nestimate = ["rg"]')
     st = setting.read(load_scene(path))
     cm, spec, h = st.cm, st.estimator, st.control.sample
-    steps = estimator.FilterSteps(cm, spec, h, 4, 3)
+    steps = estimator.FilterSteps(cm, spec, 4, 3)
     rel = 0.02
     rng = np.random.default_rng(3)
     B = rng.normal(size=(cm.n_state, cm.n_state))

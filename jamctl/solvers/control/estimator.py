@@ -49,10 +49,11 @@ class FilterSteps:
     - ``spread(xi, P, U) -> sd``: the sd of log tau_cr at each node of a plan, the covariance
       predicted along it without measurements (the controller's back-off).
 
-    Noise model as in the module docstring."""
+    ``W``: the samples of the window, ``N``: of the horizon. Noise model as in the module
+    docstring."""
 
-    def __init__(self, cm: ControlModel, spec: EstimatorSettings, sample: float,
-                 W: int, N: int, options: dict | None = None):  # fmt: skip
+    def __init__(self, cm: ControlModel, spec: EstimatorSettings, W: int, N: int,
+                 options: dict | None = None):  # fmt: skip
         n, ny = cm.n_state, len(cm.measure)
         xi, P, u = ca.SX.sym("xi", n), ca.SX.sym("P", n, n), ca.SX.sym("u", 3)
         y, rel = ca.SX.sym("y", ny), ca.SX.sym("rel_sd")

@@ -59,8 +59,8 @@ def run_closed_loop(st: Setting, plant: PlantSettings | None = None, quiet: bool
     if st.mhe is None and st.estimator.kind == "mhe":
         st.mhe = estimators.MHEProblem(cm, st.estimator, spec.sample, st.codegen)
     if st.filters is None:
-        st.filters = estimators.FilterSteps(cm, st.estimator, spec.sample, st.estimator.window,
-                                            spec.horizon, st.codegen)  # fmt: skip
+        st.filters = estimators.FilterSteps(cm, st.estimator, st.estimator.window, spec.horizon,
+                                            st.codegen)  # fmt: skip
     nmpc = st.nmpc
     nmpc.reset()
     pl = _plant(st, plant)

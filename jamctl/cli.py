@@ -346,7 +346,7 @@ def _parser() -> argparse.ArgumentParser:
     b = sub.add_parser(
         "bench",
         help="measurements against SciPy baselines (medians, ratios): work-precision "
-        "(default), critical, time-to-answer, jamming, calibrate, protocol, letter",
+        "(default), critical, time-to-answer, jamming, calibrate, protocol, control, letter",
         epilog=EPILOG,
     )
     b.add_argument(
@@ -359,6 +359,7 @@ def _parser() -> argparse.ArgumentParser:
             "jamming",
             "calibrate",
             "protocol",
+            "control",
             "letter",
         ),  # fmt: skip
         default="work-precision",
@@ -366,8 +367,9 @@ def _parser() -> argparse.ArgumentParser:
         "(imports and set-up included) against plain SciPy scripts, alternately; jamming "
         "measures the stress criterion (t_jam against jam_margin, the band's jammed cells); "
         "calibrate times a Fig. 2-sized fit against scipy.optimize.least_squares; protocol "
-        "times robust and nominal designs against each other (whole processes); letter fits "
-        "readings of the model to the Letter's numbers",
+        "times robust and nominal designs against each other (whole processes); control "
+        "times the closed loop's decision, interpreted and generated, against the plant's "
+        "sample; letter fits readings of the model to the Letter's numbers",
     )
     b.add_argument(
         "--quick",
@@ -763,7 +765,7 @@ def _bench(args) -> int:
     if args.suite in ("jamming", "letter") and args.repeats is not None:
         raise InputError(
             f"--repeats: does not apply to the {args.suite} suite (nothing is timed); allowed: "
-            "with work-precision, critical, time-to-answer, calibrate, protocol"
+            "with work-precision, critical, time-to-answer, calibrate, protocol, control"
         )
     args.repeats = 3 if args.repeats is None else args.repeats
     v.number("--repeats", args.repeats, v.Range(1, 100, integer=True))
@@ -776,7 +778,8 @@ def _bench(args) -> int:
         raise InputError(
             f"--quick: does not apply to the {args.suite} suite; allowed: with work-precision"
         )
-    if args.suite in ("jamming", "calibrate", "protocol", "letter") and args.shapes is not None:
+    if (args.suite in ("jamming", "calibrate", "protocol", "control", "letter")
+            and args.shapes is not None):  # fmt: skip
         raise InputError(f"--shapes: does not apply to the {args.suite} suite; allowed: with "
                          "critical or time-to-answer")  # fmt: skip
     if args.suite == "letter":
@@ -791,6 +794,13 @@ def _bench(args) -> int:
 
         with staged_output(args.out, args.overwrite, "bench") as stage:
             res = bp.run(stage, args.repeats, args.quiet)
+        print(json.dumps(res, indent=1))
+        return 0
+    if args.suite == "control":
+        from jamctl.bench import control as bctl
+
+        with staged_output(args.out, args.overwrite, "bench") as stage:
+            res = bctl.run(stage, args.repeats, args.quiet)
         print(json.dumps(res, indent=1))
         return 0
     if args.suite == "calibrate":

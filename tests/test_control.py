@@ -5,6 +5,7 @@ import json
 import subprocess
 import sys
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -17,6 +18,8 @@ from jamctl.solvers.control import estimator, job, loop, setting
 from jamctl.solvers.control.controller import NMPC
 from jamctl.solvers.protocol.transcription import IPOPT_OPTIONS
 from jamctl.solvers.simulate import Simulator
+
+ROOT = Path(__file__).resolve().parents[1]
 
 SMALL = """description = "small closed loop"
 kind = "control"
@@ -290,6 +293,35 @@ def test_generated_code_gives_the_interpreted_moves(write_scene):
     assert cg["generated_over_plant_sample"] == pytest.approx(
         cg["per_step_median_s"]["generated"] / cg["plant_sample_median_s"], rel=1e-12
     )
+
+
+def test_bench_control_times_interpreted_and_generated_decisions(write_scene, tmp_path):
+    """``jamctl bench control`` on a small scene (unoptimised C, one pair of runs): the two
+    decisions, the plant's sample, their ratios and the moves' agreement are written, and the
+    documentation's table is generated from that file."""
+    import importlib.util
+
+    from jamctl.bench import control as bench
+
+    path = small(write_scene, horizon=2, est='kind = "mhe"\nwindow = 2')
+    path.write_text(path.read_text().replace("[control]\n", '[control]\ncodegen_flags = "-O0"\n'))
+    res = bench.run(tmp_path, repeats=1, quiet=True, scenes=(path,))
+    sc = res[path.stem]
+    for kind in ("interpreted", "generated"):
+        r = sc[kind]
+        assert 0 < r["controller_s"] < r["decision_s"] and r["plant_sample_s"] > 0
+        assert r["decision_over_plant_sample"] == [r["decision_s"] / r["plant_sample_s"]] * 3
+    assert sc["speed_up"][1] == pytest.approx(
+        sc["interpreted"]["decision_s"] / sc["generated"]["decision_s"]
+    )
+    assert sc["max_move_difference"] <= job.CODEGEN_TOL
+    assert (tmp_path / "bench_control.json").is_file() and "date" in res["measured_on"]
+    spec = importlib.util.spec_from_file_location("ref", ROOT / "docs" / "_ext" /
+                                                  "jamctl_reference.py")  # fmt: skip
+    ref = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(ref)
+    table = ref.control_table(tmp_path / "bench_control.json")
+    assert f"| `{path.stem}` (homogeneous) | generated |" in table
 
 
 def test_plants_from_the_spread_run_in_processes_as_in_series(write_scene):

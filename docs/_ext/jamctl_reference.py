@@ -132,6 +132,43 @@ def benchmarks(folder: Path) -> str:
     return "\n".join(out) + "\n"
 
 
+def control_table(path: Path) -> str:
+    """The closed loop's cost per sample from ``jamctl bench control``'s file: per scene,
+    interpreted and generated decisions against the plant's sample (medians over alternated
+    runs; ratios: median and quartiles of the per-run ratios)."""
+    doc = json.loads(path.read_text())
+    m = doc["measured_on"]
+    out = [f"`jamctl bench control`, measured {m['date']} on {m['machine']}, jamctl "
+           f"{m['jamctl']}, CasADi {m['casadi']} ({doc['repeats']} interpreted and "
+           f"{doc['repeats']} generated runs alternated; medians over each run's samples, "
+           "then over the runs):", "",
+           "| scene (plant) | decision | controller | estimator | whole decision | plant's "
+           "sample | decision / plant sample |", "|" + " --- |" * 7]  # fmt: skip
+    for key, sc in doc.items():
+        if not isinstance(sc, dict) or "interpreted" not in sc:
+            continue
+        plant = sc["plant_model"] + (f", {sc['plant_cells']} cells" if sc["plant_cells"] > 1
+                                     else "")  # fmt: skip
+        for kind in ("interpreted", "generated"):
+            r = sc[kind]
+            q = r["decision_over_plant_sample"]
+            out.append(
+                f"| `{key}` ({plant}) | {kind} | {r['controller_s']:.2g} s | "
+                f"{r['estimator_s']:.2g} s | {r['decision_s']:.2g} s | "
+                f"{r['plant_sample_s']:.2g} s | {q[1]:.2f} ({q[0]:.2f}–{q[2]:.2f}) |"
+            )
+    out.append("")
+    for key, sc in doc.items():
+        if isinstance(sc, dict) and "speed_up" in sc:
+            q = sc["speed_up"]
+            out.append(
+                f"- `{key}`: generated code {q[1]:.2f}× faster per decision "
+                f"({q[0]:.2f}–{q[2]:.2f}), the moves equal to "
+                f"{sc['max_move_difference']:.1e} (`{sc['codegen_flags']}`)."
+            )
+    return "\n".join(out) + "\n"
+
+
 def _write(path: Path, text: str) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     if not path.exists() or path.read_text() != text:  # unchanged files keep Sphinx's cache
@@ -144,6 +181,8 @@ def generate(app) -> None:
     _write(src / "reference" / "_generated" / "cli.md", cli())
     _write(src / "reference" / "_generated" / "benchmarks.md",
            benchmarks(src / "_data" / "bench"))  # fmt: skip
+    _write(src / "_generated" / "control_bench.md",
+           control_table(src / "_data" / "bench" / "bench_control.json"))  # fmt: skip
     gallery = src / "gallery"
     gallery.mkdir(exist_ok=True)
     for nb in sorted((ROOT / "notebooks").glob("*.ipynb")):

@@ -199,3 +199,72 @@ def test_property_a_simulation_never_reports_an_impossible_number(rg, mu_s, eta_
     assert np.allclose(np.trace(case.A, axis1=1, axis2=2), 1.0, atol=1e-8)
     assert np.all((case.jammed_fraction >= 0) & (case.jammed_fraction <= 1))
     assert np.all(case.tau_cr_ratio > 0)
+
+
+@settings(max_examples=8, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(
+    lo=st.floats(-0.9, 0.5),
+    width=st.floats(0.1, 0.45),
+    eta_c=st.floats(0.1, 1.6),
+    psi_c=st.floats(0.1, 2.0),
+    coupling=st.booleans(),
+)
+def test_property_a_phase_diagram_never_reports_an_impossible_number(lo, width, eta_c, psi_c,
+                                                                     coupling):  # fmt: skip
+    """Inside the set (every shape of the range admissible) the boundary is finite and above 1
+    wherever it is reported and every strain at jamming is finite and >= 0 or absent (NaN: the
+    flow goes on); a range that leaves the set is refused in one line."""
+    hi = lo + width
+    keys = {"eta_c": eta_c, "psi_c": psi_c}
+    grid = np.linspace(lo, hi, 41)
+    inside = all(admissible.violation(r, shape_vector(keys)) is None for r in grid)
+    try:
+        pd = jamctl.phase_diagram(rg_min=lo, rg_max=hi, points=3, level_points=2,
+                                  gamma0_points=1, normal_stress_coupling=coupling,
+                                  **keys)  # fmt: skip
+    except InputError as e:
+        assert not inside and "eta" in str(e) and "\n" not in str(e)
+        return
+    except InadmissibleError as e:  # p <= 0 along a path: only where the coupling allows it
+        assert inside and coupling and "\n" not in str(e)
+        return
+    assert inside
+    tmax = np.asarray(pd.tau_cr_max_ratio, float)
+    assert np.all(np.isfinite(tmax)) and np.all(tmax >= 1 - 1e-9)
+    g = np.asarray(pd.gamma_cr, float)
+    assert np.all(np.isnan(g) | (g >= 0)) and not np.any(np.isinf(g))
+
+
+@settings(max_examples=5, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(
+    rg=st.one_of(st.floats(-0.9, -0.1), st.floats(0.1, 0.9)),
+    mu_s=st.floats(0.2, 2.0),
+    eta_c=st.floats(0.2, 1.6),
+)
+def test_property_a_protocol_design_says_what_its_verification_found(rg, mu_s, eta_c):
+    """A design inside the set is a schedule within the actuator's bounds, finite, whose
+    ``verified`` is what its independent simulation found (no jam, the goal reached, the margin
+    held, to the scene's slack), or a one-line refusal (an infeasible request); outside the
+    set it is refused in one line before IPOPT runs."""
+    from jamctl.errors import JamctlError
+
+    inside = admissible.violation(rg, shape_vector({"eta_c": eta_c})) is None
+    try:
+        scene = jamctl.load_scene("protocol_least_work", rg=rg, mu_s=mu_s, eta_c=eta_c)
+        d = jamctl.design_protocol(scene)
+    except InputError as e:
+        assert "\n" not in str(e)
+        assert not inside and "eta" in str(e) or inside
+        return
+    except JamctlError as e:  # a solver's refusal: one line, only inside the set
+        assert inside and "\n" not in str(e)
+        return
+    assert inside
+    p = scene.protocol
+    lv = np.abs(d.schedule[:, 1])
+    assert np.all(np.isfinite(d.schedule)) and math.isfinite(d.value) and d.value > 0
+    assert np.all(lv >= p["level_min"] - 1e-6) and np.all(lv <= p["level_max"] + 1e-6)
+    slack = p.get("verify_slack", 1e-3)  # the scene's (settings default 1e-3)
+    held = (not d["jammed_in_verification"] and d["min_margin"] >= d["margin"] - slack
+            and d["gamma_reached"] >= d["gamma_goal"] * (1 - slack))  # fmt: skip
+    assert d.verified == held

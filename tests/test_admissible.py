@@ -268,3 +268,33 @@ def test_property_a_protocol_design_says_what_its_verification_found(rg, mu_s, e
     held = (not d["jammed_in_verification"] and d["min_margin"] >= d["margin"] - slack
             and d["gamma_reached"] >= d["gamma_goal"] * (1 - slack))  # fmt: skip
     assert d.verified == held
+
+
+@settings(max_examples=3, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(mu_s=st.floats(0.2, 2.0), eta_k=st.floats(2.5, 9.0))
+def test_property_a_calibration_stays_in_its_bounds_or_refuses_them(mu_s, eta_k):
+    """The Letter's targets fitted with other fixed constants: where the free constants' bounds
+    stay inside the set (eta_c up to 0.76 at r_g = 0.6), the fitted values lie in the bounds
+    with finite statistics and intervals around them, or the fit says in one line why it could
+    not start; where they leave the set, one line before any solve."""
+    keys = {"eta_c": 0.76, "eta_k": eta_k}
+    inside = admissible.violation(0.6, shape_vector(keys)) is None
+    from jamctl.errors import SolverError
+
+    try:
+        fit = jamctl.calibrate(jamctl.load_scene("letter_fit", mu_s=mu_s, eta_k=eta_k))
+    except InputError as e:
+        assert not inside and "eta" in str(e) and "\n" not in str(e)
+        return
+    except SolverError as e:  # e.g. a target the start cannot reach (gamma_cr of a level
+        assert inside and "\n" not in str(e)  # never reached): said, in one line
+        return
+    assert inside
+    bounds = {"lambda_k": (0.5, 30.0), "psi_c": (0.05, 5.0), "eta_c": (0.05, 0.76)}
+    for name, (lo, hi) in bounds.items():
+        p = fit["parameters"][name]
+        assert lo <= p["value"] <= hi and math.isfinite(p["value"])
+        if p["stderr"] is not None:
+            assert p["stderr"] >= 0 and p["ci95"][0] <= p["value"] <= p["ci95"][1]
+    assert math.isfinite(fit["reduced_chi2"]) and fit["reduced_chi2"] >= 0
+    assert isinstance(fit["status"], str) and "\n" not in fit["status"]

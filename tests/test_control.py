@@ -2,6 +2,7 @@
 plant, generated code, seeds, bad input and the controller's fallback."""
 
 import json
+import math
 import subprocess
 import sys
 from dataclasses import replace
@@ -9,6 +10,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 import jamctl
 from jamctl.buffers import call
@@ -362,3 +365,41 @@ def test_plants_drawn_from_a_calibration_follow_its_covariance(write_scene, tmp_
     assert abs(np.corrcoef(psi, eta)[0, 1] - 0.6) < 0.1
     assert 0.5 <= rg.min() and rg.max() <= 0.7
     assert job.draws(st, 3) == job.draws(st, 3)  # seeded
+
+
+@settings(
+    max_examples=3,
+    deadline=None,
+    suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture],
+)
+@given(rg=st.floats(0.45, 0.75), psi_c=st.floats(0.72, 0.98), eta_c=st.floats(0.63, 0.95),
+       noise=st.floats(0.0, 0.03))  # fmt: skip
+def test_property_a_closed_loop_never_reports_an_impossible_number(write_scene, rg, psi_c, eta_c,
+                                                                   noise):  # fmt: skip
+    """A plant unlike the model: inside the admissible set every reported quantity is finite
+    (tractions within the actuator's bounds, orientations in [0, 1], margins and work finite)
+    and the summary's jam is the plant record's; a plant outside the set, or one that no
+    traction within the bounds keeps flowing, is refused in one line before the loop runs."""
+    from jamctl.errors import InputError
+    from jamctl.model import admissible
+    from jamctl.model.equations import shape_vector
+
+    keys = {"psi_c": psi_c, "eta_c": eta_c}
+    inside = admissible.violation(rg, shape_vector(keys)) is None
+    plant = f"rg = {rg!r}\npsi_c = {psi_c!r}\neta_c = {eta_c!r}\nnoise = {noise!r}\nseed = 3"
+    path = small(write_scene, plant=plant, horizon=3, est='kind = "mhe"\nwindow = 2',
+                 name="prop.toml")  # fmt: skip
+    try:
+        res = jamctl.control(path)
+    except InputError as e:  # outside the set; or a plant no traction in bounds keeps flowing
+        assert "\n" not in str(e)
+        assert ("eta" in str(e)) if not inside else "cannot flow at control.level_max" in str(e)
+        return
+    assert inside
+    steps, s = res.data["steps"], res.data["summary"]
+    for r in steps:
+        assert 1.0 - 1e-9 <= r["level"] <= 1.6 + 1e-9
+        assert 0 <= r["A_p_estimated"] <= 1 and 0 <= r["A_p_true"] <= 1
+        assert math.isfinite(r["margin_estimated"]) and math.isfinite(r["margin_true"])
+    assert math.isfinite(s["work"]) and s["work"] > 0 and math.isfinite(s["min_true_margin"])
+    assert s["jammed"] == (s["t_jam"] is not None)

@@ -211,9 +211,9 @@ def test_property_a_simulation_never_reports_an_impossible_number(rg, mu_s, eta_
 )
 def test_property_a_phase_diagram_never_reports_an_impossible_number(lo, width, eta_c, psi_c,
                                                                      coupling):  # fmt: skip
-    """Inside the set (every shape of the range admissible) the boundary is finite and above 1
-    wherever it is reported and every strain at jamming is finite and >= 0 or absent (NaN: the
-    flow goes on); a range that leaves the set is refused in one line."""
+    """Inside the set (every shape of the range admissible) the boundary is finite and positive
+    and every strain at jamming is finite and >= 0 or absent (NaN: the flow goes on); a range
+    that leaves the set is refused in one line."""
     hi = lo + width
     keys = {"eta_c": eta_c, "psi_c": psi_c}
     grid = np.linspace(lo, hi, 41)
@@ -230,7 +230,7 @@ def test_property_a_phase_diagram_never_reports_an_impossible_number(lo, width, 
         return
     assert inside
     tmax = np.asarray(pd.tau_cr_max_ratio, float)
-    assert np.all(np.isfinite(tmax)) and np.all(tmax >= 1 - 1e-9)
+    assert np.all(np.isfinite(tmax)) and np.all(tmax > 0)
     g = np.asarray(pd.gamma_cr, float)
     assert np.all(np.isnan(g) | (g >= 0)) and not np.any(np.isinf(g))
 

@@ -80,13 +80,14 @@ class CriticalShear:
         gam = np.linspace(0.0, gamma_end, 400)
         fig, ax = plots.subplots(figsize=(7, 4.5))
         ax.plot(gam, self.curve(gam), color="C0", label=rf"$r_g$ = {self.rg:g}")
-        ax.plot(
-            [self.gamma_at_max],
-            [self.tau_cr_max_ratio],
-            "v",
-            color="C3",
-            label=f"max {self.tau_cr_max_ratio:.4f}",
-        )
+        if self.gamma_at_max is not None:  # None: flat to round-off (|r_g| < 1e-10)
+            ax.plot(
+                [self.gamma_at_max],
+                [self.tau_cr_max_ratio],
+                "v",
+                color="C3",
+                label=f"max {self.tau_cr_max_ratio:.4f}",
+            )
         for (lv, g), st in zip(self.gamma_cr.items(), plots.styles()):
             ax.axhline(lv, color="grey", ls=st["ls"], lw=0.8)
             if g is not None:

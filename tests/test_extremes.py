@@ -197,3 +197,21 @@ def test_cells_1024_slow(write_scene):
 def test_strain_1e4_in_time_slow(write_scene):
     runs = simulate(write_scene, scene_text(levels="[1.3]", t_end=4.0e5), [("output_dt", 200.0)])
     assert runs[0][3]["gamma"][-1] > 1e4
+
+
+def test_near_isotropic_shapes_report_no_strain_they_cannot_resolve():
+    """The curve deviates from 1 by about r_g^2: at |r_g| = 1e-6 the minimum's strain is its
+    limit (2.4371, as at 1e-4 to 1e-3), below 1e-10 it is not determined in double precision
+    and is reported as null (it was 1.60 at 1e-12 and 5.14 at 1e-14), the ratios 1."""
+    import jamctl
+    from jamctl.jobs.critical_record import FLAT_RG
+
+    ref = jamctl.critical_shear(1e-4, levels=1.1).gamma_at_min
+    near = jamctl.critical_shear(1e-6, levels=1.1)
+    assert near.gamma_at_min == pytest.approx(ref, abs=2e-3) and near.gamma_at_max == 0.0
+    for rg in (FLAT_RG / 2, 1e-12, -1e-13):
+        c = jamctl.critical_shear(rg, levels=1.1)
+        assert c.gamma_at_max is None and c.gamma_at_min is None
+        assert c.tau_cr_max_ratio == pytest.approx(1.0, abs=1e-12)
+        assert c.tau_cr_min_ratio == pytest.approx(1.0, abs=1e-12)
+        assert c.record["gamma_at_min"] is None

@@ -67,10 +67,10 @@ def run_critical_scene(scene: Scene, out: Path, quiet: bool = False) -> dict:
             ax2[0, j].plot(gam, tau, color=colours[rg], label=rf"$r_g$ = {rg:g}")
             ax3[0, j].plot(gam, Ap, color=colours[rg], label=rf"$r_g$ = {rg:g}")
             if not quiet:
-                log.info(
-                    f"  rg={rg:g} coupling={coupling}: tau_cr^max/tau_cr^s = "
-                    f"{rec['tau_cr_max_ratio']:.4f} at gamma = {rec['gamma_at_max']:.4f}"
-                )
+                g = rec["gamma_at_max"]
+                at = "a strain not determined (flat)" if g is None else f"gamma = {g:.4f}"
+                log.info(f"  rg={rg:g} coupling={coupling}: tau_cr^max/tau_cr^s = "
+                         f"{rec['tau_cr_max_ratio']:.4f} at {at}")  # fmt: skip
         for ax, lab in ((ax2[0, j], r"$\tau_{cr}/\tau_{cr}^s$"), (ax3[0, j], r"$A_p/A_p^s$")):
             ax.set_xlabel(r"shear strain $\gamma$ after the reversal")
             ax.set_ylabel(lab)

@@ -27,16 +27,24 @@ def critical_record(
     return make_record(rg, R.critical(levels, method=method), R.a_steady, eig, mu_s, coupling)
 
 
+#: Below this |r_g| the strains of the extrema are not determined in double precision: the
+#: curve deviates from 1 by about r_g^2. Measured against their limits (2.43710 at r_g -> 0):
+#: off by 3e-4 at |r_g| = 1e-10, by 1.5e-2 at 1e-11, by 0.8 at 1e-12. Reported as null there.
+FLAT_RG = 1e-10
+
+
 def make_record(rg: float, c: dict, a_steady, eig, mu_s: float, coupling: bool) -> dict:
     """The JSON object from the critical quantities ``c`` (``Reversal.critical`` or the batch)
-    and the steady state with its stability eigenvalues."""
+    and the steady state with its stability eigenvalues (the extrema's strains null where
+    |r_g| < :data:`FLAT_RG`)."""
     A = model.matrices(a_steady, "planar")
+    flat = abs(rg) < FLAT_RG
     return {
         "rg": rg,
         "tau_cr_max_ratio": c["tau_cr_max_ratio"],
-        "gamma_at_max": c["gamma_at_max"],
+        "gamma_at_max": None if flat else c["gamma_at_max"],
         "tau_cr_min_ratio": c["tau_cr_min_ratio"],
-        "gamma_at_min": c["gamma_at_min"],
+        "gamma_at_min": None if flat else c["gamma_at_min"],
         "tau_cr_0_ratio": c["tau_cr_0_ratio"],
         "gamma_cr": {level_key(lv): v for lv, v in c["gamma_cr"].items()},
         "steady_A": A.tolist(),

@@ -17,7 +17,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 import jamctl
-from jamctl.errors import InadmissibleError, InputError
+from jamctl.errors import InadmissibleError, InputError, SolverError
 from jamctl.model import admissible
 from jamctl.model.equations import shape_vector
 
@@ -179,8 +179,6 @@ def test_property_a_simulation_never_reports_an_impossible_number(rg, mu_s, eta_
                                                                   coupling):  # fmt: skip
     """Inside the set a run's outputs are finite and admissible (tau_cr^s > 0, tr A = 1,
     0 <= jammed fraction <= 1); outside it is refused in one line before any solve."""
-    from jamctl.errors import SolverError
-
     inside = admissible.violation(rg, shape_vector({"eta_c": eta_c})) is None
     over = {"loading.levels": [level], "loading.reversal_times": [0.0], "loading.t_end": 200.0}
     try:
@@ -227,6 +225,10 @@ def test_property_a_phase_diagram_never_reports_an_impossible_number(lo, width, 
         return
     except InadmissibleError as e:  # p <= 0 along a path: only where the coupling allows it
         assert inside and coupling and "\n" not in str(e)
+        return
+    except SolverError as e:  # a shape flat to round-off (|r_g| < ~1e-20): no bracket, exit 3
+        assert inside and "no bracket" in str(e) and "\n" not in str(e)
+        assert np.min(np.abs(np.linspace(lo, hi, 3))) < 1e-15
         return
     assert inside
     tmax = np.asarray(pd.tau_cr_max_ratio, float)
@@ -279,8 +281,6 @@ def test_property_a_calibration_stays_in_its_bounds_or_refuses_them(mu_s, eta_k)
     not start; where they leave the set, one line before any solve."""
     keys = {"eta_c": 0.76, "eta_k": eta_k}
     inside = admissible.violation(0.6, shape_vector(keys)) is None
-    from jamctl.errors import SolverError
-
     try:
         fit = jamctl.calibrate(jamctl.load_scene("letter_fit", mu_s=mu_s, eta_k=eta_k))
     except InputError as e:

@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import statistics
 import time
-from dataclasses import replace
 from pathlib import Path
 
 from jamctl.bench.startup import _pair_ratios
@@ -46,15 +45,9 @@ def measure(scene_path: Path, repeats: int, say) -> dict:
     from jamctl.io.scene import load_scene
     from jamctl.solvers.control import job, setting
 
-    cc = job.compiler()
-    if cc is None:
-        from jamctl.errors import InputError
-
-        raise InputError("bench control: no C compiler found (cc, gcc or clang on PATH); "
-                         "allowed: install one")  # fmt: skip
     st = setting.read(load_scene(scene_path))
     flags = st.control.codegen_flags
-    gen = replace(st, nmpc=None, mhe=None, filters=None, codegen=job.codegen_options(cc, flags))
+    gen, _ = job.generated(st, "bench control")
     t0 = time.perf_counter()
     _run(gen)  # builds and compiles the generated functions (untimed as a decision)
     compile_run_s = time.perf_counter() - t0

@@ -298,17 +298,24 @@ def codegen_options(cc: str, flags: str = "-O1") -> dict:
             "jit_options": {"compiler": cc, "flags": [flags], "verbose": False}}  # fmt: skip
 
 
+def generated(st: Setting, what: str = "--codegen") -> tuple[Setting, str]:
+    """``st`` with its NLPs and filter steps to be built as compiled C (the scene's
+    ``control.codegen_flags``) on first use, and the compiler; a one-line error without one."""
+    cc = compiler()
+    if cc is None:
+        raise InputError(f"{what}: no C compiler found (cc, gcc or clang on PATH); allowed: "
+                         "run without --codegen, or install one")  # fmt: skip
+    gen = replace(st, nmpc=None, mhe=None, filters=None,
+                  codegen=codegen_options(cc, st.control.codegen_flags))  # fmt: skip
+    return gen, cc
+
+
 def _codegen(st: Setting, interpreted: dict, quiet: bool) -> dict:
     """The same closed loop with the controller's and the estimator's NLP functions as compiled
     C: its moves must equal the interpreted ones to CODEGEN_TOL; the per-step speed-up."""
-    cc = compiler()
-    if cc is None:
-        raise InputError("--codegen: no C compiler found (cc, gcc or clang on PATH); allowed: "
-                         "run without --codegen, or install one")  # fmt: skip
+    gen, cc = generated(st)
     if not quiet:
         log.info(f"  generating and compiling the controller's and estimator's C code ({cc})")
-    gen = replace(st, nmpc=None, mhe=None, filters=None,
-                  codegen=codegen_options(cc, st.control.codegen_flags))  # fmt: skip
     res = run_closed_loop(gen)
     a = np.array([r["level"] for r in interpreted["steps"]])
     b = np.array([r["level"] for r in res["steps"]])

@@ -132,16 +132,168 @@ def benchmarks(folder: Path) -> str:
     return "\n".join(out) + "\n"
 
 
+def _measured(doc: dict, command: str) -> str:
+    """Which command measured a bench file, when, where and with which versions."""
+    m = doc["measured_on"]
+    return (
+        f"`jamctl bench {command}`, measured {m['date'][:10]} on {m['machine']}, jamctl "
+        f"{m['jamctl']}, CasADi {m['casadi']}, NumPy {m['numpy']}, SciPy {m['scipy']}"
+    )
+
+
+def _ratio(r: dict, key: str) -> str:
+    """A ratio of medians with the quartiles of the per-pair ratios."""
+    q = r["ratio_pair_quartiles"]
+    return f"{r[key]:.2f} (pairs {q[0]:.2f}–{q[2]:.2f})"
+
+
+PROTOCOL_RUNS = {
+    "robust_5": "robust scene: 5 shapes and 4 midpoints, each verified",
+    "nominal": "nominal design of the robust scene",
+    "least_work": "`protocol_least_work`",
+    "robust_1": "robust design of the nominal shape alone",
+}
+
+
+def _aim(a: str) -> str:
+    return a.replace("<=", "≤").replace(">=", "≥")
+
+
+def _solver(s: dict) -> str:
+    method = s["method"].replace("-", " ")
+    return f"{method}, {s['intervals']} intervals, {s['iterations']} IPOPT iterations"
+
+
+def _e(x: float, digits: int = 1) -> str:
+    """1e-07 as a reader writes it: 1e-7."""
+    return f"{x:.{digits}e}".replace("e-0", "e-").replace("e+0", "e")
+
+
+def protocol_table(path: Path) -> str:
+    """The optimisation jobs from ``jamctl bench protocol``'s file: whole processes in
+    alternated pairs, and the cost against the number of scenarios."""
+    doc = json.loads(path.read_text())
+    out = [_measured(doc, "protocol") + f"; whole processes of `jamctl protocol`, medians of "
+           f"{doc['repeats']} alternated pairs:", "",
+           "| comparison | jamctl | against | ratio (pair quartiles) | aim |",
+           "| --- | --- | --- | --- | --- |"]  # fmt: skip
+    for r in doc.values():
+        if isinstance(r, dict) and "numerator" in r:
+            a, b = r["numerator"], r["denominator"]
+            out.append(
+                f"| {PROTOCOL_RUNS[a]} ({_solver(r['solver'][a])}) / {PROTOCOL_RUNS[b]} "
+                f"({_solver(r['solver'][b])}) | {r['numerator_s']:.2f} s | "
+                f"{r['denominator_s']:.2f} s | {_ratio(r, 'ratio')} | {_aim(r['aim'])} |"
+            )
+    curve = doc["scenario_curve"]
+    parts = [f"{c['wall_s']:.2f} s for {c['scenarios']} ({c['iterations']} iterations, "
+             f"{c['ipopt_s']:.2f} s in IPOPT)" for c in curve]  # fmt: skip
+    last = curve[-1]
+    out += ["", "The cost against the number of scenarios (shapes spread over the robust "
+            "scene's range, one run each): " + "; ".join(parts) + f". {last['scenarios']} "
+            f"scenarios cost {last['over_5_scenarios']:.2f} times five (aim "
+            f"{_aim(doc['twenty_over_five']['aim'])})."]  # fmt: skip
+    return "\n".join(out) + "\n"
+
+
+def calibrate_table(path: Path) -> str:
+    """Calibration from ``jamctl bench calibrate``'s file: whole processes against the
+    standalone script at both ends of a Fig. 2-sized data set, then the fits in process."""
+    doc = json.loads(path.read_text())
+    wp = doc["whole_process"]
+    out = [_measured(doc, "calibrate") + f"; whole processes, medians of {doc['repeats']} "
+           "alternated pairs (time, and the script's time over jamctl's):", "",
+           "| data set | standalone script | `jamctl calibrate` (CLI, with fit.png) | "
+           "`jamctl.calibrate(figure=False)` |", "| --- | --- | --- | --- |"]  # fmt: skip
+    aims = ""
+    for size in ("small", "large"):
+        r = wp[size]
+        cli, api = r["cli_with_figure"], r["api_without_figure"]
+        aims = f"{_aim(cli['aim'])} for the CLI, {_aim(api['aim'])} for the API"
+        out.append(
+            f"| {r['problem']} | {r['peer']}: {cli['scipy_s']:.2f} s | {cli['jamctl_s']:.2f} s: "
+            f"{_ratio(cli, 'ratio_scipy_over_jamctl')} | {api['jamctl_s']:.2f} s: "
+            f"{_ratio(api, 'ratio_scipy_over_jamctl')} |"
+        )
+    ls = next(v for k, v in doc.items() if k.startswith("scipy_least_squares"))
+    ts = doc["time_series"]
+    tsp = next(v for k, v in ts.items() if k.startswith("scipy_least_squares"))
+    out += ["", f"Aims: {aims}. In process, where imports and figures are not counted: "
+            f"{doc['problem']}: jamctl {doc['jamctl']['median_s']:.2f} s "
+            f"({doc['jamctl']['iterations']} iterations) against `least_squares` "
+            f"{ls['median_s']:.2f} s ({ls['ratio_scipy_over_jamctl']:.1f}×, costs equal to "
+            f"{_e(abs(ls['cost_rel_diff_vs_jamctl']), 0)}); {ts['problem']}: jamctl "
+            f"{ts['jamctl']['median_s']:.2f} s against {tsp['median_s']:.2f} s "
+            f"({tsp['ratio_scipy_over_jamctl']:.1f}×)."]  # fmt: skip
+    return "\n".join(out) + "\n"
+
+
+def peers_table(path: Path) -> str:
+    """Simulations against standalone peers from ``jamctl bench time-to-answer``'s file: per
+    case and jamctl tolerance, the peer at its loosest tolerance at least as accurate."""
+    doc = json.loads(path.read_text())
+    cs, cb = doc["critical_startup"], doc["critical_batch"]
+    out = [_measured(doc, "time-to-answer") + f"; whole processes, medians of {doc['repeats']} "
+           "alternated pairs:", "",
+           "| case | jamctl | standalone peer | ratio (pair quartiles) |",
+           "| --- | --- | --- | --- |",
+           f"| start-up: `jamctl critical`, one shape | {cs['jamctl_critical_s']:.2f} s | "
+           f"`import casadi, numpy`: {cs['import_casadi_numpy_s']:.2f} s | jamctl / import "
+           f"{_ratio(cs, 'ratio_jamctl_over_import')}, aim {_aim(cs['aim'])} |",
+           f"| {cb['shapes']} shapes, τ_cr^max, its strain and γ_cr | {cb['jamctl_s']:.2f} s | "
+           f"SciPy script {cb['scipy_s']:.2f} s (τ_cr^max equal to "
+           f"{_e(cb['max_rel_diff_tau_cr_max'], 0)}) | {_ratio(cb, 'ratio_scipy_over_jamctl')}, "
+           f"aim {_aim(cb['aim'])} |"]  # fmt: skip
+    names = {"band_256": "layered band, 256 cells", "fig4_case": "Fig. 4 case, homogeneous"}
+    for case, label in names.items():
+        c = doc[case]
+        for key, r in c.items():
+            if key.startswith("jamctl_reltol_") and "scipy_dop853_rtol" in r:
+                out.append(
+                    f"| {label}, γ at t̂ = {c['t_check']:g} | reltol {key[14:]}: "
+                    f"{r['jamctl_api_s']:.2f} s, error {_e(r['error_jamctl'])} | DOP853 rtol "
+                    f"{r['scipy_dop853_rtol']}: {r['scipy_dop853_s']:.2f} s, error "
+                    f"{_e(r['error_scipy'])} | {_ratio(r, 'ratio_scipy_over_jamctl')} |"
+                )
+    out += ["", "Errors are against the peer at rtol 1e-12; the band and Fig. 4 times are "
+            "jamctl's API in a fresh process (aim ≥ 2 at jamctl's default reltol 1e-8 and at "
+            "1e-10)."]  # fmt: skip
+    return "\n".join(out) + "\n"
+
+
+def presets_table(path: Path) -> str:
+    """The accuracy presets from the work-precision study's file: settings, errors against the
+    study's references and median wall times."""
+    doc = json.loads(path.read_text())
+    pre = doc["presets"]
+    out = [_measured(doc, "work-precision") + f"; medians of {doc['repeats']} runs, reading the "
+           "scene included:", "",
+           "| preset | IDAS reltol / abstol | output_dt | cells (layered) | strain tol | error "
+           "t̂_jam (Fig. 4, 1.1) | error γ_jam | error γ(t̂ = "
+           f"{pre[0]['band_t_hat']:g}), band scene | error τ_cr^max | wall: Fig. 4 case / band "
+           "/ τ_cr^max |", "|" + " --- |" * 10]  # fmt: skip
+    for r in pre:
+        out.append(
+            f"| {r['preset']} | {_e(r['reltol'], 0)} / {_e(r['abstol'], 0)} | "
+            f"{r['output_dt']:g} | {r['cells']} | {_e(r['strain_tol'], 0)} | "
+            f"{_e(r['error_t_jam'])} | {_e(r['error_gamma_jam'])} | {_e(r['error_band_gamma'])} | "
+            f"{_e(r['error_tau_cr_max'])} | {r['fig4_case_s']:.3f} s / {r['band_s']:.3f} s / "
+            f"{1e3 * r['tau_cr_max_s']:.1f} ms |"
+        )
+    out += ["", "Errors are absolute, against references in the same run: IDAS at reltol 1e-12 "
+            f"for t̂_jam and γ_jam, {pre[0]['band_reference_cells']} cells at reltol 1e-11 for "
+            "the band, strain tolerance 1e-14 for τ_cr^max."]  # fmt: skip
+    return "\n".join(out) + "\n"
+
+
 def control_table(path: Path) -> str:
     """The closed loop's cost per sample from ``jamctl bench control``'s file: per scene,
     interpreted and generated decisions against the plant's sample (medians over alternated
     runs; ratios: median and quartiles of the per-run ratios)."""
     doc = json.loads(path.read_text())
-    m = doc["measured_on"]
-    out = [f"`jamctl bench control`, measured {m['date']} on {m['machine']}, jamctl "
-           f"{m['jamctl']}, CasADi {m['casadi']} ({doc['repeats']} interpreted and "
-           f"{doc['repeats']} generated runs alternated; medians over each run's samples, "
-           "then over the runs):", "",
+    out = [_measured(doc, "control") + f" ({doc['repeats']} interpreted and {doc['repeats']} "
+           "generated runs alternated; medians over each run's samples, then over the runs):",
+           "",
            "| scene (plant) | decision | controller | estimator | whole decision | plant's "
            "sample | decision / plant sample |", "|" + " --- |" * 7]  # fmt: skip
     for key, sc in doc.items():
@@ -164,7 +316,7 @@ def control_table(path: Path) -> str:
             out.append(
                 f"- `{key}`: generated code {q[1]:.2f}× faster per decision "
                 f"({q[0]:.2f}–{q[2]:.2f}), the moves equal to "
-                f"{sc['max_move_difference']:.1e} (`{sc['codegen_flags']}`)."
+                f"{_e(sc['max_move_difference'])} (`{sc['codegen_flags']}`)."
             )
     return "\n".join(out) + "\n"
 
@@ -181,8 +333,13 @@ def generate(app) -> None:
     _write(src / "reference" / "_generated" / "cli.md", cli())
     _write(src / "reference" / "_generated" / "benchmarks.md",
            benchmarks(src / "_data" / "bench"))  # fmt: skip
-    _write(src / "_generated" / "control_bench.md",
-           control_table(src / "_data" / "bench" / "bench_control.json"))  # fmt: skip
+    bench = src / "_data" / "bench"
+    for name, table, file in (("control", control_table, "bench_control.json"),
+                              ("protocol", protocol_table, "bench_protocol.json"),
+                              ("calibrate", calibrate_table, "bench_calibrate.json"),
+                              ("peers", peers_table, "time_to_answer.json"),
+                              ("presets", presets_table, "work_precision.json")):  # fmt: skip
+        _write(src / "_generated" / f"{name}_bench.md", table(bench / file))
     gallery = src / "gallery"
     gallery.mkdir(exist_ok=True)
     for nb in sorted((ROOT / "notebooks").glob("*.ipynb")):

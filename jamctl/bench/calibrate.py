@@ -23,6 +23,13 @@ START = {"psi_c": 0.85, "lambda_k": 5.5, "eta_c": 0.746}
 BOUNDS = {"psi_c": (0.1, 2.0), "lambda_k": (1.0, 20.0), "eta_c": (0.1, 0.9)}
 RGS = (0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9)
 SIGMA = 1e-3
+_NAMES = {"psi_c": "ψ_c", "lambda_k": "λ_k", "eta_c": "η_c", "mu_1": "μ_1"}
+
+
+def _free(names) -> str:
+    """The free constants as a reader writes them: 'ψ_c, λ_k and η_c'."""
+    w = [_NAMES.get(n, n) for n in names]
+    return ", ".join(w[:-1]) + " and " + w[-1] if len(w) > 1 else w[0]
 
 
 def synthetic(points: int = 200, seed: int = 0, rgs=RGS, truth=TRUTH
@@ -88,8 +95,8 @@ def run(out: Path, repeats: int = 3, quiet: bool = False) -> dict:
             x, c, nfev = scipy_fit(data, rtol)
             st[rtol].append((time.perf_counter() - t0, x, c, nfev))
     res = {
-        "problem": f"{len(RGS)} shapes x {len(data[0][1])} points, free {list(TRUTH)}, "
-        f"noise sigma {SIGMA}, p = sigma_n, data from the SciPy baseline",
+        "problem": f"{len(RGS)} shapes × {len(data[0][1])} points, {_free(TRUTH)} free, "
+        f"noise sd {SIGMA}, p = σ_n, data from the SciPy baseline",
         "repeats": repeats,
         "jamctl": {
             "median_s": statistics.median(jt),
@@ -162,8 +169,8 @@ def time_series_case(repeats: int, say) -> dict:
         st.append((time.perf_counter() - t0, r))
     sc = st[-1][1]
     out = {
-        "problem": f"held reversal, {len(t)} shear-rate points to t_hat 300, free {list(names)}, "
-        f"noise {TS_SIGMA}, data from the SciPy baseline (LSODA 1e-12)",
+        "problem": f"held reversal, {len(t)} shear-rate points to t̂ = 300, {_free(names)} free, "
+        f"noise sd {TS_SIGMA}, data from the SciPy baseline (LSODA 1e-12)",
         "jamctl": {"median_s": statistics.median(jt), "cost": f.cost, "iterations": f.iterations,
                    "theta": dict(zip(names, f.theta.tolist())), "status": f.status},
         "scipy_least_squares_lsoda_rtol_1e-10": {
@@ -239,8 +246,8 @@ def _whole_process_case(rgs, points, truth, free, repeats, say) -> dict:
             agree[f"{m} {rt}"] = max(abs(th[n] - ref[n]) / abs(ref[n]) for n in names)
             if agree[f"{m} {rt}"] <= 1e-7:
                 break
-        out = {"problem": f"{len(rgs)} shapes x {points} points, free {names}, noise "
-               f"sigma {SIGMA}, p = sigma_n", "peer": f"solve_ivp {m} rtol {rt}, least_squares",
+        out = {"problem": f"{len(rgs)} shapes × {points} points, {_free(names)} free, noise "
+               f"sd {SIGMA}, p = σ_n", "peer": f"solve_ivp {m} rtol {rt}, least_squares",
                "peer_agreement_by_setting": agree, "jamctl_theta": ref}  # fmt: skip
         for key, cmd in (("cli_with_figure", cli), ("api_without_figure", api)):
             p = _pair(f"calibrate {len(rgs)}x{points} {key}", peer(m, rt), cmd, repeats)

@@ -520,6 +520,26 @@ def preset_study(quick: bool, repeats: int, log) -> list[list]:
     return rows
 
 
+def preset_records(rows: list[list], quick: bool) -> list[dict]:
+    """One record per accuracy preset from ``preset_study``'s rows: its settings, absolute
+    errors against the study's references and median wall times (s)."""
+    from jamctl.io.scene import PRESETS
+
+    out = []
+    for acc, pre in PRESETS.items():
+        got = {r[3]: r for r in rows if r[0] == "preset" and r[1] == acc}
+        out.append({
+            "preset": acc, **pre,
+            "error_t_jam": got["t_jam"][5], "error_gamma_jam": got["gamma_jam"][5],
+            "error_band_gamma": got["layered_gamma_200"][5],
+            "error_tau_cr_max": got["tau_cr_max_ratio"][5],
+            "fig4_case_s": got["t_jam"][6], "band_s": got["layered_gamma_200"][6],
+            "tau_cr_max_s": got["tau_cr_max_ratio"][6],
+            "band_t_hat": T_LAYER, "band_reference_cells": 256 if quick else 1024,
+        })  # fmt: skip
+    return out
+
+
 def run_bench(out: Path, quick: bool = False, repeats: int = 3, quiet: bool = False) -> dict:
     log = _log(quiet)
     t0 = time.perf_counter()
@@ -573,6 +593,7 @@ def run_bench(out: Path, quick: bool = False, repeats: int = 3, quiet: bool = Fa
                     rows, f"idas-N{N}", f"scipy-{m}-N{N}", "layered-tol", "A_field"
                 )
             )
+    summary["presets"] = preset_records(rows, quick)
     from jamctl.provenance import machine
 
     summary["measured_on"] = machine()

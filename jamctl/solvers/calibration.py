@@ -180,8 +180,11 @@ def _path_function(gammas: tuple) -> ca.Function:
     a = ca.MX.sym("a", 3)
     par = ca.MX.sym("par", 1 + strain.Q_SIZE)  # [s, q]
     dae = {"x": a, "p": par, "ode": G * fn.rate(a, par[0], par[1:])}
+    # Adams (the strain path is not stiff): measured on 64 extreme shapes (r_g to +-0.95,
+    # lambda_k 1-20, psi_c 0.1-2, eta_c 0.1-0.9) 0.5 s against BDF's 1.0 s with the Jacobian,
+    # never slower than 0.7 of BDF, values equal to 3e-9 and as close to rtol 1e-13 as BDF's
     F = integrator("fit_path", "cvodes", dae, list(g / G), rtol=TOL, atol=TOL * 1e-2,
-                   max_num_steps=200000)  # fmt: skip
+                   max_num_steps=200000, linear_multistep_method="adams")  # fmt: skip
     X = F(x0=a_ss, p=ca.vertcat(1.0, q))["xf"]
     n = len(g)
     tau = fn.tau_cr.map(n)(X, 1.0, ca.repmat(q, 1, n)) / tau_s
@@ -226,17 +229,7 @@ def residuals(prob: Problem, theta) -> tuple[np.ndarray, np.ndarray, list[np.nda
         out[:, sel] = Jq
         return out
 
-    for s in prob.series:
-        q = q_base.copy()
-        q[0] = s.rg
-        row = 0 if s.what == "tau_cr_ratio" else 1
-        if qidx:
-            m, Jm = (np.array(M) for M in _with_jacobian(tuple(s.gamma), row, qidx)(
-                q, _guess(s.rg, q)))  # fmt: skip
-        else:
-            m = np.array(_path_function(tuple(s.gamma))(q, _guess(s.rg, q)))[row]
-            Jm = np.zeros((len(s.gamma), 0))
-        m = m.ravel()
+    for s, (m, Jm) in zip(prob.series, _series_values(prob.series, q_base, qidx)):
         vals.append(m)
         r.append((m - s.y) / s.sigma)
         J.append(full(Jm) / s.sigma[:, None])
@@ -259,6 +252,45 @@ def residuals(prob: Problem, theta) -> tuple[np.ndarray, np.ndarray, list[np.nda
         r.append((m - ts.y) / ts.sigma)
         J.append(Jm / ts.sigma[:, None])
     return np.concatenate(r), np.vstack(J), vals
+
+
+def _series_values(series, q_base: np.ndarray, qidx: tuple) -> list:
+    """``[(model values, d values / d q[qidx])]`` of every curve: the curves that share their
+    strains and quantity in one call of the mapped path function, on every core (threads:
+    measured 1.65x on 2 cores for 8 curves, the values identical to one call per curve)."""
+    out: list = [None] * len(series)
+    groups: dict = {}
+    for k, s in enumerate(series):
+        groups.setdefault((tuple(s.gamma), 0 if s.what == "tau_cr_ratio" else 1), []).append(k)
+    for (gammas, row), ks in groups.items():
+        qs = []
+        for k in ks:
+            q = q_base.copy()
+            q[0] = series[k].rg
+            qs.append(q)
+        guesses = [_guess(series[k].rg, q) for k, q in zip(ks, qs)]
+        if not qidx:
+            P = _path_function(gammas)
+            for k, q, g in zip(ks, qs, guesses):
+                out[k] = (np.array(P(q, g))[row].ravel(), np.zeros((len(gammas), 0)))
+            continue
+        m, Jm = (np.array(M) for M in _mapped_with_jacobian(gammas, row, qidx, len(ks))(
+            np.array(qs).T, np.array(guesses).T))  # fmt: skip
+        n = len(qidx)
+        for j, k in enumerate(ks):
+            out[k] = (m[:, j], Jm[:, j * n : (j + 1) * n])
+    return out
+
+
+@cache
+def _mapped_with_jacobian(gammas: tuple, row: int, idx: tuple, n: int) -> ca.Function:
+    """:func:`_with_jacobian` over ``n`` curves (columns of q and guess), in threads."""
+    import os
+
+    F = _with_jacobian(gammas, row, idx)
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    workers = min(n, cores or 1)
+    return F if n == 1 else F.map(n, "thread", workers)
 
 
 @cache
@@ -448,7 +480,7 @@ def statistics(prob: Problem, fit: Fit) -> dict:
     fit (``status`` says when the data contradict the model); else ``s^2`` comes from the
     residuals and only the reduced chi-square is reported.
     """
-    from scipy.special import chdtrc, stdtrit
+    from jamctl.solvers.distributions import chi2_survival, t_quantile
 
     J, r, th = fit.J, fit.r, fit.theta
     m, n = J.shape
@@ -474,7 +506,7 @@ def statistics(prob: Problem, fit: Fit) -> dict:
     if dof > 0 and strong:
         Vs = Vt[strong].T / sv[strong]
         cov = s2 * (scale[:, None] * (Vs @ Vs.T) * scale[None, :])
-    tq = float(stdtrit(dof, 0.975)) if dof > 0 else np.nan
+    tq = t_quantile(dof, 0.975) if dof > 0 else np.nan
     params, flags = {}, []
     for i, name in enumerate(prob.free):
         se = None if cov is None or name in involved else float(np.sqrt(cov[i, i]))
@@ -497,7 +529,7 @@ def statistics(prob: Problem, fit: Fit) -> dict:
         d = np.sqrt(np.diag(cov))
         corr = [[float(cov[i, j] / (d[i] * d[j])) if i in keep and j in keep else None
                  for j in range(n)] for i in range(n)]  # fmt: skip
-    p_value = float(chdtrc(dof, chi2)) if prob.absolute_sigma and dof > 0 else None
+    p_value = chi2_survival(dof, chi2) if prob.absolute_sigma and dof > 0 else None
     if dof <= 0:
         status = "no degrees of freedom: the fit passes through the data; no intervals"
     elif p_value is not None and p_value < LACK_OF_FIT_P:

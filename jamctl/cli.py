@@ -714,8 +714,9 @@ def _fit_status(res, args) -> int:
     if status.startswith("lack of fit"):
         print(f"jamctl: check failed: {status}; files written to {args.out}", file=sys.stderr)
         return 4
-    if status != "ok" and not args.quiet:
-        print(f"jamctl: note: {status}", file=sys.stderr)
+    if not args.quiet:
+        for note in ([status] if status != "ok" else []) + res.data.get("notes", []):
+            print(f"jamctl: note: {note}", file=sys.stderr)
     return 0
 
 

@@ -6,6 +6,7 @@ import json
 import os
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -18,6 +19,7 @@ from jamctl.solvers import calibration as cal
 
 TRUTH = {"psi_c": 1.05, "lambda_k": 4.2, "eta_c": 0.7}
 RGS = (0.3, 0.5, 0.7)
+ROOT = Path(__file__).resolve().parents[1]
 
 
 def write_data(tmp_path, noise=0.0, seed=0, n=40, coupling=False, name="curve.csv"):
@@ -392,3 +394,32 @@ def test_data_files_with_bom_and_blank_tail_read_fine_dirs_and_fifos_refused(tmp
     os.mkfifo(tmp_path / "curve.csv")
     with pytest.raises(jamctl.InputError, match="not a regular file"):
         jamctl.calibrate(scene(tmp_path, {"psi_c": [0.1, 0.85, 2.0]}))
+
+
+def test_targets_out_of_reach_are_a_lack_of_fit_whatever_the_weighting(tmp_path):
+    """A target no constant within the bounds reaches, with relative weights (no chi-square
+    test there): its tolerance is absolute, so the fit says the data contradict the model and
+    exits 4; a target missed by 1-3 tolerances is a note, as the Letter fit's gamma_cr are."""
+    data = ('[[data]]\nkind = "targets"\nrg = 0.6\ntau_cr_max_ratio = [3.0, 0.01]\n'
+            '"gamma_cr.1.1" = [0.62, 0.02]\n')  # fmt: skip
+    p = scene(tmp_path, {"psi_c": [0.2, 0.85, 3.0]}, data=data)
+    r = subprocess.run([sys.executable, "-m", "jamctl", "calibrate", str(p), "--out",
+                        str(tmp_path / "o")], capture_output=True, text=True)  # fmt: skip
+    assert r.returncode == 4, r.stderr
+    assert "lack of fit: target data[0]:tau_cr_max_ratio@rg=0.6 is not reached" in r.stderr
+    res = json.loads((tmp_path / "o" / "calibration.json").read_text())
+    miss = {m["label"]: m for m in res["targets_outside_tolerance"]}
+    m = miss["data[0]:tau_cr_max_ratio@rg=0.6"]
+    assert m["model"] < 3.0 - 3 * 0.01 and m["tolerances_off"] < -3
+    assert m["model"] == pytest.approx(
+        jamctl.critical_shear(0.6, (1.1,), normal_stress_coupling=False,
+                              psi_c=res["parameters"]["psi_c"]["value"]).tau_cr_max_ratio,
+        rel=1e-8)  # fmt: skip
+    r = subprocess.run([sys.executable, "-m", "jamctl", "calibrate",
+                        str(ROOT / "problems" / "letter_fit.toml"), "--out", str(tmp_path / "l")],
+                       capture_output=True, text=True)  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    res = json.loads((tmp_path / "l" / "calibration.json").read_text())
+    off = [m["tolerances_off"] for m in res["targets_outside_tolerance"]]
+    assert res["status"] == "ok" and off and all(1 < abs(x) <= 3 for x in off)
+    assert sum("jamctl: note: target" in line for line in r.stderr.splitlines()) == len(off)

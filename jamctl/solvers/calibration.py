@@ -467,6 +467,21 @@ def levenberg_marquardt(prob: Problem, start, max_iter: int = 100) -> Fit:
 
 #: p-value of the chi-square test below which the data are said to contradict the model.
 LACK_OF_FIT_P = 1e-3
+#: Tolerances beyond which a missed target is a lack of fit, whatever the weighting: a target's
+#: tolerance is the user's absolute statement of how well the model must reproduce it.
+TARGET_MISS = 3.0
+
+
+def _targets_outside_tolerance(prob: Problem, r: np.ndarray) -> list[dict]:
+    """The targets whose fitted value lies outside ``value ± tolerance`` (weighted residual
+    beyond 1), from the weighted residuals ``r`` (curves first, then targets)."""
+    k0 = sum(len(s.y) for s in prob.series)
+    out = []
+    for t, w in zip(prob.targets, r[k0 : k0 + len(prob.targets)]):
+        if abs(w) > 1.0:
+            out.append({"label": t.label, "data": t.y, "model": float(t.y + w * t.sigma),
+                        "tolerance": t.sigma, "tolerances_off": float(w)})  # fmt: skip
+    return out
 
 
 def statistics(prob: Problem, fit: Fit) -> dict:
@@ -530,7 +545,18 @@ def statistics(prob: Problem, fit: Fit) -> dict:
         corr = [[float(cov[i, j] / (d[i] * d[j])) if i in keep and j in keep else None
                  for j in range(n)] for i in range(n)]  # fmt: skip
     p_value = chi2_survival(dof, chi2) if prob.absolute_sigma and dof > 0 else None
-    if dof <= 0:
+    missed = _targets_outside_tolerance(prob, r)
+    flags += [f"target {m['label']}: model {m['model']:.4g} outside {m['data']:g} ± "
+              f"{m['tolerance']:g} ({m['tolerances_off']:.2f} tolerances)"
+              for m in missed]  # fmt: skip
+    far = [m for m in missed if abs(m["tolerances_off"]) > TARGET_MISS]
+    if far:
+        m = far[0]
+        status = (f"lack of fit: target {m['label']} is not reached within its tolerance "
+                  f"(model {m['model']:.4g}, data {m['data']:g} ± {m['tolerance']:g}, "
+                  f"{m['tolerances_off']:.1f} tolerances)"
+                  + (f" and {len(far) - 1} more" if len(far) > 1 else ""))  # fmt: skip
+    elif dof <= 0:
         status = "no degrees of freedom: the fit passes through the data; no intervals"
     elif p_value is not None and p_value < LACK_OF_FIT_P:
         status = (f"lack of fit: the data contradict the model (chi^2 = {chi2:.4g} on {dof} "
@@ -550,6 +576,7 @@ def statistics(prob: Problem, fit: Fit) -> dict:
         "chi2": chi2,
         "reduced_chi2": chi2 / dof if dof > 0 else None,
         "p_value": p_value,
+        "targets_outside_tolerance": missed,
         "dof": int(dof),
         "sigma_scale": "absolute" if prob.absolute_sigma else "estimated from the residuals",
         "residual_variance": float(s2) if np.isfinite(s2) else None,

@@ -102,3 +102,28 @@ def test_robust_collocation_agrees_with_multiple_shooting(write_scene):
     assert col.data["solver"]["method"] == "collocation" and col.verified and ms.verified
     assert col.value == pytest.approx(ms.value, rel=5e-4)
     np.testing.assert_allclose(col.data["schedule"], ms.data["schedule"], atol=2e-2)
+
+
+def test_verifications_in_forked_workers_equal_the_serial_runs(design, monkeypatch):
+    """The 18 verification runs shared over two forked workers give the records of the same
+    runs in this process, bit for bit (one machine)."""
+    import os
+
+    from jamctl.solvers.protocol import robust
+    from jamctl.solvers.protocol.problem import problem_from_scene
+
+    scene = jamctl.load_scene(SCENE, {"protocol.intervals": 12})
+    scen, mids = robust.scenarios(scene, scene.protocol["robust"])
+    nominal = problem_from_scene(scene)
+    pl = list(zip(scen + mids, [robust.scenario_problem(scene, o) for _, o in scen + mids]))
+    s = nominal.s
+    sched = [([t for t, _ in d["schedule"]], [lv / s for _, lv in d["schedule"]])
+             for d in (design.data, design.data["nominal"])]  # fmt: skip
+    mset = {lab for lab, _ in mids}
+    if not hasattr(os, "sched_getaffinity") or len(os.sched_getaffinity(0)) < 2:
+        pytest.skip("one core: verify_all runs serially")
+    forked = robust.verify_all(pl, nominal, sched, mset)
+    monkeypatch.setattr(os, "sched_getaffinity", lambda pid: {0})
+    serial = robust.verify_all(pl, nominal, sched, mset)
+    assert forked == serial
+    assert forked == [design.data["scenarios"], design.data["nominal"]["scenarios"]]

@@ -178,8 +178,8 @@ def run_robust(
     mprobs = [robust.scenario_problem(scene, over, m) for _, over in mids]
     pl = list(zip(scen + mids, probs + mprobs))
     mset = {lab for lab, _ in mids}
-    ver_r = robust.verify_on(pl, nominal, res["times"], res["levels"], mset)
-    ver_n = robust.verify_on(pl, nominal, nom["times"], nom["levels"], mset)
+    schedules = [(res["times"], res["levels"]), (nom["times"], nom["levels"])]
+    ver_r, ver_n = robust.verify_all(pl, nominal, schedules, mset)
     s = nominal.s
     result = {
         "scene": scene.name,

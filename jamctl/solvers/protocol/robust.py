@@ -164,16 +164,49 @@ def _serves_all(probs: list[Problem], nominal: Problem, T: float, levels) -> boo
     return True
 
 
-def verify_on(probs_labels, nominal: Problem, times, levels, mids: set) -> list[dict]:
-    """Verify one schedule (nominal level units) on every scenario (its own level units)."""
-    out = []
-    for (lab, over), p in probs_labels:
-        ver = verify(p, times, np.asarray(levels) * nominal.tau_s / p.tau_s)
-        out.append({"label": lab, "parameters": over, "midpoint": lab in mids,
-                    "verified": ver["verified"], "min_margin": ver["min_margin"],
-                    "gamma_reached": ver["gamma_final"], "gamma_goal": p.gamma_goal,
-                    "jammed": ver["jammed"]})  # fmt: skip
-    return out
+#: The verification runs of :func:`verify_all`, set before its workers fork (they inherit it).
+_TASKS: list = []
+
+
+def _verify_task(k: int) -> dict:
+    """Run ``_TASKS[k]``: one schedule (nominal level units) on one scenario (its own)."""
+    (lab, over), p, nominal, times, levels, mids = _TASKS[k]
+    ver = verify(p, times, np.asarray(levels) * nominal.tau_s / p.tau_s)
+    return {"label": lab, "parameters": over, "midpoint": lab in mids,
+            "verified": ver["verified"], "min_margin": ver["min_margin"],
+            "gamma_reached": ver["gamma_final"], "gamma_goal": p.gamma_goal,
+            "jammed": ver["jammed"]}  # fmt: skip
+
+
+def verify_all(probs_labels, nominal: Problem, schedules, mids: set) -> list[list[dict]]:
+    """Verify every schedule ``[(times, levels)]`` (nominal level units) on every scenario:
+    one list of records per schedule. The runs are independent and share the cores: on Linux,
+    two forked workers, each running its scenarios under every schedule (so each builds the
+    integrators of its own scenarios only; threads do not help, the simulator's Python loop
+    holds the GIL). Measured on the robust scene's 18 runs: 0.84-0.92 s against 1.24-1.71 s."""
+    import os
+    import sys
+
+    global _TASKS
+    # scenario-major: a worker builds the integrators of its own scenarios only
+    _TASKS = [(pl, p, nominal, t, lv, mids) for pl, p in probs_labels for t, lv in schedules]
+    n = len(_TASKS)
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else 1
+    try:
+        if cores < 2 or n < 4 or not sys.platform.startswith("linux"):
+            out = [_verify_task(k) for k in range(n)]
+        else:
+            from multiprocessing import get_context
+
+            from jamctl import interrupt
+
+            with get_context("fork").Pool(2) as pool:
+                with interrupt.children(lambda: [w.pid for w in pool._pool]):
+                    out = pool.map(_verify_task, range(n), chunksize=(n + 1) // 2)
+    finally:
+        _TASKS = []
+    m = len(schedules)
+    return [out[i::m] for i in range(m)]
 
 
 def aggregate_of(spec: dict, where: str) -> str:

@@ -27,9 +27,11 @@ def site(tmp_path_factory):
     pytest.importorskip("sphinx")
     pytest.importorskip("myst_nb")
     out = tmp_path_factory.mktemp("html")
-    r = subprocess.run([sys.executable, "-m", "sphinx", "-W", "--keep-going", "-q", "-b", "html",
-                        str(ROOT / "docs"), str(out)], capture_output=True, text=True,
-                       cwd=ROOT)  # fmt: skip
+    # -j 2: the notebooks execute two at a time (the build took 125 s serial, 76 s so on 2
+    # cores, pages identical)
+    r = subprocess.run([sys.executable, "-m", "sphinx", "-W", "--keep-going", "-q", "-j", "2",
+                        "-b", "html", str(ROOT / "docs"), str(out)], capture_output=True,
+                       text=True, cwd=ROOT)  # fmt: skip
     assert r.returncode == 0, r.stderr[-4000:]
     return out
 

@@ -1,6 +1,7 @@
 """The jamctl command: outputs of a run, and one-line errors for every bad-input class."""
 
 import json
+import os
 import subprocess
 import sys
 
@@ -20,12 +21,13 @@ t_end = 100.0
 """
 
 
-def jamctl(*args):
+def jamctl(*args, env=None):
     return subprocess.run(
         [sys.executable, "-m", "jamctl.cli", *map(str, args)],
         capture_output=True,
         text=True,
         timeout=600,
+        env=None if env is None else {**os.environ, **env},
     )
 
 
@@ -229,9 +231,11 @@ def test_unreachable_dask_scheduler_is_one_line(tmp_path):
         "tcp://127.0.0.1:9",
         "--out",
         tmp_path / "o",
+        env={"DASK_JAMCTL__SCHEDULER_TIMEOUT": "1s"},  # Dask's config; 10 s by default
     )
     assert r.returncode == 2 and r.stderr.count("\n") == 1, r.stderr
     assert "--scheduler tcp://127.0.0.1:9: cannot be reached" in r.stderr
+    assert "Timed out trying to connect to tcp://127.0.0.1:9 after 1 s" in r.stderr
 
 
 def test_a_robust_design_that_fails_verification_is_exit_4_in_one_line(capsys):

@@ -107,8 +107,7 @@ def test_robust_collocation_agrees_with_multiple_shooting(write_scene):
 def test_verifications_in_forked_workers_equal_the_serial_runs(design, monkeypatch):
     """The 18 verification runs shared over two forked workers give the records of the same
     runs in this process, bit for bit (one machine)."""
-    import os
-
+    from jamctl.solvers import sweep
     from jamctl.solvers.protocol import robust
     from jamctl.solvers.protocol.problem import problem_from_scene
 
@@ -120,10 +119,10 @@ def test_verifications_in_forked_workers_equal_the_serial_runs(design, monkeypat
     sched = [([t for t, _ in d["schedule"]], [lv / s for _, lv in d["schedule"]])
              for d in (design.data, design.data["nominal"])]  # fmt: skip
     mset = {lab for lab, _ in mids}
-    if not hasattr(os, "sched_getaffinity") or len(os.sched_getaffinity(0)) < 2:
+    if sweep.cores() < 2:
         pytest.skip("one core: verify_all runs serially")
     forked = robust.verify_all(pl, nominal, sched, mset)
-    monkeypatch.setattr(os, "sched_getaffinity", lambda pid: {0})
+    monkeypatch.setattr(sweep, "cores", lambda: 1)
     serial = robust.verify_all(pl, nominal, sched, mset)
     assert forked == serial
     assert forked == [design.data["scenarios"], design.data["nominal"]["scenarios"]]

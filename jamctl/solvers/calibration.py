@@ -285,12 +285,10 @@ def _series_values(series, q_base: np.ndarray, qidx: tuple) -> list:
 @cache
 def _mapped_with_jacobian(gammas: tuple, row: int, idx: tuple, n: int) -> ca.Function:
     """:func:`_with_jacobian` over ``n`` curves (columns of q and guess), in threads."""
-    import os
+    from jamctl.solvers.sweep import cores
 
     F = _with_jacobian(gammas, row, idx)
-    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
-    workers = min(n, cores or 1)
-    return F if n == 1 else F.map(n, "thread", workers)
+    return F if n == 1 else F.map(n, "thread", min(n, cores()))
 
 
 @cache

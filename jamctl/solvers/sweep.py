@@ -15,6 +15,15 @@ from jamctl.io.progress import ProgressLine
 EXECUTORS = ("serial", "processes", "dask")
 
 
+def cores() -> int:
+    """The cores this process may run on (its CPU affinity where the OS reports it)."""
+    import os
+
+    if hasattr(os, "sched_getaffinity"):
+        return len(os.sched_getaffinity(0))
+    return os.cpu_count() or 1
+
+
 def chunked(items: Sequence, size: int) -> list[list]:
     return [list(items[i : i + size]) for i in range(0, len(items), size)]
 
@@ -82,8 +91,13 @@ def _run_dask(func, chunks, scheduler, workers, bar):
     cluster = None
     _quiet_resource_tracker()
     if scheduler:
+        import dask
+
+        # how long to wait for the scheduler: Dask's config, e.g. the environment variable
+        # DASK_JAMCTL__SCHEDULER_TIMEOUT=30s; 10 s unless set
+        timeout = dask.config.get("jamctl.scheduler-timeout", "10s")
         try:
-            client = Client(scheduler, timeout="10s")
+            client = Client(scheduler, timeout=timeout)
         except (OSError, TimeoutError, ValueError) as e:
             raise ExecutorError(f"--scheduler {scheduler}: cannot be reached ({e})") from None
     else:

@@ -184,16 +184,16 @@ def verify_all(probs_labels, nominal: Problem, schedules, mids: set) -> list[lis
     two forked workers, each running its scenarios under every schedule (so each builds the
     integrators of its own scenarios only; threads do not help, the simulator's Python loop
     holds the GIL). Measured on the robust scene's 18 runs: 0.84-0.92 s against 1.24-1.71 s."""
-    import os
     import sys
+
+    from jamctl.solvers.sweep import cores
 
     global _TASKS
     # scenario-major: a worker builds the integrators of its own scenarios only
     _TASKS = [(pl, p, nominal, t, lv, mids) for pl, p in probs_labels for t, lv in schedules]
     n = len(_TASKS)
-    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else 1
     try:
-        if cores < 2 or n < 4 or not sys.platform.startswith("linux"):
+        if cores() < 2 or n < 4 or not sys.platform.startswith("linux"):
             out = [_verify_task(k) for k in range(n)]
         else:
             from multiprocessing import get_context

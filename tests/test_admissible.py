@@ -142,8 +142,8 @@ def test_binary_and_nan_uncertainty_files_are_refused(tmp_path):
 # ---- property: inside the set finite and admissible, outside a one-line refusal ------------
 @settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(
-    # |r_g| < ~1e-20 is flat to round-off (the response goes as r_g^2): no bracket, exit 3
-    rg=st.one_of(st.floats(-0.95, -1e-3), st.floats(1e-3, 0.95)),
+    # near-spheres too: below |r_g| = 1e-10 the curve is flat to round-off (it goes as r_g^2)
+    rg=st.one_of(st.floats(-0.95, -1e-3), st.floats(1e-3, 0.95), st.floats(-1e-9, 1e-9)),
     mu_s=st.floats(0.05, 20.0),
     eta_c=st.floats(0.0, 2.0),
     psi_c=st.floats(0.05, 3.0),
@@ -225,10 +225,6 @@ def test_property_a_phase_diagram_never_reports_an_impossible_number(lo, width, 
         return
     except InadmissibleError as e:  # p <= 0 along a path: only where the coupling allows it
         assert inside and coupling and "\n" not in str(e)
-        return
-    except SolverError as e:  # a shape flat to round-off (|r_g| < ~1e-20): no bracket, exit 3
-        assert inside and "no bracket" in str(e) and "\n" not in str(e)
-        assert np.min(np.abs(np.linspace(lo, hi, 3))) < 1e-15
         return
     assert inside
     tmax = np.asarray(pd.tau_cr_max_ratio, float)

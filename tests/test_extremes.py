@@ -210,8 +210,11 @@ def test_near_isotropic_shapes_report_no_strain_they_cannot_resolve():
     near = jamctl.critical_shear(1e-6, levels=1.1)
     assert near.gamma_at_min == pytest.approx(ref, abs=2e-3) and near.gamma_at_max == 0.0
     for rg in (FLAT_RG / 2, 1e-12, -1e-13):
-        c = jamctl.critical_shear(rg, levels=1.1)
-        assert c.gamma_at_max is None and c.gamma_at_min is None
-        assert c.tau_cr_max_ratio == pytest.approx(1.0, abs=1e-12)
-        assert c.tau_cr_min_ratio == pytest.approx(1.0, abs=1e-12)
-        assert c.record["gamma_at_min"] is None
+        for coupling in (True, False):  # without coupling the round-off slopes never change
+            # sign: the bracket search ran to its strain limit ("no bracket", exit 3)
+            c = jamctl.critical_shear(rg, levels=(1.1, 0.9), normal_stress_coupling=coupling)
+            assert c.gamma_at_max is None and c.gamma_at_min is None
+            assert c.tau_cr_max_ratio == pytest.approx(1.0, abs=1e-12)
+            assert c.tau_cr_min_ratio == pytest.approx(1.0, abs=1e-12)
+            assert c.record["gamma_at_min"] is None
+            assert c.gamma_cr == {1.1: None, 0.9: 0.0}

@@ -9,7 +9,7 @@ import numpy as np
 from jamctl.io.validate import level_key
 from jamctl.model import equations as model
 from jamctl.model import strain
-from jamctl.solvers.critical import Reversal
+from jamctl.solvers.critical import FLAT_RG, Reversal
 
 
 def critical_record(
@@ -25,12 +25,6 @@ def critical_record(
     R = reversal or Reversal(rg, mu_s, coupling, tol=tol)
     eig = strain.stability(R.a_steady, rg, -1.0, shape=R.shape)
     return make_record(rg, R.critical(levels, method=method), R.a_steady, eig, mu_s, coupling)
-
-
-#: Below this |r_g| the strains of the extrema are not determined in double precision: the
-#: curve deviates from 1 by about r_g^2. Measured against their limits (2.43710 at r_g -> 0):
-#: off by 3e-4 at |r_g| = 1e-10, by 1.5e-2 at 1e-11, by 0.8 at 1e-12. Reported as null there.
-FLAT_RG = 1e-10
 
 
 def make_record(rg: float, c: dict, a_steady, eig, mu_s: float, coupling: bool) -> dict:

@@ -28,6 +28,11 @@ from jamctl.model.strain import SolverError, strain_functions
 from jamctl.solvers.strain_roots import newton_roots
 from jamctl.solvers.strain_scan import StrainScan
 
+#: Below this |r_g| the curve deviates from 1 by about r_g^2, below double precision: its
+#: extrema cannot be located (their strains, measured against the limits 2.43710 at r_g -> 0:
+#: off by 3e-4 at |r_g| = 1e-10, by 1.5e-2 at 1e-11, by 0.8 at 1e-12).
+FLAT_RG = 1e-10
+
 
 @dataclass
 class Reversal:
@@ -139,13 +144,25 @@ class Reversal:
         return float(g[0]), a[:, 0], Dg[:, 0]
 
     # ---- public answers ---------------------------------------------------------------------
+    @property
+    def flat(self) -> bool:
+        """Is the curve flat in double precision (|r_g| < :data:`FLAT_RG`)? Then no extremum
+        can be located: the slopes are round-off."""
+        return abs(self.rg) < FLAT_RG
+
     def extrema(self, method: str = "newton", minimum: bool = True) -> dict:
         """First maximum of ``tau_cr/tau_cr^s`` after the reversal and the minimum after it.
 
         ``gamma_at_max = 0`` when tau_cr only falls after the reversal (then the maximum is the
         jump ``tau_cr_0_ratio``). The relaxation is a damped oscillation, so the first maximum
-        is the largest. ``minimum=False`` skips the minimum (its values are then None).
+        is the largest. ``minimum=False`` skips the minimum (its values are then None). A flat
+        curve (:attr:`flat`) has both extrema at the reversal, equal to the jump.
         """
+        if self.flat:
+            r0 = float(self.scan.ratio[0])
+            return {"tau_cr_0_ratio": r0, "gamma_at_max": 0.0, "tau_cr_max_ratio": r0,
+                    "gamma_at_min": 0.0 if minimum else None,
+                    "tau_cr_min_ratio": r0 if minimum else None}  # fmt: skip
         k_max = self.scan.bracket_max()
         out = {"tau_cr_0_ratio": float(self.scan.ratio[0])}
         g_max, _, D_max = self._maximum(method)
@@ -161,7 +178,7 @@ class Reversal:
         """``(gamma, state, D)`` at the first maximum of tau_cr (cached per method)."""
         if method in self._max_cache:
             return self._max_cache[method]
-        k_max = self.scan.bracket_max()
+        k_max = None if self.flat else self.scan.bracket_max()
         if k_max is None:
             res = (0.0, self.a0, self.scan.derivs[0])
         elif method == "nlp":
@@ -179,10 +196,12 @@ class Reversal:
         """First strain at which ``tau_cr/tau_cr^s`` reaches ``level``: 0.0 if at once (the
         reversal jump already exceeds it), None if never (``level`` above the first maximum,
         the largest)."""
-        k_max = self.scan.bracket_max()
         tau = self.scan.ratio
         if tau[0] >= level:
             return 0.0
+        if self.flat:
+            return None
+        k_max = self.scan.bracket_max()
         last = len(tau) - 1 if k_max is None else k_max + 1
         idx = np.nonzero(tau[: last + 1] >= level)[0]
         if not len(idx):

@@ -337,6 +337,18 @@ def test_plants_from_the_spread_run_in_processes_as_in_series(write_scene):
     s = a["summary"]
     assert set(s) >= {"closed_loop", "nominal"} and s["closed_loop"]["jammed"] == 0
     assert [r["parameters"]["rg"] for r in a["records"]] == [d["rg"] for d in job.draws(st, 2)]
+    # plants.csv: every row as long as the header, each column the record's value (its rows
+    # once carried goal_reachable under no header, every later column shifted by one)
+    cols, rows = job._plants_table(a)
+    for rec, row in zip(a["records"], rows):
+        assert len(row) == len(cols)
+        cell = dict(zip(cols, row))
+        assert cell["rg"] == rec["parameters"]["rg"]
+        assert cell["goal_reachable"] == rec["goal_reachable"]
+        for strategy in ("closed_loop", "nominal"):
+            for k in ("jammed", "goal_reached", "work", "min_true_margin"):
+                assert cell[f"{strategy}_{k}"] == rec[strategy][k]
+        assert cell["closed_loop_A_p_max_error"] == rec["closed_loop"]["A_p_max_error"]
 
 
 def _same_but_times(a, b):

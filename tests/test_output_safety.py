@@ -84,3 +84,10 @@ def test_save_keywords_are_type_checked_and_speak_api(tmp_path, bad):
     assert (foreign / "keep.txt").read_text() == "mine"
     with pytest.raises(InputError, match=r"^save: out: .*non-empty directory"):
         res.save(foreign)
+
+
+def test_a_csv_whose_rows_and_columns_disagree_is_refused(tmp_path):
+    from jamctl.io.output import write_csv
+
+    with pytest.raises(ValueError, match="a row of 3 fields under 2 columns"):
+        write_csv(tmp_path / "t.csv", ["a", "b"], [[1, 2], [1, 2, 3]])

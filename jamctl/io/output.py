@@ -222,4 +222,7 @@ def write_csv(path: Path, header: list[str], rows) -> None:
         w = csv.writer(fh)
         w.writerow(header)
         for r in rows:
+            if len(r) != len(header):  # a table whose rows and columns disagree is a bug
+                raise ValueError(f"{path.name}: a row of {len(r)} fields under {len(header)} "
+                                 "columns")  # fmt: skip
             w.writerow([repr(float(v)) if isinstance(v, (float, np.floating)) else v for v in r])

@@ -266,19 +266,25 @@ def goal_reachable(st: Setting, plant) -> bool:
     return bool(facts["T_fastest"] <= st.control.final_time)
 
 
+#: The closed loop's own columns of plants.csv, after the four every strategy has.
+_CLOSED_LOOP_ONLY = ("fallbacks", "rescues", "A_p_max_error")
+
+
 def _plants_table(plants: dict):
+    """plants.csv: one row per plant, its drawn parameters, whether its goal is reachable at
+    all, and per strategy what it did (the closed loop also its fallbacks, rescues and A_p
+    error)."""
     recs = plants["records"]
     names = list(recs[0]["parameters"])
     strategies = [s for s in ("closed_loop", "nominal", "robust") if s in recs[0]]
-    cols = ["plant", *names] + [
-        f"{s}_{k}"
-        for s in strategies
-        for k in ("jammed", "goal_reached", "work", "min_true_margin")
-    ]
+
+    def keys(s):
+        base = ("jammed", "goal_reached", "work", "min_true_margin")
+        return base + _CLOSED_LOOP_ONLY if s == "closed_loop" else base
+
+    cols = ["plant", *names, "goal_reachable"] + [f"{s}_{k}" for s in strategies for k in keys(s)]
     rows = [[r["plant"], *(r["parameters"][n] for n in names), r["goal_reachable"]]
-            + [r[s][k] for s in strategies
-               for k in ("jammed", "goal_reached", "work", "min_true_margin")]
-            for r in recs]  # fmt: skip
+            + [r[s][k] for s in strategies for k in keys(s)] for r in recs]  # fmt: skip
     return cols, rows
 
 

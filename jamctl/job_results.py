@@ -80,7 +80,7 @@ class CriticalShear:
         gam = np.linspace(0.0, gamma_end, 400)
         fig, ax = plots.subplots(figsize=(7, 4.5))
         ax.plot(gam, self.curve(gam), color="C0", label=rf"$r_g$ = {self.rg:g}")
-        if self.gamma_at_max is not None:  # None: flat to round-off (|r_g| < 1e-10)
+        if self.gamma_at_max is not None:  # None: flat to round-off (solvers.critical.is_flat)
             ax.plot(
                 [self.gamma_at_max],
                 [self.tau_cr_max_ratio],

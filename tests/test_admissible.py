@@ -142,8 +142,9 @@ def test_binary_and_nan_uncertainty_files_are_refused(tmp_path):
 # ---- property: inside the set finite and admissible, outside a one-line refusal ------------
 @settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(
-    # near-spheres too: below |r_g| = 1e-10 the curve is flat to round-off (it goes as r_g^2)
-    rg=st.one_of(st.floats(-0.95, -1e-3), st.floats(1e-3, 0.95), st.floats(-1e-9, 1e-9)),
+    # near-spheres too: the curve is flat to round-off below |r_g| = 1e-10 (coupled, it goes
+    # as r_g^2) or 1e-6 (uncoupled, r_g^3); hypothesis found 'no bracket' at 1.4e-10 uncoupled
+    rg=st.one_of(st.floats(-0.95, -1e-3), st.floats(1e-3, 0.95), st.floats(-1e-3, 1e-3)),
     mu_s=st.floats(0.05, 20.0),
     eta_c=st.floats(0.0, 2.0),
     psi_c=st.floats(0.05, 3.0),

@@ -202,16 +202,24 @@ def test_strain_1e4_in_time_slow(write_scene):
 def test_near_isotropic_shapes_report_no_strain_they_cannot_resolve():
     """The curve deviates from 1 by about r_g^2: at |r_g| = 1e-6 the minimum's strain is its
     limit (2.4371, as at 1e-4 to 1e-3), below 1e-10 it is not determined in double precision
-    and is reported as null (it was 1.60 at 1e-12 and 5.14 at 1e-14), the ratios 1."""
+    and is reported as null (it was 1.60 at 1e-12 and 5.14 at 1e-14), the ratios 1. Without
+    the coupling the deviation goes as r_g^3 and the strains are null below 1e-6 (between
+    3e-10 and 1e-9 the search ran out of strain: 'no bracket')."""
     import jamctl
-    from jamctl.jobs.critical_record import FLAT_RG
+    from jamctl.solvers.critical import FLAT_RG
 
     ref = jamctl.critical_shear(1e-4, levels=1.1).gamma_at_min
     near = jamctl.critical_shear(1e-6, levels=1.1)
     assert near.gamma_at_min == pytest.approx(ref, abs=2e-3) and near.gamma_at_max == 0.0
-    for rg in (FLAT_RG / 2, 1e-12, -1e-13):
-        for coupling in (True, False):  # without coupling the round-off slopes never change
-            # sign: the bracket search ran to its strain limit ("no bracket", exit 3)
+    loose = jamctl.critical_shear(1.1e-6, levels=1.1, normal_stress_coupling=False)
+    assert loose.gamma_at_max == pytest.approx(
+        jamctl.critical_shear(1e-4, levels=1.1, normal_stress_coupling=False).gamma_at_max,
+        abs=1e-3,
+    )
+    for rg in (FLAT_RG[True] / 2, 1e-12, -1e-13, 1.4e-10, -3e-10, FLAT_RG[False] / 2):
+        # without coupling the round-off slopes never changed sign: the bracket search ran
+        # to its strain limit ("no bracket", exit 3)
+        for coupling in (True, False) if abs(rg) < FLAT_RG[True] else (False,):
             c = jamctl.critical_shear(rg, levels=(1.1, 0.9), normal_stress_coupling=coupling)
             assert c.gamma_at_max is None and c.gamma_at_min is None
             assert c.tau_cr_max_ratio == pytest.approx(1.0, abs=1e-12)

@@ -9,7 +9,7 @@ import numpy as np
 from jamctl.io.validate import level_key
 from jamctl.model import equations as model
 from jamctl.model import strain
-from jamctl.solvers.critical import FLAT_RG, Reversal
+from jamctl.solvers.critical import Reversal, is_flat
 
 
 def critical_record(
@@ -30,9 +30,9 @@ def critical_record(
 def make_record(rg: float, c: dict, a_steady, eig, mu_s: float, coupling: bool) -> dict:
     """The JSON object from the critical quantities ``c`` (``Reversal.critical`` or the batch)
     and the steady state with its stability eigenvalues (the extrema's strains null where
-    |r_g| < :data:`FLAT_RG`)."""
+    the curve is flat, :func:`~jamctl.solvers.critical.is_flat`)."""
     A = model.matrices(a_steady, "planar")
-    flat = abs(rg) < FLAT_RG
+    flat = is_flat(rg, coupling)
     return {
         "rg": rg,
         "tau_cr_max_ratio": c["tau_cr_max_ratio"],

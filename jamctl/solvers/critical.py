@@ -28,10 +28,18 @@ from jamctl.model.strain import SolverError, strain_functions
 from jamctl.solvers.strain_roots import newton_roots
 from jamctl.solvers.strain_scan import StrainScan
 
-#: Below this |r_g| the curve deviates from 1 by about r_g^2, below double precision: its
-#: extrema cannot be located (their strains, measured against the limits 2.43710 at r_g -> 0:
-#: off by 3e-4 at |r_g| = 1e-10, by 1.5e-2 at 1e-11, by 0.8 at 1e-12).
-FLAT_RG = 1e-10
+#: Below these |r_g| the curve is flat in double precision and its extrema cannot be located
+#: (their strains are round-off). With the normal-stress coupling the curve deviates from 1 by
+#: about 0.93 r_g^2; its extrema's strains, against their limits at r_g -> 0 (2.43710), are off
+#: by 3e-4 at |r_g| = 1e-10, by 1.5e-2 at 1e-11 and by 0.8 at 1e-12. Without it the deviation
+#: goes as r_g^3 (0.03 r_g^3 at the maximum): the strains are off by 4e-5 at 1e-6 and 3e-3 at
+#: 1e-7, and below about 3e-10 the round-off slopes never change sign (no bracket).
+FLAT_RG = {True: 1e-10, False: 1e-6}
+
+
+def is_flat(rg: float, coupling: bool) -> bool:
+    """Is the curve of shape ``rg`` flat in double precision (|r_g| below :data:`FLAT_RG`)?"""
+    return abs(rg) < FLAT_RG[bool(coupling)]
 
 
 @dataclass
@@ -146,9 +154,9 @@ class Reversal:
     # ---- public answers ---------------------------------------------------------------------
     @property
     def flat(self) -> bool:
-        """Is the curve flat in double precision (|r_g| < :data:`FLAT_RG`)? Then no extremum
-        can be located: the slopes are round-off."""
-        return abs(self.rg) < FLAT_RG
+        """Is the curve flat in double precision (:func:`is_flat`)? Then no extremum can be
+        located: the slopes are round-off."""
+        return is_flat(self.rg, self.coupling)
 
     def extrema(self, method: str = "newton", minimum: bool = True) -> dict:
         """First maximum of ``tau_cr/tau_cr^s`` after the reversal and the minimum after it.

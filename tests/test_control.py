@@ -331,8 +331,8 @@ def test_plants_from_the_spread_run_in_processes_as_in_series(write_scene):
     path = small(write_scene, plant="rg = 0.55\nnoise = 0.01\n[plant.spread]\n"
                  "rg = [0.5, 0.7]")  # fmt: skip
     st = setting.read(load_scene(path))
-    a = job.run_plants(st, 2, "serial", None, None, True, False)
-    b = job.run_plants(st, 2, "processes", 2, None, True, False)
+    a = job.run_plants(st, job.plants_to_run(st, 2, False), "serial", None, None, True)
+    b = job.run_plants(st, job.plants_to_run(st, 2, False), "processes", 2, None, True)
     assert a["records"] == b["records"] or _same_but_times(a["records"], b["records"])
     s = a["summary"]
     assert set(s) >= {"closed_loop", "nominal"} and s["closed_loop"]["jammed"] == 0
@@ -377,6 +377,21 @@ def test_plants_drawn_from_a_calibration_follow_its_covariance(write_scene, tmp_
     assert abs(np.corrcoef(psi, eta)[0, 1] - 0.6) < 0.1
     assert 0.5 <= rg.min() and rg.max() <= 0.7
     assert job.draws(st, 3) == job.draws(st, 3)  # seeded
+
+
+def test_a_missing_calibration_of_the_spread_is_refused_before_any_solve(write_scene):
+    """``jamctl control --plants`` with ``calibration = "nofile.json"``: one line naming the
+    scene, the key and the path it looked for, exit 2, before the scene's own plant is run
+    (it once ran the whole closed loop first, then failed without the key)."""
+    path = small(write_scene, plant='noise = 0.01\n[plant.spread]\ncalibration = "nofile.json"')
+    out = path.parent / "out"
+    r = subprocess.run([sys.executable, "-m", "jamctl", "control", str(path), "--out", str(out),
+                        "--plants", "2"], capture_output=True, text=True)  # fmt: skip
+    err = r.stderr.strip().splitlines()
+    assert r.returncode == 2 and len(err) == 1, err
+    assert "plant.spread.calibration" in err[0] and "nofile.json" in err[0]
+    assert str(path) in err[0] and not out.exists()
+    assert "closed loop" not in r.stdout + r.stderr
 
 
 @settings(

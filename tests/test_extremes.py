@@ -226,3 +226,24 @@ def test_near_isotropic_shapes_report_no_strain_they_cannot_resolve():
             assert c.tau_cr_min_ratio == pytest.approx(1.0, abs=1e-12)
             assert c.record["gamma_at_min"] is None
             assert c.gamma_cr == {1.1: None, 0.9: 0.0}
+
+
+def test_a_strain_path_too_long_to_integrate_is_a_solver_failure(tmp_path):
+    """A goal strain of 1e6 (CVODES runs out of steps; 1e5 integrates): a one-line solver
+    failure, exit 3, from the protocol and control commands alike (it was an internal error,
+    exit 70, with CasADi's message)."""
+    import subprocess
+    import sys
+
+    assert np.all(np.isfinite(Reversal(0.6, 0.38, True).state(1e5)))
+    with pytest.raises(SolverError, match=r"could not integrate to gamma = 1e\+06"):
+        Reversal(0.6, 0.38, True).state(1e6)
+    for cmd, scene in (("protocol", "protocol_least_work"), ("control", "control_mismatch")):
+        out = tmp_path / cmd
+        r = subprocess.run(
+            [sys.executable, "-m", "jamctl", cmd, scene, "--out", str(out), "--set",
+             f"{cmd}.goal_strain=1e6"], capture_output=True, text=True,
+        )  # fmt: skip
+        err = r.stderr.strip().splitlines()
+        assert r.returncode == 3 and len(err) == 1 and "CV_TOO_MUCH_WORK" in err[0], r.stderr
+        assert not out.exists()

@@ -434,12 +434,23 @@ def integrate(
     steps: int = 0,
     shape=model.DEFAULT_SHAPE,
 ):
-    """Orientation after a strain ``gamma >= 0`` sheared in direction ``s``."""
+    """Orientation after a strain ``gamma >= 0`` sheared in direction ``s``. Raises
+    :class:`SolverError` where the integrator fails (e.g. too many steps to a huge strain)."""
     if gamma == 0:
         return np.asarray(a0, float)
     step, _ = _integrators(reduction, tol, 64, method, steps)
     par = [gamma, s] + _q(rg, mu_s, coupling, shape)
-    return np.array(step(x0=a0, p=par)["xf"]).ravel()
+    try:
+        return np.array(step(x0=a0, p=par)["xf"]).ravel()
+    except RuntimeError as err:
+        from jamctl import interrupt
+
+        interrupt.check(err)
+        why = str(err).splitlines()[-1]
+        why = why[why.rfind(":") + 1 :].replace("Consult CVODES documentation.", "").strip()[:120]
+        raise SolverError(
+            f"strain path: {method} could not integrate to gamma = {gamma:g} (rg={rg}): {why}"
+        ) from None
 
 
 def trajectory(

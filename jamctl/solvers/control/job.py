@@ -29,6 +29,7 @@ def run_control(scene: Scene, out, plants: int | None = None, codegen: bool = Fa
     from jamctl.io.output import write_csv, write_json
 
     st = settings.read(scene)
+    plant_draws = plants_to_run(st, plants, force) if plants else None  # checked before any solve
     res = run_closed_loop(st, quiet=quiet)
     comparison = {"nominal": _brief(run_open_loop(st, st.plan))}
     if st.robust_plan is not None:
@@ -52,7 +53,7 @@ def run_control(scene: Scene, out, plants: int | None = None, codegen: bool = Fa
     if codegen:
         result["codegen"] = _codegen(st, res, quiet)
     if plants:
-        result["plants"] = run_plants(st, plants, executor, workers, scheduler, quiet, force)
+        result["plants"] = run_plants(st, plant_draws, executor, workers, scheduler, quiet)
         write_csv(out / "plants.csv", *_plants_table(result["plants"]))
         if not quiet:
             summ = result["plants"]["summary"]
@@ -174,7 +175,14 @@ def draws(st: Setting, n: int) -> list[dict]:
         from jamctl.solvers.uncertainty import load
 
         path = Path(fit) if Path(fit).is_absolute() else st.scene.path.parent / fit
-        unc = load(path)
+        key = f"{where}: plant.spread.calibration"
+        if not path.is_file():
+            raise InputError(f"{key}: {fit!r}: no such file ({path}); allowed: the path of a "
+                             "calibration.json, relative to the scene")  # fmt: skip
+        try:
+            unc = load(path)
+        except InputError as e:
+            raise InputError(f"{key}: {e}") from None
     rng = np.random.default_rng(st.plant.seed)
     out = []
     for _ in range(n):
@@ -194,15 +202,22 @@ def draws(st: Setting, n: int) -> list[dict]:
     return out
 
 
-def run_plants(st: Setting, n: int, executor: str, workers, scheduler, quiet: bool,
-               force: bool) -> dict:  # fmt: skip
-    """Closed loop, open-loop nominal and robust on ``n`` plants from the spread: each plant's
-    record and the counts per strategy."""
+def plants_to_run(st: Setting, n: int, force: bool) -> list[dict]:
+    """The ``n`` plants' parameters (:func:`draws`), with the work bound checked."""
     from jamctl.io import bounds
-    from jamctl.solvers.sweep import run_sweep
 
     bounds.count(str(st.scene.path), "plants", n, MAX_PLANTS, "--plants", force)
-    items = [(st.scene, k, d) for k, d in enumerate(draws(st, n))]
+    return draws(st, n)
+
+
+def run_plants(st: Setting, plant_draws: list[dict], executor: str, workers, scheduler,
+               quiet: bool) -> dict:  # fmt: skip
+    """Closed loop, open-loop nominal and robust on the plants ``plant_draws``
+    (:func:`plants_to_run`): each plant's record and the counts per strategy."""
+    from jamctl.solvers.sweep import run_sweep
+
+    n = len(plant_draws)
+    items = [(st.scene, k, d) for k, d in enumerate(plant_draws)]
     recs = run_sweep(_plants_chunk, items, executor, scheduler, workers, chunk=1,
                      label="plants", quiet=quiet)  # fmt: skip
     strategies = ["closed_loop", "nominal"] + (["robust"] if st.robust_plan is not None else [])

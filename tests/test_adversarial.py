@@ -52,6 +52,11 @@ CASES = {
     # ---- run: non-finite and out-of-range scene values -----------------------------------
     "t_end inf": (sim(t_end="inf"), [], "loading.t_end"),
     "t_end nan": (sim(t_end="nan"), [], "loading.t_end"),
+    "t_end before a reversal": (
+        sim(times="[0.0, 200.0]"),
+        [],
+        "loading.t_end: 100; allowed: after the last of loading.reversal_times (200)",
+    ),
     "mu_1 inf": (sim(params="mu_1 = inf"), [], "parameters.mu_1"),
     "H_over_d -inf": (sim(params="H_over_d = -inf"), [], "parameters.H_over_d"),
     "beta nan": (sim(params="beta = nan"), [], "parameters.beta"),
@@ -268,8 +273,18 @@ def test_scene_not_utf8(tmp_path, capsys):
         ["run", str(tmp_path / "b.toml"), "--out", str(tmp_path / "o")],
         tmp_path,
         2,
-        "not valid TOML",
+        "not UTF-8 text (byte 15); allowed: a UTF-8 TOML file",
     )
+
+
+def test_a_scene_saved_with_a_utf8_byte_order_mark_runs(tmp_path):
+    """Some editors begin UTF-8 files with a byte-order mark; TOML's parser refuses it at
+    line 1, column 1. A scene (and an uncertainty file) is read as UTF-8 with or without it."""
+    import jamctl
+
+    text = (PROBLEMS / "fig4_double_reversal.toml").read_text(encoding="utf-8")
+    (tmp_path / "bom.toml").write_bytes(b"\xef\xbb\xbf" + text.encode())
+    assert jamctl.load_scene(tmp_path / "bom.toml").description.startswith(text.split('"')[1])
 
 
 # ---- --out targets ----------------------------------------------------------------------------

@@ -91,3 +91,29 @@ def test_a_csv_whose_rows_and_columns_disagree_is_refused(tmp_path):
 
     with pytest.raises(ValueError, match="a row of 3 fields under 2 columns"):
         write_csv(tmp_path / "t.csv", ["a", "b"], [[1, 2], [1, 2, 3]])
+
+
+def test_a_location_where_no_folder_can_be_made_is_refused_before_the_run(tmp_path, monkeypatch):
+    """Permission bits can say yes where no folder can be created (/proc, a read-only mount, a
+    full disk): ``--out`` there is one line, exit 2, before any solve (under /proc it was an
+    internal error, exit 70, after the run); nothing is left behind."""
+    import os
+    import subprocess
+    import sys
+    import tempfile
+
+    if os.path.isdir("/proc/self") and os.access("/proc", os.W_OK):
+        cmd = [sys.executable, "-m", "jamctl", "run", "fig4_double_reversal"]
+        r = subprocess.run([*cmd, "--out", "/proc/jamctl-out"], capture_output=True, text=True)
+        err = r.stderr.strip().splitlines()
+        assert r.returncode == 2 and len(err) == 1, err
+        assert "--out: /proc/jamctl-out: a folder cannot be created in /proc" in err[0]
+
+    def no_room(*a, **k):
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(tempfile, "mkdtemp", no_room)
+    with pytest.raises(InputError, match=r"\(No space left on device\); allowed: a writable"):
+        with staged_output(tmp_path / "new" / "out"):
+            pass
+    assert not (tmp_path / "new").exists()

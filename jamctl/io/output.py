@@ -69,6 +69,13 @@ def check_target(out: str | Path, overwrite: bool = False, flag: str = "--out") 
         raise InputError(f"{flag}: {out}: {anc} is a file; allowed: a path under a directory")
     if not os.access(anc, os.W_OK | os.X_OK):
         raise InputError(f"{flag}: {out}: {anc} is not writable; allowed: a writable location")
+    try:  # what the permission bits do not tell: /proc, a read-only mount, a full disk
+        os.rmdir(tempfile.mkdtemp(prefix=".jamctl-probe-", dir=anc))
+    except OSError as e:
+        raise InputError(
+            f"{flag}: {out}: a folder cannot be created in {anc} ({e.strerror or e}); "
+            "allowed: a writable location"
+        ) from None
     return out
 
 
@@ -89,11 +96,19 @@ def staged_output(
         out = Path(os.path.realpath(out))
     before = _identity(out)
     created = []
-    for parent in reversed(out.parents):
-        if not parent.exists():
-            parent.mkdir()
-            created.append(parent)
-    stage = Path(tempfile.mkdtemp(prefix=f".{out.name}.staging-", dir=out.parent))
+    try:
+        for parent in reversed(out.parents):
+            if not parent.exists():
+                parent.mkdir()
+                created.append(parent)
+        stage = Path(tempfile.mkdtemp(prefix=f".{out.name}.staging-", dir=out.parent))
+    except OSError as e:  # e.g. /proc, a read-only file system, a full disk
+        for parent in reversed(created):
+            shutil.rmtree(parent, ignore_errors=True)
+        raise InputError(
+            f"{flag}: {out}: a folder cannot be created there ({e.strerror or e}); "
+            "allowed: a writable location"
+        ) from None
     _ACTIVE[stage] = created
     try:
         stage.chmod(0o777 & ~_umask())

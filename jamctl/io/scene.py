@@ -72,7 +72,7 @@ def bundled_scenes() -> dict[str, tuple[Path, str]]:
     out = {}
     for path in sorted(BUNDLED.glob("*.toml")):
         try:
-            desc = tomllib.loads(path.read_text()).get("description", "")
+            desc = tomllib.loads(path.read_text(encoding="utf-8-sig")).get("description", "")
         except (OSError, tomllib.TOMLDecodeError):  # pragma: no cover - shipped files parse
             desc = ""
         out[path.stem] = (path, " ".join(str(desc).split()))
@@ -175,8 +175,12 @@ def load_scene(path: str | Path, overrides: list[tuple[str, Any]] | None = ()) -
             f"at most {MAX_SCENE_BYTES // 2**20} MiB (data belongs in CSV files)"
         )
     try:
-        raw = tomllib.loads(path.read_text())
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
+        raw = tomllib.loads(path.read_text(encoding="utf-8-sig"))
+    except UnicodeDecodeError as e:
+        raise SceneError(
+            f"{path}: file: not UTF-8 text (byte {e.start}); allowed: a UTF-8 TOML file"
+        ) from None
+    except tomllib.TOMLDecodeError as e:
         raise SceneError(f"{path}: file: not valid TOML ({' '.join(str(e).split())})") from None
     except RecursionError:
         raise SceneError(
@@ -281,7 +285,10 @@ def _cases(path, raw, loading) -> list[Case]:
             raise _err(path, "loading.reversal_times", "must be strictly increasing")
         if t_end is None:
             raise _err(path, "loading.t_end", "is required with loading.levels")
-        _number(path, "loading.t_end", t_end, times[-1], None, True)
+        _number(path, "loading.t_end", t_end)
+        if not t_end > times[-1]:
+            raise _err(path, "loading.t_end", f"{t_end:g}; allowed: after the last of "
+                       f"loading.reversal_times ({times[-1]:g})")  # fmt: skip
         for v in lv:
             cases.append(
                 Case(

@@ -48,7 +48,7 @@ def load(path: str | Path) -> Uncertainty:
     if path.stat().st_size > 2**20:
         raise InputError(f"{path}: file: larger than 1 MiB; allowed: a calibration.json or TOML")
     try:
-        text = path.read_text(encoding="utf-8")
+        text = path.read_text(encoding="utf-8-sig")
     except (OSError, UnicodeDecodeError):
         raise InputError(
             f"{path}: file: not UTF-8 text; allowed: a calibration.json or TOML"

@@ -48,6 +48,7 @@ _API = {
     "InputError": "jamctl.errors",
     "SceneError": "jamctl.errors",
     "SolverError": "jamctl.errors",
+    "NotFoundError": "jamctl.errors",
 }
 __all__ = sorted(_API)
 

@@ -207,7 +207,7 @@ def critical_shear(
 
     many = not np.isscalar(rg)
     rgs = [v.number("rg", r, v.OPEN_UNIT) for r in (rg if many else [rg])]
-    levels = [levels] if np.isscalar(levels) else list(levels)
+    levels = [] if levels is None else [levels] if np.isscalar(levels) else list(levels)
     levels = v.distinct_levels("levels", [v.number("levels", lv, v.POSITIVE) for lv in levels])
     mu_s = v.number("mu_s", mu_s, v.POSITIVE)
     tol = v.number("tol", tol, v.Range(1e-14, 1e-2))

@@ -45,6 +45,16 @@ class InadmissibleError(SolverError):
     kind = "inadmissible"
 
 
+class NotFoundError(JamctlError, KeyError, IndexError):
+    """A result has no case, table, figure or function of that name or position (a
+    ``KeyError`` and an ``IndexError`` too, as indexing raises): exit status 2."""
+
+    exit_status = 2
+
+    def __str__(self) -> str:  # the message, not KeyError's quoted repr of it
+        return str(self.args[0]) if self.args else ""
+
+
 class VerificationError(JamctlError):
     """A designed schedule or an export failed its independent check: exit status 4."""
 

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from jamctl.errors import InputError
+from jamctl.errors import InputError, NotFoundError
 from jamctl.io import plots
 from jamctl.model import equations
 
@@ -156,7 +156,7 @@ class JobResult:
 
         if name not in self.files:
             csvs = [n for n in self.files if n.endswith(".csv")]
-            raise KeyError(f"no table {name!r}; tables: {', '.join(csvs)}")
+            raise NotFoundError(f"no table {name!r}; tables: {', '.join(csvs)}")
         rows = list(csv.reader(io.StringIO(self.files[name].decode())))
         cols = {}
         for k, head in enumerate(rows[0]):
@@ -176,7 +176,7 @@ class JobResult:
         pngs = [n for n in self.files if n.endswith(".png")]
         name = name or pngs[0]
         if name not in self.files:
-            raise KeyError(f"no figure {name!r}; figures: {', '.join(pngs)}")
+            raise NotFoundError(f"no figure {name!r}; figures: {', '.join(pngs)}")
         img = imread(io.BytesIO(self.files[name]), format="png")
         h, w = img.shape[:2]
         fig, ax = plots.subplots(figsize=(w / plots.DPI, h / plots.DPI))
@@ -209,7 +209,7 @@ class ExportResult(JobResult):
 
         key = f"{name}.casadi"
         if key not in self.files:
-            raise KeyError(f"{name}: not exported; allowed: {', '.join(self.functions)}")
+            raise NotFoundError(f"{name}: not exported; allowed: {', '.join(self.functions)}")
         with tempfile.TemporaryDirectory() as d:  # CasADi loads its binary format from files
             path = Path(d) / key
             path.write_bytes(self.files[key])
@@ -363,7 +363,7 @@ class ControlResult(JobResult):
         row = self.steps[0]
         if name not in row:
             names = ", ".join(k for k, x in row.items() if not isinstance(x, dict))
-            raise KeyError(f"{name!r}; allowed: {names}")
+            raise NotFoundError(f"{name!r}; allowed: {names}")
         return np.array([np.nan if r[name] is None else r[name] for r in self.steps], float)
 
     def plot(self, name: str | None = None):

@@ -17,7 +17,7 @@ from typing import Any
 
 import numpy as np
 
-from jamctl.errors import InputError
+from jamctl.errors import InputError, NotFoundError
 from jamctl.io import plots
 from jamctl.io.output import staged_output, write_csv, write_json
 from jamctl.model.equations import matrices, vectors
@@ -166,13 +166,22 @@ class SimulationResult:
     cases: tuple[CaseResult, ...]
     summary: dict = field(repr=False)  #: the whole summary.json
 
-    def __getitem__(self, key: str | int) -> CaseResult:
-        if isinstance(key, int):
-            return self.cases[key]
+    def __getitem__(self, key: str | int | float) -> CaseResult:
+        """A case by its label (``"1.1"``), its level (``1.1``) or its position (``0``, ``-1``)."""
+        from jamctl.io.validate import level_key
+
+        allowed = f"allowed: a label ({', '.join(self.labels)}), a level or a position"
+        if isinstance(key, (int, np.integer)) and not isinstance(key, bool):
+            if -len(self.cases) <= key < len(self.cases):
+                return self.cases[key]
+            n = len(self.cases)
+            raise NotFoundError(f"case {key}: no such position ({n} cases); {allowed}")
+        if isinstance(key, (float, np.floating)) and np.isfinite(key):
+            key = level_key(float(key))
         for c in self.cases:
-            if c.label == key:
+            if isinstance(key, str) and c.label == key:
                 return c
-        raise KeyError(f"no case {key!r}; cases: {', '.join(self.labels)}")
+        raise NotFoundError(f"case {key!r}: no such case; {allowed}")
 
     def __iter__(self):
         return iter(self.cases)

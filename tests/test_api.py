@@ -33,6 +33,14 @@ def test_api_example(tmp_path):
     assert isinstance(result.plot(), Figure)
     with pytest.raises(KeyError, match="1.1, 1.13"):
         result["9"]
+    # a level finds its case; a bad key or position is a JamctlError that indexing's callers
+    # catch as KeyError / IndexError (they were bare KeyError and IndexError)
+    assert result[1.1] is case and result[np.float64(1.13)] is result[-1] is result[1]
+    for bad, err in (("9", KeyError), (99, IndexError), (slice(0, 1), KeyError), (2.5, KeyError)):
+        with pytest.raises(jamctl.NotFoundError) as e:
+            result[bad]
+        assert isinstance(e.value, err) and isinstance(e.value, jamctl.JamctlError)
+        assert "allowed: a label (1.1, 1.13), a level or a position" in str(e.value)
     crit = jamctl.critical_shear(rg=0.6, levels=(1.1, 1.13), normal_stress_coupling=False)
     assert isinstance(crit, jamctl.CriticalShear)
     # the curve passes through the reported maximum and the level crossings (second method:
@@ -205,3 +213,23 @@ def test_progress_callback_reports_long_work():
     assert any(d == t for _, d, t in seen)  # every sweep reports its end
     with pytest.raises(jamctl.InputError, match="not callable"):
         jamctl.on_progress(42)
+
+
+def test_numpy_scalars_no_levels_and_what_is_not_a_scene():
+    """NumPy integers are numbers (np.int64(0) was refused while 0 was taken), ``levels=None``
+    means none (a TypeError), a scene that is not a path or name is one InputError (a
+    TypeError), and a curve to a strain CVODES cannot reach is a SolverError (a RuntimeError
+    of CasADi's)."""
+    from jamctl.errors import InputError, SolverError
+
+    a, b = jamctl.critical_shear(np.int64(0), levels=None), jamctl.critical_shear(0, levels=())
+    assert a.record == b.record and a.gamma_cr == {}
+    assert type(jamctl.critical_shear(np.float32(0.5), levels=np.int64(2)).rg) is float
+    with pytest.raises(InputError, match="True_ is not a finite number"):
+        jamctl.critical_shear(np.bool_(True))
+    for bad in (3, None, ""):
+        for fn in (jamctl.load_scene, jamctl.simulate):
+            with pytest.raises(InputError, match="allowed: a Scene, the path of a scene file"):
+                fn(bad)
+    with pytest.raises(SolverError, match=r"could not integrate to gamma = 1e\+07"):
+        jamctl.critical_shear(0.6).curves(1e7, 10)

@@ -8,6 +8,7 @@ exits with status 2. Every key and its meaning: the documentation's Scene files 
 from __future__ import annotations
 
 import copy
+import os
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -82,6 +83,9 @@ def bundled_scenes() -> dict[str, tuple[Path, str]]:
 def resolve(scene: str | Path) -> Path:
     """A scene file: ``scene`` itself if it exists (a path always wins), else the bundled scene
     of that name (``fig4_double_reversal`` or ``fig4_double_reversal.toml``)."""
+    if not isinstance(scene, (str, os.PathLike)) or not str(scene).strip():
+        raise SceneError(f"scene: {scene!r} is not allowed; allowed: a Scene, the path of a "
+                         "scene file or the name of a bundled scene")  # fmt: skip
     path = Path(scene)
     if path.exists() or len(path.parts) != 1:
         return path

@@ -9,8 +9,11 @@ are never allowed; ranges are stated in words ("a finite number > 0").
 from __future__ import annotations
 
 import math
+import numbers
 from dataclasses import dataclass
 from typing import Any
+
+import numpy as np
 
 from jamctl.errors import InputError
 
@@ -58,10 +61,12 @@ def _fail(where: str | None, key: str, msg: str) -> InputError:
 
 
 def number(key: str, v: Any, rng: Range = ANY, where: str | None = None) -> float | int:
-    """A finite number (an ``int`` if ``rng.integer``) inside ``rng``; returns it."""
-    ok = isinstance(v, int) if rng.integer else isinstance(v, (int, float))
-    if isinstance(v, bool) or not ok:
+    """A finite number (an ``int`` if ``rng.integer``) inside ``rng``; returns it (NumPy
+    scalars as Python's ``int`` or ``float``)."""
+    ok = isinstance(v, numbers.Integral) if rng.integer else isinstance(v, numbers.Real)
+    if isinstance(v, (bool, np.bool_)) or not ok:
         raise _fail(where, key, f"{v!r} is not {rng.words()}")
+    v = int(v) if isinstance(v, numbers.Integral) else float(v) if type(v) is not float else v
     if not math.isfinite(v):
         raise _fail(where, key, f"{v!r} is not allowed; allowed: {rng.words()}")
     if not rng.contains(v):

@@ -440,8 +440,14 @@ def integrate(
         return np.asarray(a0, float)
     step, _ = _integrators(reduction, tol, 64, method, steps)
     par = [gamma, s] + _q(rg, mu_s, coupling, shape)
+    return _call_path(step, a0, par, method, gamma, rg).ravel()
+
+
+def _call_path(fn, a0, par, method: str, gamma: float, rg: float) -> np.ndarray:
+    """``fn(x0=a0, p=par)["xf"]``, an integrator failure (e.g. too many steps to a huge strain)
+    raised as one-line :class:`SolverError`."""
     try:
-        return np.array(step(x0=a0, p=par)["xf"]).ravel()
+        return np.array(fn(x0=a0, p=par)["xf"])
     except RuntimeError as err:
         from jamctl import interrupt
 
@@ -470,6 +476,6 @@ def trajectory(
     """States on the uniform strain grid ``gamma_end * k/npts``, k = 0..npts (rows)."""
     _, grid = _integrators(reduction, tol, npts, method, steps)
     par = [gamma_end, s] + _q(rg, mu_s, coupling, shape)
-    xf = np.array(grid(x0=a0, p=par)["xf"]).T
+    xf = _call_path(grid, a0, par, method, gamma_end, rg).T
     gam = gamma_end * np.arange(npts + 1) / npts
     return gam, np.vstack([np.asarray(a0, float)[None, :], xf])

@@ -57,6 +57,17 @@ CASES = {
         [],
         "loading.t_end: 100; allowed: after the last of loading.reversal_times (200)",
     ),
+    "a level that cannot flow before the reversal": (
+        sim(levels="[1.1, 0.5]"),
+        [],
+        "loading.levels[1]: 0.5; allowed: > 1 (the steady shear",
+    ),
+    "a pre-shear that cannot flow": (
+        SIM.split("[loading]")[0].format(params="", solver="")
+        + "[[cases]]\npre = -0.9\nschedule = [[0.0, 1.2], [100.0, 1.2]]\n",
+        [],
+        "cases[0].pre: -0.9; allowed: |pre| > 1",
+    ),
     "mu_1 inf": (sim(params="mu_1 = inf"), [], "parameters.mu_1"),
     "H_over_d -inf": (sim(params="H_over_d = -inf"), [], "parameters.H_over_d"),
     "beta nan": (sim(params="beta = nan"), [], "parameters.beta"),

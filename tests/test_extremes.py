@@ -247,3 +247,10 @@ def test_a_strain_path_too_long_to_integrate_is_a_solver_failure(tmp_path):
         err = r.stderr.strip().splitlines()
         assert r.returncode == 3 and len(err) == 1 and "CV_TOO_MUCH_WORK" in err[0], r.stderr
         assert not out.exists()
+    # the time to the goal at a level bound of 1e6 (no positive pressure under the coupling)
+    r = subprocess.run(
+        [sys.executable, "-m", "jamctl", "protocol", "protocol_least_work", "--out",
+         str(tmp_path / "lm"), "--set", "protocol.level_max=1e6"], capture_output=True, text=True,
+    )  # fmt: skip
+    err = r.stderr.strip().splitlines()
+    assert r.returncode == 3 and len(err) == 1 and "level 1e+06" in err[0], r.stderr

@@ -126,3 +126,25 @@ def test_verifications_in_forked_workers_equal_the_serial_runs(design, monkeypat
     serial = robust.verify_all(pl, nominal, sched, mset)
     assert forked == serial
     assert forked == [design.data["scenarios"], design.data["nominal"]["scenarios"]]
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="forked workers: Linux only")
+def test_the_verification_workers_end_without_a_traceback():
+    """The forked verification workers inherited jamctl's SIGTERM handler: when a pool ended
+    (terminate: SIGTERM), an idle worker raised ``Interrupted`` and printed its traceback on
+    the user's terminal (about one robust design in six). Their initializer restores the
+    default. Measured the old way in this script: 2 tracebacks in 20 pools."""
+    import subprocess
+    import sys
+
+    script = (
+        "from multiprocessing import get_context\n"
+        "from jamctl import interrupt\n"
+        "from jamctl.solvers.protocol.robust import _default_signals\n"
+        "interrupt.install()\n"
+        "for _ in range(40):\n"
+        "    with get_context('fork').Pool(2, initializer=_default_signals) as pool:\n"
+        "        pool.map(abs, range(4))\n"
+    )
+    r = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0 and "Traceback" not in r.stderr, r.stderr[-500:]

@@ -278,8 +278,12 @@ def _cases(path, raw, loading) -> list[Case]:
         lv, times, t_end = loading["levels"], loading["reversal_times"], loading["t_end"]
         if not isinstance(lv, list) or not lv:
             raise _err(path, "loading.levels", "must be a non-empty list of |tau_b|/tau_cr^s")
-        for k, v in enumerate(lv):
+        for k, v in enumerate(lv):  # the pre-shear is at -level: a steady flow needs > 1
             _number(path, f"loading.levels[{k}]", v, 0, None, True)
+            if not v > 1:
+                raise _err(path, f"loading.levels[{k}]", f"{v:g}; allowed: > 1 (the steady "
+                           "shear before the first reversal is at the same level, and flows "
+                           "only above tau_cr^s)")  # fmt: skip
         validate.distinct_levels("loading.levels", lv, str(path))
         if not isinstance(times, list) or not times:
             raise _err(path, "loading.reversal_times", "must be a non-empty list of t_hat")
@@ -311,6 +315,9 @@ def _cases(path, raw, loading) -> list[Case]:
             if need not in c:
                 raise _err(path, f"{key}.{need}", "is required")
         sch = _schedule(path, key, c["pre"], c["schedule"])
+        if not abs(sch.pre) > 1:
+            raise _err(path, f"{key}.pre", f"{sch.pre:g}; allowed: |pre| > 1 (the steady shear "
+                       "before the schedule flows only above tau_cr^s)")  # fmt: skip
         cases.append(Case(label=str(c.get("label", f"case {k}")), schedule=sch))
     if not cases:
         raise _err(path, "loading", "a simulate scene needs loading.levels or [[cases]]")

@@ -11,6 +11,7 @@ import casadi as ca
 import numpy as np
 
 from jamctl.discretise import layer as dae
+from jamctl.errors import SolverError
 from jamctl.integrators import integrator
 from jamctl.io.scene import Scene, SceneError, merge_table
 from jamctl.io.settings import ProtocolSettings
@@ -288,7 +289,27 @@ def path_facts(prob: Problem) -> dict:
         """Time to reach the goal at a constant level (inf if it jams on the way)."""
         if level <= thr:
             return np.inf
-        return float(T_of(prob.a0, level * prob.tau_s))
+        z = np.array(_cell(prob)[1](prob.a0, level * prob.tau_s), float).ravel()
+        if not (np.all(np.isfinite(z)) and z[0] > 0):
+            raise SolverError(
+                f"protocol: no positive pressure at the constant level {level:g} (rg="
+                f"{prob.rg:g}, normal_stress_coupling): lower protocol.level_max or set "
+                "normal_stress_coupling = false"
+            )
+        try:
+            return float(T_of(x0=prob.a0, p=level * prob.tau_s)["qf"])
+        except RuntimeError as err:
+            from jamctl import interrupt
+
+            interrupt.check(err)
+            why = str(err).splitlines()[-1]
+            why = why[why.rfind(":") + 1 :].replace("Consult CVODES documentation.", "").strip()
+            hint = ("; with normal_stress_coupling the path may leave the positive pressures: "
+                    "lower protocol.level_max") if prob.coupling else ""  # fmt: skip
+            raise SolverError(
+                f"protocol: the time to the goal strain {prob.gamma_goal:g} at the constant "
+                f"level {level:g} (rg={prob.rg:g}) could not be integrated: {why[:120]}{hint}"
+            ) from None
 
     facts["t_to_goal"] = t_to_goal
     # fastest reversal: level_max throughout (a lower bound when the start level is fixed and
@@ -298,17 +319,17 @@ def path_facts(prob: Problem) -> dict:
 
 
 def _time_to_goal_function(prob: Problem) -> ca.Function:
-    """``(a0, tau) -> t(gamma_goal)``: dA/dgamma = A_dot/omega, dt/dgamma = 1/omega (CVODES)."""
+    """CVODES ``(x0 = a0, p = tau) -> qf = t(gamma_goal)``: dA/dgamma = A_dot/omega, dt/dgamma =
+    1/omega. Called directly, not inside an MX function, which would print its inputs where
+    the integration fails (e.g. where a path leaves the positive pressures)."""
     f, z0f, _ = _cell(prob)
     a = ca.SX.sym("a", 3)
     tau = ca.SX.sym("tau")
     adot, _, qd = f(a, z0f(a, tau), tau)
     om = qd[0]
     ode = {"x": a, "p": tau, "ode": prob.gamma_goal * adot / om, "quad": prob.gamma_goal / om}
-    F = integrator("t_goal", "cvodes", ode, rtol=1e-11, atol=1e-13)
-    a0 = ca.MX.sym("a0", 3)
-    t = ca.MX.sym("t")
-    return ca.Function("t_to_goal", [a0, t], [F(x0=a0, p=t)["qf"]])
+    # no NaN warning per step where a path leaves the positive pressures (one error instead)
+    return integrator("t_goal", "cvodes", ode, rtol=1e-11, atol=1e-13, show_eval_warnings=False)
 
 
 def check_feasible(prob: Problem, facts: dict) -> None:

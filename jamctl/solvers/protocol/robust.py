@@ -178,6 +178,16 @@ def _verify_task(k: int) -> dict:
             "jammed": ver["jammed"]}  # fmt: skip
 
 
+def _default_signals() -> None:
+    """In a forked worker: SIGTERM ends it quietly, SIGINT is the parent's to handle (it kills
+    its workers); the inherited handlers raised :class:`~jamctl.interrupt.Interrupted` in the
+    worker, whose traceback reached the user's terminal when the pool ended."""
+    import signal
+
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
 def verify_all(probs_labels, nominal: Problem, schedules, mids: set) -> list[list[dict]]:
     """Verify every schedule ``[(times, levels)]`` (nominal level units) on every scenario:
     one list of records per schedule. The runs are independent and share the cores: on Linux,
@@ -200,9 +210,11 @@ def verify_all(probs_labels, nominal: Problem, schedules, mids: set) -> list[lis
 
             from jamctl import interrupt
 
-            with get_context("fork").Pool(2) as pool:
+            with get_context("fork").Pool(2, initializer=_default_signals) as pool:
                 with interrupt.children(lambda: [w.pid for w in pool._pool]):
                     out = pool.map(_verify_task, range(n), chunksize=(n + 1) // 2)
+                pool.close()  # let the workers end, not the SIGTERM of the pool's exit
+                pool.join()
     finally:
         _TASKS = []
     m = len(schedules)

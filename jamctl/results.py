@@ -19,7 +19,7 @@ import numpy as np
 
 from jamctl.errors import InputError, NotFoundError
 from jamctl.io import plots
-from jamctl.io.output import staged_output, write_csv, write_json
+from jamctl.io.output import file_label, staged_output, write_csv, write_json
 from jamctl.model.equations import matrices, vectors
 
 #: timeseries.csv columns (A_ij: the layer-mean orientation tensor).
@@ -249,8 +249,8 @@ class SimulationResult:
                             ]
                         )
                 title = f"{self.scene}, case {c.label}"
-                plots.save(plots.fields(c, title), out / f"fields_{_safe(c.label)}.png")
-                _maybe_netcdf(c, out / f"fields_{_safe(c.label)}.nc")
+                plots.save(plots.fields(c, title), out / f"fields_{file_label(c.label)}.png")
+                _maybe_netcdf(c, out / f"fields_{file_label(c.label)}.nc")
             write_csv(out / "fields.csv", ["case", "t_hat", "y_over_H", "shear_rate", "A_p"], frows)
         return out
 
@@ -262,10 +262,6 @@ def _maybe_netcdf(case: CaseResult, path: Path) -> None:
     except ImportError:
         return
     case.to_xarray().to_netcdf(path, engine="scipy")
-
-
-def _safe(label: str) -> str:
-    return "".join(c if c.isalnum() or c in "-_." else "_" for c in label)
 
 
 # ---- reading back -------------------------------------------------------------------------------

@@ -68,6 +68,34 @@ CASES = {
         [],
         "cases[0].pre: -0.9; allowed: |pre| > 1",
     ),
+    "two cases of one label": (
+        SIM.split("[loading]")[0].format(params="", solver="")
+        + "[[cases]]\nlabel = 'a'\npre = -1.2\nschedule = [[0.0, 1.2], [100.0, 1.2]]\n"
+        + "[[cases]]\nlabel = 'a'\npre = -1.2\nschedule = [[0.0, 1.3], [100.0, 1.3]]\n",
+        [],
+        "cases.label: 'a' is given twice; allowed: distinct labels",
+    ),
+    "labels that name the same files": (
+        SIM.split("[loading]")[0].format(params="", solver="")
+        + "[[cases]]\nlabel = 'a/b'\npre = -1.2\nschedule = [[0.0, 1.2], [100.0, 1.2]]\n"
+        + "[[cases]]\nlabel = 'a_b'\npre = -1.2\nschedule = [[0.0, 1.3], [100.0, 1.3]]\n",
+        [],
+        "cases.label: 'a_b' names the same files as 'a/b'",
+    ),
+    "a schedule of one instant": (
+        SIM.split("[loading]")[0].format(params="", solver="")
+        + "[[cases]]\nlabel = 'a'\npre = -1.2\nschedule = [[0.0, 1.2]]\n",
+        [],
+        "cases[0].schedule: ends at t_hat = 0",
+    ),
+    "a tensor that the initial state ignores": (
+        sim().replace(
+            "[solver]",
+            "[initial]\nstate = 'steady'\nA = [[0.5, 0, 0], [0, 0.3, 0], [0, 0, 0.2]]\n[solver]",
+        ),
+        [],
+        'initial.A: given with state = "steady", which ignores it',
+    ),
     "mu_1 inf": (sim(params="mu_1 = inf"), [], "parameters.mu_1"),
     "H_over_d -inf": (sim(params="H_over_d = -inf"), [], "parameters.H_over_d"),
     "beta nan": (sim(params="beta = nan"), [], "parameters.beta"),

@@ -41,6 +41,11 @@ _COMMIT = threading.Lock()
 _ABANDONED = False
 
 
+def file_label(label: str) -> str:
+    """A case label as part of a file name: letters, digits and ``-_.`` kept, the rest ``_``."""
+    return "".join(c if c.isalnum() or c in "-_." else "_" for c in label)
+
+
 def check_target(out: str | Path, overwrite: bool = False, flag: str = "--out") -> Path:
     """Raise :class:`InputError` if ``out`` may not be (re)written; return it as a Path.
     ``flag``: how the caller names the target in messages (``--out``, or ``save: out``)."""

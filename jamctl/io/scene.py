@@ -16,6 +16,7 @@ from typing import Any
 
 from jamctl.errors import SceneError
 from jamctl.io import validate
+from jamctl.io.output import file_label
 from jamctl.io.schedule import Schedule
 from jamctl.io.settings import InitialState, Parameters, SolverSettings
 
@@ -144,6 +145,9 @@ def _schedule(path, key, pre, points) -> Schedule:
         t = _number(path, f"{key}.schedule[{k}].t_hat", t, 0, None)
         v = _number(path, f"{key}.schedule[{k}].level", v)
         pts.append((float(t), float(v)))
+    if not pts[-1][0] > 0 and all(t == 0 for t, _ in pts):
+        raise _err(path, f"{key}.schedule", "ends at t_hat = 0; allowed: [t_hat, level] pairs "
+                   "up to a t_hat > 0 (at least two points)")  # fmt: skip
     try:
         return Schedule(pre=float(pre), points=tuple(pts))
     except ValueError as e:
@@ -321,4 +325,15 @@ def _cases(path, raw, loading) -> list[Case]:
         cases.append(Case(label=str(c.get("label", f"case {k}")), schedule=sch))
     if not cases:
         raise _err(path, "loading", "a simulate scene needs loading.levels or [[cases]]")
+    seen: dict[str, str] = {}  # a label names the case's files (fields_<label>.nc) and columns
+    for c in cases:
+        safe = file_label(c.label)
+        if not c.label.strip():
+            raise _err(path, "cases.label", "'' is not allowed; allowed: a non-empty label")
+        if safe in seen:
+            what = "is given twice" if seen[safe] == c.label else (
+                f"names the same files as {seen[safe]!r}")  # fmt: skip
+            raise _err(path, "cases.label", f"{c.label!r} {what}; allowed: distinct labels "
+                       "(after letters, digits and -_. , other characters read as _)")  # fmt: skip
+        seen[safe] = c.label
     return cases

@@ -224,6 +224,9 @@ class InitialState(Settings):
     def check(self, where):
         if self.state == "tensor" and self.A is None:
             raise v.InputError(f'{where}: initial.A: required with state = "tensor"')
+        if self.state != "tensor" and self.A is not None:
+            raise v.InputError(f'{where}: initial.A: given with state = "{self.state}", which '
+                               'ignores it; allowed: with state = "tensor"')  # fmt: skip
 
 
 def _final_time(key, val, where):

@@ -475,6 +475,10 @@ def control(
     codegen = v.boolean("codegen", codegen)
     if plants is not None:
         plants = v.number("plants", plants, v.COUNT)
+    v.choice("executor", executor, ("serial", "processes", "dask"))
+    from jamctl.solvers.sweep import check_workers
+
+    check_workers(workers)
     scene = _as_scene(scene)
     if scene.kind != "control":
         raise InputError(f'{scene.path}: kind: {scene.kind!r}; control needs kind = "control"')

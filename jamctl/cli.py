@@ -550,7 +550,10 @@ def _add_executor(p, what: str) -> None:
 
 
 def _check_executor_flags(args) -> None:
-    """--scheduler and --workers only with an executor that uses them."""
+    """--scheduler and --workers only with an executor that uses them; --workers in range."""
+    from jamctl.solvers.sweep import check_workers
+
+    check_workers(args.workers)
     if args.scheduler is not None and args.executor != "dask":
         raise InputError("--scheduler: applies to --executor dask only")
     if args.workers is not None and args.executor == "serial":

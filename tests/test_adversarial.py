@@ -234,6 +234,24 @@ FLAG_CASES = {
     "export set cells 0": (["export", SCENE, "--set", "cells=0"], "parameters.cells"),
     "export missing scene": (["export", "nope.toml"], "no such scene file"),
     "protocol on simulate scene": (["protocol", SCENE], "kind"),
+    # an internal error (ProcessPoolExecutor's ValueError) until every sweep checked --workers
+    "calibrate workers 0": (
+        ["calibrate", "letter_fit", "--executor", "processes", "--workers", "0"],
+        "--workers: 0 is out of range; allowed: an integer in [1, 256]",
+    ),
+    "control workers -2": (
+        [
+            "control",
+            "control_mismatch",
+            "--plants",
+            "2",
+            "--executor",
+            "processes",
+            "--workers",
+            "-2",
+        ],
+        "--workers: -2 is out of range",
+    ),  # fmt: skip
 }
 
 

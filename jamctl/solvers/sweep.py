@@ -40,6 +40,18 @@ def _quiet_resource_tracker() -> None:
         sys.warnoptions.append(opt)
 
 
+#: The most worker processes a sweep starts (a typo of --workers should not fork a thousand).
+MAX_WORKERS = 256
+
+
+def check_workers(workers: int | None) -> None:
+    """``--workers`` (API ``workers``): None (one per core) or an integer in [1, MAX_WORKERS]."""
+    if workers is not None:
+        from jamctl.io import validate as v
+
+        v.number("--workers", workers, v.Range(1, MAX_WORKERS, integer=True))
+
+
 def run_sweep(
     func: Callable[[list], list],
     items: Sequence,
@@ -53,6 +65,7 @@ def run_sweep(
     """Apply ``func`` to chunks of ``items``; return the concatenated results in item order."""
     if executor not in EXECUTORS:
         raise ExecutorError(f"--executor {executor}: allowed: {', '.join(EXECUTORS)}")
+    check_workers(workers)
     chunks = chunked(items, chunk)
     bar = ProgressLine(len(chunks), label, quiet, unit=" chunks")
     out: list = [None] * len(chunks)
@@ -69,7 +82,8 @@ def run_sweep(
         from jamctl import interrupt
 
         _quiet_resource_tracker()
-        with ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn")) as pool:
+        size = min(workers or cores(), max(len(chunks), 1))  # no idle processes to start
+        with ProcessPoolExecutor(max_workers=size, mp_context=get_context("spawn")) as pool:
             # the pool's worker pids (CPython keeps them in ``_processes``, keyed by pid)
             with interrupt.children(lambda: list((pool._processes or {}).keys())):
                 futs = {pool.submit(func, c): k for k, c in enumerate(chunks)}

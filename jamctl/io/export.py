@@ -178,6 +178,11 @@ def compile_c(c_file: Path, so_file: Path) -> str | None:
     cc = shutil.which("cc") or shutil.which("gcc")
     if cc is None:
         return None
+    from jamctl.io.progress import log
+
+    # the compiler's time grows faster than the file (-O2: ~1 min for the 2.8 MB of 128 cells)
+    log.info(f"  compiling {c_file.name} ({c_file.stat().st_size / 1e6:.1f} MB) with "
+             f"{Path(cc).name} -O2 ...")  # fmt: skip
     subprocess.run(
         [cc, "-O2", "-fPIC", "-shared", str(c_file), "-o", str(so_file), "-lm"],
         check=True,

@@ -96,6 +96,13 @@ CASES = {
         [],
         'initial.A: given with state = "steady", which ignores it',
     ),
+    "an orientation curve with a steady-state column": (
+        (PROBLEMS / "letter_fit.toml").read_text().split("[[data]]")[0]
+        + "[[data]]\nkind = 'orientation_curve'\nrg = 0.6\ngamma = [0.1, 1.0, 2.0, 3.0]\n"
+        + "A_p_ratio = [1.0, 0.98, 0.97, 0.97]\nA_xx = [0.6, 0.7, 0.7, 0.7]\n",
+        [],
+        "data[0]: mixes the curve's columns (gamma, A_p_ratio) with the steady state's (A_xx)",
+    ),  # the A_xx column was silently ignored
     "mu_1 inf": (sim(params="mu_1 = inf"), [], "parameters.mu_1"),
     "H_over_d -inf": (sim(params="H_over_d = -inf"), [], "parameters.H_over_d"),
     "beta nan": (sim(params="beta = nan"), [], "parameters.beta"),

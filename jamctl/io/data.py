@@ -188,10 +188,15 @@ def _data_set(scene, k: int, d: dict) -> tuple[list[Series], list[Target]]:
     if extra:
         raise InputError(f"{where}: {key}.{extra[0]}: unknown; allowed: file (or the columns "
                          f"inline: {', '.join(sorted(names))}), rg, sigma, label")  # fmt: skip
+    given = _header(_data_path(scene, key, d)) if "file" in d else set(d)
     steady = kind == "orientation_curve" and (
-        _header(_data_path(scene, key, d)) >= {"rg", *STEADY} if "file" in d
-        else set(d) >= set(STEADY)
-    )  # fmt: skip
+        given >= {"rg", *STEADY} if "file" in d else given >= set(STEADY)
+    )
+    if kind == "orientation_curve" and given & set(STEADY) and given & {"gamma", ycol}:
+        raise InputError(
+            f"{where}: {key}: mixes the curve's columns (gamma, {ycol}) with the steady state's "
+            f"({', '.join(sorted(given & set(STEADY)))}); allowed: one of the two forms"
+        )
     if steady:
         return [], _steady_targets(scene, key, d)
     path, cols = _columns(scene, key, d, ("gamma", ycol), ("rg", "sigma"))

@@ -36,3 +36,13 @@ def integrator(
         raise ValueError(f"{plugin}: fixed-step scheme, no tolerances")
     tout = float(grid) if isinstance(grid, (int, float)) else [float(t) for t in grid]
     return ca.integrator(name, plugin, dae, 0.0, tout, opts)
+
+
+def failure(err: BaseException) -> str:
+    """What a failed integrator call says, in a few words: the last line of CasADi's
+    RuntimeError after its source location, e.g. ``CVode returned "CV_TOO_MUCH_WORK".``"""
+    why = str(err).splitlines()[-1]
+    why = why[why.rfind(":") + 1 :]
+    for plugin in ("CVODES", "IDAS"):
+        why = why.replace(f"Consult {plugin} documentation.", "")
+    return why.strip()[:120]

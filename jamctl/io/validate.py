@@ -66,7 +66,7 @@ def number(key: str, v: Any, rng: Range = ANY, where: str | None = None) -> floa
     ok = isinstance(v, numbers.Integral) if rng.integer else isinstance(v, numbers.Real)
     if isinstance(v, (bool, np.bool_)) or not ok:
         raise _fail(where, key, f"{v!r} is not {rng.words()}")
-    v = int(v) if isinstance(v, numbers.Integral) else float(v) if type(v) is not float else v
+    v = int(v) if isinstance(v, numbers.Integral) else float(v)
     if not math.isfinite(v):
         raise _fail(where, key, f"{v!r} is not allowed; allowed: {rng.words()}")
     if not rng.contains(v):

@@ -18,7 +18,7 @@ import numpy as np
 
 from jamctl import buffers, diskcache
 from jamctl.errors import SolverError
-from jamctl.integrators import integrator
+from jamctl.integrators import failure, integrator
 from jamctl.model import equations as model
 from jamctl.model.columns import on_columns
 
@@ -452,11 +452,8 @@ def _call_path(fn, a0, par, method: str, gamma: float, rg: float) -> np.ndarray:
         from jamctl import interrupt
 
         interrupt.check(err)
-        why = str(err).splitlines()[-1]
-        why = why[why.rfind(":") + 1 :].replace("Consult CVODES documentation.", "").strip()[:120]
-        raise SolverError(
-            f"strain path: {method} could not integrate to gamma = {gamma:g} (rg={rg}): {why}"
-        ) from None
+        raise SolverError(f"strain path: {method} could not integrate to gamma = {gamma:g} "
+                          f"(rg={rg}): {failure(err)}") from None  # fmt: skip
 
 
 def trajectory(

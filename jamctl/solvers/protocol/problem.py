@@ -12,7 +12,7 @@ import numpy as np
 
 from jamctl.discretise import layer as dae
 from jamctl.errors import SolverError
-from jamctl.integrators import integrator
+from jamctl.integrators import failure, integrator
 from jamctl.io.scene import Scene, SceneError, merge_table
 from jamctl.io.settings import ProtocolSettings
 from jamctl.model import equations as model
@@ -289,26 +289,17 @@ def path_facts(prob: Problem) -> dict:
         """Time to reach the goal at a constant level (inf if it jams on the way)."""
         if level <= thr:
             return np.inf
-        z = np.array(_cell(prob)[1](prob.a0, level * prob.tau_s), float).ravel()
-        if not (np.all(np.isfinite(z)) and z[0] > 0):
-            raise SolverError(
-                f"protocol: no positive pressure at the constant level {level:g} (rg="
-                f"{prob.rg:g}, normal_stress_coupling): lower protocol.level_max or set "
-                "normal_stress_coupling = false"
-            )
         try:
             return float(T_of(x0=prob.a0, p=level * prob.tau_s)["qf"])
         except RuntimeError as err:
             from jamctl import interrupt
 
             interrupt.check(err)
-            why = str(err).splitlines()[-1]
-            why = why[why.rfind(":") + 1 :].replace("Consult CVODES documentation.", "").strip()
-            hint = ("; with normal_stress_coupling the path may leave the positive pressures: "
-                    "lower protocol.level_max") if prob.coupling else ""  # fmt: skip
+            hint = (" (with normal_stress_coupling the path may leave the positive pressures: "
+                    "lower protocol.level_max)") if prob.coupling else ""  # fmt: skip
             raise SolverError(
                 f"protocol: the time to the goal strain {prob.gamma_goal:g} at the constant "
-                f"level {level:g} (rg={prob.rg:g}) could not be integrated: {why[:120]}{hint}"
+                f"level {level:g} (rg={prob.rg:g}) could not be integrated: {failure(err)}{hint}"
             ) from None
 
     facts["t_to_goal"] = t_to_goal

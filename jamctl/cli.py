@@ -14,6 +14,7 @@ import os
 import re
 import sys
 import time
+from contextlib import contextmanager
 
 from jamctl import interrupt
 from jamctl.errors import InputError, JamctlError
@@ -584,27 +585,29 @@ def _phase(args) -> int:
         "--points, --level-points or --gamma0-points",
         args.force,
     )
-    res = phase_diagram(
-        rg_min=args.rg_min,
-        rg_max=args.rg_max,
-        points=args.points,
-        level_min=args.level_min,
-        level_max=args.level_max,
-        level_points=args.level_points,
-        gamma0_max=args.gamma0_max,
-        gamma0_points=args.gamma0_points,
-        mu_s=mu_s,
-        normal_stress_coupling=coupling,
-        executor=args.executor,
-        scheduler=args.scheduler,
-        workers=args.workers,
-        quiet=args.quiet,
-        uncertainty=args.uncertainty,
-        samples=args.samples,
-        seed=args.seed,
-        force=args.force,
-        **shape,
-    )
+    with _as_flags("rg_min", "rg_max", "points", "level_min", "level_max", "level_points",
+                   "gamma0_max", "gamma0_points", "samples", "seed"):  # fmt: skip
+        res = phase_diagram(
+            rg_min=args.rg_min,
+            rg_max=args.rg_max,
+            points=args.points,
+            level_min=args.level_min,
+            level_max=args.level_max,
+            level_points=args.level_points,
+            gamma0_max=args.gamma0_max,
+            gamma0_points=args.gamma0_points,
+            mu_s=mu_s,
+            normal_stress_coupling=coupling,
+            executor=args.executor,
+            scheduler=args.scheduler,
+            workers=args.workers,
+            quiet=args.quiet,
+            uncertainty=args.uncertainty,
+            samples=args.samples,
+            seed=args.seed,
+            force=args.force,
+            **shape,
+        )
     res.save(args.out, args.overwrite)
     if not args.quiet:
         t, r = res.tau_cr_max_ratio, res.rg
@@ -618,6 +621,20 @@ def _phase(args) -> int:
                   f"outside the admissible set cut off, {len(unc['failed_samples'])} failed",
                   file=sys.stderr)  # fmt: skip
     return 0
+
+
+@contextmanager
+def _as_flags(*names: str):
+    """An input error that names an API keyword (``rg_max: ...``) names the command's flag
+    instead (``--rg-max: ...``)."""
+    try:
+        yield
+    except InputError as e:
+        msg = str(e)
+        for n in names:
+            if msg.startswith(f"{n}:"):
+                raise type(e)("--" + n.replace("_", "-") + msg[len(n) :]) from None
+        raise
 
 
 def _protocol_status(res: dict) -> int:
@@ -884,11 +901,14 @@ def _scenes(args) -> int:
         for name, (_, desc) in scenes.items():
             print(f"{name:<{width}}  {desc}")
         return 0
-    if args.name not in scenes or not args.dest:
+    if args.name not in scenes:
         raise InputError(
             f"scenes copy: {args.name!r} is not a bundled scene; allowed: jamctl scenes copy "
             f"NAME DIR with NAME one of {', '.join(scenes)}"
         )
+    if not args.dest:
+        raise InputError(f"scenes copy {args.name}: no DIR given; allowed: jamctl scenes copy "
+                         f"{args.name} DIR (e.g. . for the current directory)")  # fmt: skip
     dest = Path(args.dest)
     if dest.exists() and not dest.is_dir():
         raise InputError(f"scenes copy: {dest}: is a file; allowed: a directory")
@@ -932,6 +952,17 @@ def _parse(argv: list[str]) -> argparse.Namespace:
     return args
 
 
+def _note_inputs(args) -> None:
+    """The command's input files, which no ``--out`` may hold (see :mod:`jamctl.io.output`)."""
+    files = [getattr(args, k, None) for k in ("scene", "uncertainty")]
+    if any(f is not None for f in files):
+        from jamctl.io.output import note_input
+
+        for f in files:
+            if isinstance(f, str):
+                note_input(f)
+
+
 def main(argv: list[str] | None = None) -> int:
     """The ``jamctl`` command line; returns the exit status. Every failure is one line on
     stderr: a :class:`JamctlError` with its own status, anything else (a bug) as an internal
@@ -948,6 +979,7 @@ def main(argv: list[str] | None = None) -> int:
     setup_cli_logging(getattr(args, "quiet", False))
     t0 = time.perf_counter()
     try:
+        _note_inputs(args)
         rc = interrupt.run_interruptible(lambda: COMMANDS[args.cmd](args))
         _say_where(args, rc, time.perf_counter() - t0)
         return rc

@@ -16,6 +16,7 @@ from pathlib import Path
 import pytest
 
 from jamctl.cli import main
+from jamctl.io.output import write_marker
 
 ROOT = Path(__file__).resolve().parents[1]
 PROBLEMS = ROOT / "problems"
@@ -216,8 +217,8 @@ FLAG_CASES = {
     "critical set mu_s nan": (["critical", "--rg", "0.6", "--set", "mu_s=nan"], "mu_s"),
     "critical tol nan": (["critical", "--rg", "0.6", "--tol", "nan"], "--tol"),
     "critical tol big": (["critical", "--rg", "0.6", "--tol", "0.5"], "--tol"),
-    "phase gamma0-points 0": (["phase-diagram", "--gamma0-points", "0"], "gamma0_points"),
-    "phase gamma0-max -5": (["phase-diagram", "--gamma0-max", "-5"], "gamma0_max"),
+    "phase gamma0-points 0": (["phase-diagram", "--gamma0-points", "0"], "--gamma0-points"),
+    "phase gamma0-max -5": (["phase-diagram", "--gamma0-max", "-5"], "--gamma0-max"),
     "phase workers 0": (["phase-diagram", "--executor", "processes", "--workers", "0"], "workers"),
     "phase workers serial": (["phase-diagram", "--workers", "2"], "--workers"),
     "phase scheduler serial": (
@@ -226,9 +227,9 @@ FLAG_CASES = {
     ),
     "bench shapes on work-precision": (["bench", "--shapes", "10"], "--shapes"),
     "bench quick on critical": (["bench", "critical", "--quick"], "--quick"),
-    "phase points 1": (["phase-diagram", "--points", "1"], "points"),
-    "phase level-min nan": (["phase-diagram", "--level-min", "nan"], "level_min"),
-    "phase rg order": (["phase-diagram", "--rg-min", "0.9", "--rg-max", "0.1"], "rg_max"),
+    "phase points 1": (["phase-diagram", "--points", "1"], "--points"),
+    "phase level-min nan": (["phase-diagram", "--level-min", "nan"], "--level-min"),
+    "phase rg order": (["phase-diagram", "--rg-min", "0.9", "--rg-max", "0.1"], "--rg-max"),
     "phase points huge": (["phase-diagram", "--points", "100000"], "work bound"),
     "phase set rg": (["phase-diagram", "--set", "rg=0.2"], "--set rg"),
     "bench repeats 0": (["bench", "--repeats", "0"], "--repeats"),
@@ -387,6 +388,7 @@ def test_out_rule_replaces_own_result_as_a_whole(tmp_path, capsys):
     assert main(argv) == 0
     assert (out / ".jamctl-output").is_file() and (out / "summary.json").is_file()
     (out / "stale_from_another_job.csv").write_text("old")
+    write_marker(out, "phase-diagram")  # as if an earlier job of another kind wrote it all
     assert main(argv) == 0  # a directory jamctl wrote is replaced as a whole
     assert not (out / "stale_from_another_job.csv").exists()
     assert oct((out / "summary.json").stat().st_mode & 0o777) == oct(0o666 & ~_umask())

@@ -262,3 +262,23 @@ def test_booleans_in_any_case():
     assert parse_override("sensitivities=TRUE") == ("sensitivities", True)
     r = jamctl("critical", "--rg", "0.6", "--set", "normal_stress_coupling=False", "--json")
     assert r.returncode == 0 and json.loads(r.stdout)[0]["normal_stress_coupling"] is False
+
+
+def test_scenes_lists_and_copies_and_names_what_is_missing(tmp_path, capsys):
+    from jamctl.cli import main
+
+    assert main(["scenes"]) == 0
+    listed = capsys.readouterr().out.splitlines()
+    assert len(listed) == len(list(PROBLEMS.glob("*.toml")))
+    assert main(["scenes", "copy", "fig5_no_jam", str(tmp_path / "mine")]) == 0
+    copied = tmp_path / "mine" / "fig5_no_jam.toml"
+    assert copied.read_bytes() == (PROBLEMS / "fig5_no_jam.toml").read_bytes()
+    capsys.readouterr()
+    for argv, says in ((["copy", "fig5_no_jam"], "no DIR given"),
+                       (["copy", "nope", str(tmp_path)], "'nope' is not a bundled scene"),
+                       (["copy", "fig5_no_jam", str(tmp_path / "mine")], "exists"),
+                       (["copy", "fig5_no_jam", str(copied)], "is a file"),
+                       (["list", "x"], "list takes no arguments")):  # fmt: skip
+        assert main(["scenes", *argv]) == 2
+        err = capsys.readouterr().err
+        assert says in err and len(err.strip().splitlines()) == 1, err

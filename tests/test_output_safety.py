@@ -117,3 +117,48 @@ def test_a_location_where_no_folder_can_be_made_is_refused_before_the_run(tmp_pa
         with staged_output(tmp_path / "new" / "out"):
             pass
     assert not (tmp_path / "new").exists()
+
+
+def _run(scene, out, *flags):
+    from jamctl.cli import main
+
+    return main(["run", str(scene), "--out", str(out), "--quiet", "--accuracy", "fast", *flags])
+
+
+def test_out_never_replaces_the_working_directory_home_or_an_input(tmp_path, monkeypatch,
+                                                                  capsys):  # fmt: skip
+    work = tmp_path / "work"
+    (work / "sub").mkdir(parents=True)
+    scene = work / "sub" / "scene.toml"
+    shutil.copy(PROBLEMS / "fig4_double_reversal.toml", scene)
+    (work / "notes.txt").write_text("mine")
+    monkeypatch.chdir(work / "sub")
+    monkeypatch.setenv("HOME", str(tmp_path))
+    for out, why in ((".", "holds the current directory"), ("..", "holds the current directory"),
+                     (tmp_path, "is the home directory"), (work / "sub", "holds the current"),
+                     ("/", "is the file system root")):  # fmt: skip
+        assert _run("scene.toml", out, "--overwrite") == 2
+        assert why in capsys.readouterr().err
+    monkeypatch.chdir(tmp_path / "..")
+    assert _run(scene, work / "sub", "--overwrite") == 2  # the scene is in it
+    err = capsys.readouterr().err
+    assert "holds the input file" in err and "scene.toml" in err
+    assert scene.is_file() and (work / "notes.txt").read_text() == "mine"
+    # a path through ".." is replaced as the directory it names (no internal error)
+    (tmp_path / "res" / "deeper").mkdir(parents=True)
+    assert _run(scene, tmp_path / "res" / "deeper" / "..", "--overwrite") == 0
+    assert (tmp_path / "res" / "summary.json").is_file()
+    assert not (tmp_path / "res" / "deeper").exists()
+
+
+def test_a_file_added_to_a_result_is_not_deleted_without_overwrite(tmp_path, capsys):
+    out = tmp_path / "out"
+    scene = PROBLEMS / "fig4_double_reversal.toml"
+    assert _run(scene, out) == 0
+    assert _run(scene, out) == 0  # jamctl's own result: replaced
+    (out / "my_notes.txt").write_text("keep me")
+    assert _run(scene, out) == 2
+    assert "holds my_notes.txt, which jamctl did not write" in capsys.readouterr().err
+    assert (out / "my_notes.txt").read_text() == "keep me"
+    assert _run(scene, out, "--overwrite") == 0
+    assert not (out / "my_notes.txt").exists() and (out / "summary.json").is_file()

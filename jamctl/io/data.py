@@ -31,6 +31,7 @@ import numpy as np
 
 from jamctl.errors import InputError
 from jamctl.io import validate as v
+from jamctl.io.output import note_input
 from jamctl.solvers.calibration import (
     FITTABLE,
     STEADY,
@@ -387,6 +388,7 @@ def _read_rows(path: Path) -> list[list[str]]:
         raise InputError(f"{path}: file: no such data file") from None
     if not stat.S_ISREG(st.st_mode):
         raise InputError(f"{path}: file: not a regular file; allowed: a CSV file")
+    note_input(path)
     try:
         with path.open(newline="", encoding="utf-8-sig") as f:
             rows = list(csv.reader(f))

@@ -9,6 +9,11 @@ written into a staging folder beside it and moved into place only on success. On
 interruption the staging folder and any parent folders this call created are removed, and an
 earlier result at the target is untouched. Files and folders get the user's umask, not 0700.
 
+Never replaced, even with ``overwrite``: the file system root, the home directory, the current
+directory or one of its parents, and a directory that holds an input file of the job (one
+:func:`note_input` was told of: the scene, its data files). A directory jamctl wrote that has
+since received files its marker does not list counts as foreign (it needs ``overwrite``).
+
 The target is checked again when the result is moved into place: a directory that appeared
 during the run, or changed hands, is never moved aside (the run fails with one line, and its
 staging folder is removed). A target that is a symbolic link to a directory is followed: the
@@ -39,11 +44,53 @@ _ACTIVE: dict[Path, list[Path]] = {}
 #: Held while a finished result is moved into place (an interruption waits for it).
 _COMMIT = threading.Lock()
 _ABANDONED = False
+#: The input files of this process's job (resolved): a target holding one is never replaced.
+_INPUTS: set[Path] = set()
 
 
 def file_label(label: str) -> str:
     """A case label as part of a file name: letters, digits and ``-_.`` kept, the rest ``_``."""
     return "".join(c if c.isalnum() or c in "-_." else "_" for c in label)
+
+
+def note_input(path: str | Path) -> None:
+    """Record ``path`` (if it is a file) as an input of this process's job: no result directory
+    that holds it is ever replaced (replacing the directory as a whole would delete it)."""
+    try:
+        if Path(path).is_file():
+            _INPUTS.add(Path(os.path.realpath(path)))
+    except (OSError, TypeError, ValueError):
+        pass
+
+
+def _never_replaced(out: Path, flag: str) -> None:
+    """Raise :class:`InputError` if ``out`` is a directory no result may replace as a whole."""
+    real = Path(os.path.realpath(out))
+    ours = f"allowed: a directory of its own for the results, e.g. {Path(out) / 'results'}"
+    if real == Path(real.anchor) or real == Path(os.path.realpath(Path.home())):
+        what = "the file system root" if real == Path(real.anchor) else "the home directory"
+        raise InputError(f"{flag}: {out}: is {what}; {ours}")
+    cwd = Path(os.path.realpath(os.getcwd()))
+    if cwd == real or real in cwd.parents:
+        raise InputError(f"{flag}: {out}: holds the current directory, which replacing it as a "
+                         f"whole would delete; {ours}")  # fmt: skip
+    for f in sorted(_INPUTS):
+        if real in f.parents:
+            raise InputError(f"{flag}: {out}: holds the input file {f}, which replacing it as a "
+                             f"whole would delete; {ours}")  # fmt: skip
+
+
+def foreign_entries(out: Path) -> list[str] | None:
+    """The entries of directory ``out`` that no jamctl run wrote there: None if ``out`` is not a
+    result of jamctl's (no readable marker), else the names its marker does not list (files
+    someone added since: replacing the directory would delete them)."""
+    try:
+        listed = json.loads((out / MARKER).read_text())["sha512"]
+        if not isinstance(listed, dict):
+            return None
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+    return sorted(p.name for p in out.iterdir() if p.name != MARKER and p.name not in listed)
 
 
 def check_target(out: str | Path, overwrite: bool = False, flag: str = "--out") -> Path:
@@ -61,12 +108,23 @@ def check_target(out: str | Path, overwrite: bool = False, flag: str = "--out") 
         raise InputError(
             f"{flag}: {out}: is a file; allowed: a new or empty directory, or one that jamctl wrote"
         )
-    if out.is_dir() and not overwrite and any(out.iterdir()) and not (out / MARKER).exists():
-        raise InputError(
-            f"{flag}: {out}: is a non-empty directory that jamctl did not write; "
-            "allowed: a new or empty directory or one jamctl wrote (or pass "
-            "--overwrite to replace it)"
-        )
+    if out.is_dir():
+        _never_replaced(out, flag)
+    if out.is_dir() and not overwrite and any(out.iterdir()):
+        extra = foreign_entries(out)
+        if extra is None:
+            raise InputError(
+                f"{flag}: {out}: is a non-empty directory that jamctl did not write; "
+                "allowed: a new or empty directory or one jamctl wrote (or pass "
+                "--overwrite to replace it)"
+            )
+        if extra:
+            shown = ", ".join(extra[:3]) + (f" and {len(extra) - 3} more" if len(extra) > 3 else "")
+            raise InputError(
+                f"{flag}: {out}: holds {shown}, which jamctl did not write and replacing the "
+                "directory would delete; allowed: a new directory, or pass --overwrite to "
+                "replace it with all it holds"
+            )
     anc = out.absolute().parent
     while not anc.exists():
         anc = anc.parent
@@ -97,8 +155,9 @@ def staged_output(
     """Yield a staging directory; on success it replaces ``out`` as a whole (see module doc).
     ``flag``: the target's name in messages."""
     out = check_target(out, overwrite, flag).absolute()
-    if out.is_symlink() and out.is_dir():  # write into the link's target; keep the link
-        out = Path(os.path.realpath(out))
+    if ".." in out.parts or (out.is_symlink() and out.is_dir()):
+        out = Path(os.path.realpath(out))  # a link's target (the link stays); no "..", which
+        # cannot be renamed
     before = _identity(out)
     created = []
     try:
@@ -153,10 +212,13 @@ def _recheck(out: Path, overwrite: bool, before: tuple | None, flag: str) -> Non
     now = _identity(out)
     if now is None:
         return
+    if out.is_dir():
+        _never_replaced(out, flag)
     if overwrite:
         if now == before:
             return
-    elif out.is_dir() and not out.is_symlink() and (now[2] or not any(out.iterdir())):
+    elif out.is_dir() and not out.is_symlink() and (foreign_entries(out) == []
+                                                     or not any(out.iterdir())):  # fmt: skip
         return
     raise InputError(
         f"{flag}: {out}: appeared or changed during the run and is not a result of jamctl's; "

@@ -16,7 +16,7 @@ from typing import Any
 
 from jamctl.errors import SceneError
 from jamctl.io import validate
-from jamctl.io.output import file_label
+from jamctl.io.output import file_label, note_input
 from jamctl.io.schedule import Schedule
 from jamctl.io.settings import InitialState, Parameters, SolverSettings
 
@@ -182,6 +182,7 @@ def load_scene(path: str | Path, overrides: list[tuple[str, Any]] | None = ()) -
             f"{path}: file: {path.stat().st_size} bytes; allowed: a scene file of "
             f"at most {MAX_SCENE_BYTES // 2**20} MiB (data belongs in CSV files)"
         )
+    note_input(path)
     try:
         raw = tomllib.loads(path.read_text(encoding="utf-8-sig"))
     except UnicodeDecodeError as e:

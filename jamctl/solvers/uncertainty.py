@@ -23,6 +23,7 @@ import numpy as np
 
 from jamctl.errors import InputError, SolverError
 from jamctl.io import validate as v
+from jamctl.io.output import note_input
 from jamctl.model import equations as model
 from jamctl.solvers.sensitivity import PARAMETERS
 
@@ -47,6 +48,7 @@ def load(path: str | Path) -> Uncertainty:
         raise InputError(f"{path}: file: no such uncertainty file; allowed: a regular file")
     if path.stat().st_size > 2**20:
         raise InputError(f"{path}: file: larger than 1 MiB; allowed: a calibration.json or TOML")
+    note_input(path)
     try:
         text = path.read_text(encoding="utf-8-sig")
     except (OSError, UnicodeDecodeError):

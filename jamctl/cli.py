@@ -24,7 +24,8 @@ EPILOG = (
     "3 solver failure; 4 a check or verification failed; 70 internal error (a bug: please "
     "report it with --debug); 130 interrupted (Ctrl-C), 143 terminated (SIGTERM). --out: a "
     "new or empty directory, or one jamctl wrote, is replaced as a whole on success; anything "
-    "else needs --overwrite."
+    "else needs --overwrite (never the current directory, a parent of it, the home directory "
+    "or one holding the scene)."
 )
 SET_HELP = (
     "override a [parameters] or [solver] key of the scene, e.g. rg=0.5, cells=128, "

@@ -180,6 +180,17 @@ def test_fitted_scene_runs(tmp_path):
         ),
         ("gamma,tau_cr_ratio,rg,sigma\n0,1,0.5,0.01\n1,1.02,0.5,0.01\n", "2 points for 3 free"),
         ("gamma,tau_cr_ratio,rg,sigma\n0,1,1.5,0.01\n", "rg: allowed"),
+        # finite data the fit cannot weigh: an internal error (inf in calibration.json) once
+        (
+            "gamma,tau_cr_ratio,rg,sigma\n0,1,0.5,0.01\n0.5,1.05,0.5,0.01\n1,1e300,0.5,0.01\n"
+            "1.5,1.1,0.5,0.01\n2,1.1,0.5,0.01\n",
+            "residuals .* overflow .* at point 3 of 5",
+        ),
+        (
+            "gamma,tau_cr_ratio,rg,sigma\n0,1,0.5,0.01\n0.5,1.05,0.5,1e-300\n1,1.1,0.5,0.01\n"
+            "1.5,1.1,0.5,0.01\n2,1.1,0.5,0.01\n",
+            "residuals .* overflow .* at point 2 of 5",
+        ),
     ],
 )
 def test_bad_data_is_a_one_line_error(tmp_path, csv, match):

@@ -54,7 +54,9 @@ def problem_from_scene(scene) -> tuple[Problem, dict]:
     cal = scene.calibrate
     unknown = sorted(set(cal) - OPTIONS)
     if unknown:
-        raise InputError(f"{where}: calibrate.{unknown[0]}: unknown; allowed: {sorted(OPTIONS)}")
+        raise InputError(
+            f"{where}: calibrate.{unknown[0]}: unknown; allowed: {', '.join(sorted(OPTIONS))}"
+        )
     free = cal.get("free")
     if not isinstance(free, dict) or not free:
         raise InputError(

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-from jamctl.errors import SolverError
+from jamctl.errors import InputError, SolverError
 from jamctl.io import plots
 from jamctl.io.data import problem_from_scene
 from jamctl.io.output import write_csv, write_json
@@ -60,8 +60,11 @@ def run_calibration(
                  "calibrate.starts", force)  # fmt: skip
     t0 = time.perf_counter()
     starts = start_points(prob, opts["starts"], opts["seed"])
-    runs = run_sweep(fit_chunk, [(prob, s) for s in starts], executor, scheduler, workers,
-                     chunk=1, label="calibrate", quiet=quiet)  # fmt: skip
+    try:
+        runs = run_sweep(fit_chunk, [(prob, s) for s in starts], executor, scheduler, workers,
+                         chunk=1, label="calibrate", quiet=quiet)  # fmt: skip
+    except InputError as err:  # data the fit cannot weigh (see levenberg_marquardt)
+        raise InputError(f"{scene.path}: {err}") from None
     ok = [r for r in runs if r["cost"] is not None and r["status"].startswith("converged")]
     if not ok:
         raise SolverError(f"calibrate: no start converged ({runs[0]['status']})")

@@ -26,7 +26,7 @@ from functools import cache
 import casadi as ca
 import numpy as np
 
-from jamctl.errors import SolverError
+from jamctl.errors import InputError, SolverError
 from jamctl.integrators import integrator
 from jamctl.model import equations as model
 from jamctl.model import strain
@@ -426,7 +426,15 @@ def levenberg_marquardt(prob: Problem, start, max_iter: int = 100) -> Fit:
     lo, hi = prob.lower, prob.upper
     th = np.clip(np.asarray(start, float), lo, hi)
     r, J, _ = residuals(prob, th)
-    cost, mu = 0.5 * r @ r, 1e-3
+    with np.errstate(over="ignore"):
+        cost, mu = 0.5 * r @ r, 1e-3
+    if not np.isfinite(cost):
+        k = int(np.argmax(np.where(np.isfinite(r), np.abs(r), np.inf)))
+        raise InputError(
+            f"data: the weighted residuals (model - data)/sigma overflow (|r| = {abs(r[k]):.3g} "
+            f"at point {k + 1} of {r.size}); allowed: data values and tolerances on the scale "
+            "of the model's ratios (of order one)"
+        )
     for it in range(1, max_iter + 1):
         g = J.T @ r
         A = J.T @ J

@@ -261,9 +261,11 @@ def test_an_infeasible_controller_ocp_falls_back_to_the_safest_move(write_scene)
         ("plant.noise", -0.1, "plant.noise"),
         ("estimator.estimate", ["beta"], "'beta' is not allowed"),
         ("plant.rg", 0.2, "cannot flow at control.level_max"),
+        ("plant.psi_c", 5.0, "cannot reach control.goal_strain = "),
         ("plant.colour", 1, "plant.colour: unknown key"),
         ("control.sample", 7.0, "whole number of samples"),
-        ("control.goal_strain", 50.0, "open-loop design on the model is infeasible"),
+        ("control.margin", 0.4, "open-loop design on the model is infeasible"),
+        ("control.goal_strain", 50.0, "cannot reach control.goal_strain = 50 by"),
     ],
 )
 def test_bad_control_input_is_one_line_exit_2(write_scene, tmp_path, key, value, words):
@@ -406,7 +408,8 @@ def test_property_a_closed_loop_never_reports_an_impossible_number(write_scene, 
     """A plant unlike the model: inside the admissible set every reported quantity is finite
     (tractions within the actuator's bounds, orientations in [0, 1], margins and work finite)
     and the summary's jam is the plant record's; a plant outside the set, or one that no
-    traction within the bounds keeps flowing, is refused in one line before the loop runs."""
+    traction within the bounds keeps flowing or brings to the goal in time, is refused in one
+    line before the loop runs."""
     from jamctl.errors import InputError
     from jamctl.model import admissible
     from jamctl.model.equations import shape_vector
@@ -420,7 +423,8 @@ def test_property_a_closed_loop_never_reports_an_impossible_number(write_scene, 
         res = jamctl.control(path)
     except InputError as e:  # outside the set; or a plant no traction in bounds keeps flowing
         assert "\n" not in str(e)
-        assert ("eta" in str(e)) if not inside else "cannot flow at control.level_max" in str(e)
+        said = ("cannot flow at control.level_max", "cannot reach control.goal_strain")
+        assert ("eta" in str(e)) if not inside else any(w in str(e) for w in said)
         return
     assert inside
     steps, s = res.data["steps"], res.data["summary"]

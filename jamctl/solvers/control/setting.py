@@ -76,13 +76,23 @@ def plant_facts(scene: Scene, plant: PlantSettings, control: ControlSettings,
 
 def check_plant(scene, plant: PlantSettings, nominal, control: ControlSettings,
                 where: str) -> None:  # fmt: skip
-    """A plant that jams at level_max on its own reversal path cannot be kept flowing."""
-    thr = plant_facts(scene, plant, control, nominal.tau_s)["threshold_sigma_n"]
+    """A plant that jams at level_max on its own reversal path cannot be kept flowing, and one
+    whose fastest reversal (level_max throughout) is slower than final_time cannot reach the
+    goal: both are refused before any run."""
+    facts = plant_facts(scene, plant, control, nominal.tau_s)
+    thr = facts["threshold_sigma_n"]
     if control.level_max * nominal.tau_s <= thr:
         raise SceneError(
             f"{where}: plant: it cannot flow at control.level_max = {control.level_max:g}: its "
             f"jamming threshold along the reversal reaches {thr / nominal.tau_s:.4g} (units of "
             f"the model's tau_cr^s); allowed: a plant whose threshold stays below level_max"
+        )
+    if facts["T_fastest"] > control.final_time:
+        raise SceneError(
+            f"{where}: plant: it cannot reach control.goal_strain = {control.goal_strain:g} by "
+            f"control.final_time = {control.final_time:g}: at level_max throughout it takes "
+            f"t_hat = {facts['T_fastest']:.4g}; allowed: a later final_time, a smaller goal "
+            "or a higher level_max"
         )
 
 

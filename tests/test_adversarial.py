@@ -467,3 +467,11 @@ def test_interrupt_leaves_previous_out_untouched(tmp_path, sig, status, cmd):
     assert err.strip().splitlines()[-1] == "jamctl: interrupted"
     assert {p.name: p.read_bytes() for p in out.iterdir()} == before
     assert sorted(p.name for p in tmp_path.iterdir()) == ["out"]  # nothing new, no staging
+
+
+def test_integer_ranges_are_written_in_full():
+    from jamctl.io.validate import Range
+
+    assert Range(0, 2**32 - 1, integer=True).words() == "an integer in [0, 4294967295]"
+    assert Range(1e-14, 1e-2).words() == "a finite number in [1e-14, 0.01]"
+    assert Range(0, None, lo_open=True).words() == "a finite number > 0"

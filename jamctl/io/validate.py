@@ -35,17 +35,21 @@ class Range:
 
     def words(self) -> str:
         what = "an integer" if self.integer else "a finite number"
-        lo, hi = self.lo, self.hi
+        lo, hi = (None if b is None else _bound(b, self.integer) for b in (self.lo, self.hi))
         if lo is not None and hi is not None:
             return (
-                f"{what} in {'(' if self.lo_open else '['}{lo:g}, "
-                f"{hi:g}{')' if self.hi_open else ']'}"
+                f"{what} in {'(' if self.lo_open else '['}{lo}, {hi}{')' if self.hi_open else ']'}"
             )
         if lo is not None:
-            return f"{what} {'>' if self.lo_open else '>='} {lo:g}"
+            return f"{what} {'>' if self.lo_open else '>='} {lo}"
         if hi is not None:
-            return f"{what} {'<' if self.hi_open else '<='} {hi:g}"
+            return f"{what} {'<' if self.hi_open else '<='} {hi}"
         return what
+
+
+def _bound(b: float, integer: bool) -> str:
+    """A range's bound as words: an integer range's bounds in full (4294967295, not 4.29e+09)."""
+    return str(int(b)) if integer and float(b).is_integer() else f"{b:g}"
 
 
 ANY = Range()

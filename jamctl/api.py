@@ -176,12 +176,13 @@ def shape_vector(where: str = "api", **keys) -> tuple:
     """The Eq. (5) shape vector from ``SHAPE_KEYS`` keywords, validated as scene keys (at
     r_g = 0, where every factor is admissible: the caller checks its own shapes with
     :mod:`jamctl.model.admissible`)."""
-    from jamctl.io.settings import Parameters
+    from jamctl.io.settings import Parameters, check_direct
 
     bad = set(keys) - set(SHAPE_KEYS)
     if bad:
         raise InputError(f"{where}: {sorted(bad)[0]}: unknown; allowed: {', '.join(SHAPE_KEYS)}")
     P = Parameters.from_table({**Parameters.defaults(), "rg": 0.0, **keys}, where)
+    check_direct(keys, where)
     return tuple(P.shape_vector())
 
 

@@ -475,3 +475,22 @@ def test_integer_ranges_are_written_in_full():
     assert Range(0, 2**32 - 1, integer=True).words() == "an integer in [0, 4294967295]"
     assert Range(1e-14, 1e-2).words() == "a finite number in [1e-14, 0.01]"
     assert Range(0, None, lo_open=True).words() == "a finite number > 0"
+
+
+@pytest.mark.parametrize("direct, const", [("lam", "lambda_k"), ("psi", "psi_c"), ("psi", "psi_k"),
+                                           ("eta", "eta_c"), ("eta", "eta_k")])  # fmt: skip
+def test_a_factor_given_directly_with_its_constant_is_refused(direct, const, tmp_path, capsys):
+    """lam with lambda_k (psi with psi_c or psi_k, eta with eta_c or eta_k): the constant would
+    be silently ignored; refused in the scene, by --set and as API keywords."""
+    import jamctl
+
+    out = str(tmp_path / "out")
+    argv = ["run", SCENE, "--out", out, "--set", f"{direct}=0.5", "--set", f"{const}=0.7"]
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert f"parameters.{const}: has no effect with parameters.{direct}" in err
+    with pytest.raises(jamctl.InputError, match=f"{const}: has no effect"):
+        jamctl.critical_shear(0.6, **{direct: 0.5, const: 0.7})
+    assert not (tmp_path / "out").exists()
+    assert main(["run", SCENE, "--out", out, "--set", f"{direct}=0.5", "--quiet", "--accuracy",
+                 "fast"]) == 0  # alone, the factor is a scene key like any other  # fmt: skip

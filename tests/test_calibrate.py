@@ -108,6 +108,13 @@ def test_lambda_given_directly_hides_lambda_k(tmp_path):
     res = jamctl.calibrate(scene(tmp_path, free, extra="lam = 0.6"))
     dirs = [set(c["direction"]) for c in res["identifiability"]["unidentifiable"]]
     assert {"lambda_k"} in dirs
+    # its fitted.toml runs: lambda_k, which lam makes inert (and is refused beside it), is
+    # written as a comment
+    res.save(tmp_path / "o")
+    text = (tmp_path / "o" / "fitted.toml").read_text()
+    assert "\n# lambda_k = " in text and "\nlam = 0.6" in text
+    fitted = jamctl.load_scene(tmp_path / "o" / "fitted.toml")
+    assert fitted.parameters.lam == 0.6
 
 
 def test_bounds_and_multistart(tmp_path):

@@ -18,7 +18,7 @@ from jamctl.errors import SceneError
 from jamctl.io import validate
 from jamctl.io.output import file_label, note_input
 from jamctl.io.schedule import Schedule
-from jamctl.io.settings import InitialState, Parameters, SolverSettings
+from jamctl.io.settings import InitialState, Parameters, SolverSettings, check_direct
 
 #: Defaults of the tables, from the typed settings (sources: docs, The model).
 DEFAULT_PARAMETERS: dict[str, Any] = Parameters.defaults()
@@ -236,6 +236,7 @@ def load_scene(path: str | Path, overrides: list[tuple[str, Any]] | None = ()) -
             tables["parameters" if key == "cells" else "solver"][key] = value
     where = str(path)
     parameters = Parameters.from_table(tables["parameters"], where)
+    check_direct({k: tables["parameters"][k] for k in given if k in tables["parameters"]}, where)
     solver = SolverSettings.from_table(tables["solver"], where)
     initial = InitialState.from_table(tables["initial"], where)
     if initial.band_rg is not None:

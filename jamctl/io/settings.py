@@ -121,9 +121,15 @@ class Parameters(Settings):
     psi_k: float = _spec(4.0, v.NON_NEGATIVE, "Eq. 5: psi = psi_c exp(-psi_k r_g^2)")
     eta_c: float = _spec(0.746, v.NON_NEGATIVE, "Eq. 5: eta = eta_c atan(eta_k |r_g|)")
     eta_k: float = _spec(4.266, v.NON_NEGATIVE, "Eq. 5: eta = eta_c atan(eta_k |r_g|)")
-    lam: float | None = _spec(None, _optional(v.Range(-1, 1)), "lambda given directly (one shape)")
-    psi: float | None = _spec(None, _optional(v.POSITIVE), "psi given directly (one shape)")
-    eta: float | None = _spec(None, _optional(v.Range(0, 1, False, True)), "eta given directly")
+    lam: float | None = _spec(
+        None, _optional(v.Range(-1, 1)), "lambda given directly (one shape; not with lambda_k)"
+    )
+    psi: float | None = _spec(
+        None, _optional(v.POSITIVE), "psi given directly (one shape; not with psi_c, psi_k)"
+    )
+    eta: float | None = _spec(
+        None, _optional(v.Range(0, 1, False, True)), "eta given directly (not with eta_c, eta_k)"
+    )
     rate_magnitude: str = _spec(
         "letter", ("letter", "frobenius"), "D' = sqrt(2 D':D') (letter) or sqrt(D':D')"
     )
@@ -140,6 +146,26 @@ class Parameters(Settings):
         consts = {k: self[k] for k in ("lambda_k", "psi_c", "psi_k", "eta_c", "eta_k")}
         over = {"lambda": self.lam, "psi": self.psi, "eta": self.eta}
         return shape_vector(consts, over, self.rate_magnitude)
+
+
+#: Eq. (5) factors that can be given directly, and the constants they then replace.
+DIRECT = {"lam": ("lambda", ("lambda_k",)), "psi": ("psi", ("psi_c", "psi_k")),
+          "eta": ("eta", ("eta_c", "eta_k"))}  # fmt: skip
+
+
+def check_direct(given: Mapping[str, Any], where: str | None) -> None:
+    """A factor given directly (``lam``, ``psi``, ``eta``) with a constant of the Eq. (5) form
+    it replaces (``lambda_k``; ``psi_c``, ``psi_k``; ``eta_c``, ``eta_k``) also given: that
+    constant would have no effect, so the pair is refused. ``given``: the keys the user set."""
+    for key, (name, consts) in DIRECT.items():
+        if given.get(key) is None:
+            continue
+        for c in consts:
+            if c in given:
+                raise v.InputError(
+                    f"{where + ': ' if where else ''}parameters.{c}: has no effect with "
+                    f"parameters.{key}, which gives {name} directly; allowed: one of the two"
+                )
 
 
 #: Smallest jam_margin per unit of reltol: IDAS's error of the stress margin off the orientation

@@ -130,8 +130,14 @@ def _write_fitted(path: Path, scene, prob, theta) -> None:
         "",
         "[parameters]",
     ]
+    from jamctl.io.settings import DIRECT
+
+    hidden = {c for key, (_, consts) in DIRECT.items() if P.get(key) is not None for c in consts}
     for k, val in P.items():
         if val is None:
+            continue
+        if k in hidden:  # no effect beside the factor given directly (and refused with it)
+            lines.append(f"# {k} = {_toml(val)}: no effect, its factor is given directly")
             continue
         lines.append(f"{k} = {_toml(val)}")
     reading = "coupled" if P["normal_stress_coupling"] else "uncoupled"

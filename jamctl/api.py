@@ -80,7 +80,7 @@ def load_scene(path: str | Path, overrides: dict[str, Any] | None = None, **keys
     any table's key by its dotted name (``{"protocol.level_max": 1.15}``)."""
     from jamctl.io.scene import load_scene as load_scene_file
 
-    return load_scene_file(path, [*(overrides or {}).items(), *keys.items()])
+    return load_scene_file(path, [*(overrides or {}).items(), *keys.items()], label="keyword")
 
 
 def simulate(
@@ -206,7 +206,9 @@ def critical_shear(
     from jamctl.jobs.critical_record import critical_record, make_record
     from jamctl.model import admissible
 
-    many = not np.isscalar(rg)
+    many = not np.isscalar(rg) and rg is not None
+    if many and not isinstance(rg, (Sequence, np.ndarray)):  # a set has no order; None no rg
+        raise InputError(f"rg: {rg!r} is not allowed; allowed: a number in (-1, 1) or a list")
     rgs = [v.number("rg", r, v.OPEN_UNIT) for r in (rg if many else [rg])]
     levels = [] if levels is None else [levels] if np.isscalar(levels) else list(levels)
     levels = v.distinct_levels("levels", [v.number("levels", lv, v.POSITIVE) for lv in levels])

@@ -233,3 +233,16 @@ def test_numpy_scalars_no_levels_and_what_is_not_a_scene():
                 fn(bad)
     with pytest.raises(SolverError, match=r"could not integrate to gamma = 1e\+07"):
         jamctl.critical_shear(0.6).curves(1e7, 10)
+
+
+def test_api_arguments_of_the_wrong_kind_are_input_errors(tmp_path):
+    """rg=None or a set (an internal TypeError once), a keyword override named as a keyword
+    (not as the CLI's --set), an uncertainty path that is a directory named as such."""
+    for rg in (None, {0.6}):
+        with pytest.raises(jamctl.InputError, match="^rg: "):
+            jamctl.critical_shear(rg)
+    assert len(jamctl.critical_shear(range(0, 1))) == 1  # any sequence is a list of shapes
+    with pytest.raises(jamctl.InputError, match=r"keyword colour: unknown key"):
+        jamctl.load_scene("fig5_no_jam", colour=1)
+    with pytest.raises(jamctl.InputError, match="file: not a regular file"):
+        jamctl.phase_diagram(points=3, uncertainty=tmp_path)

@@ -167,9 +167,11 @@ def merge_table(path, name, given, defaults):
     return out
 
 
-def load_scene(path: str | Path, overrides: list[tuple[str, Any]] | None = ()) -> Scene:
+def load_scene(path: str | Path, overrides: list[tuple[str, Any]] | None = (),
+               label: str = "--set") -> Scene:  # fmt: skip
     """Read, merge defaults, apply ``--set`` overrides and validate a scene file (a path, or the
-    name of a bundled scene: :func:`resolve`)."""
+    name of a bundled scene: :func:`resolve`). ``label``: how messages name an override
+    (``--set``; the API's ``keyword``)."""
     path = resolve(path)
     if path.is_dir():
         raise SceneError(f"{path}: file: is a directory; allowed: a scene file (TOML)")
@@ -210,7 +212,7 @@ def load_scene(path: str | Path, overrides: list[tuple[str, Any]] | None = ()) -
             owner = next((k for k, ts in KIND_TABLES.items() if table in ts), None)
             if owner is not None and owner != kind:
                 raise SceneError(
-                    f'{path}: --set {key}: applies to kind = "{owner}" scenes only; this scene '
+                    f'{path}: {label} {key}: applies to kind = "{owner}" scenes only; this scene '
                     f'is kind = "{kind}" (an option the scene ignores is refused)'
                 )
             tab = raw.setdefault(table, {})
@@ -219,7 +221,7 @@ def load_scene(path: str | Path, overrides: list[tuple[str, Any]] | None = ()) -
             tab[sub] = value
         else:
             raise SceneError(
-                f"{path}: --set {key}: unknown table; allowed: {', '.join(sorted(SET_TABLES))}"
+                f"{path}: {label} {key}: unknown table; allowed: {', '.join(sorted(SET_TABLES))}"
             )
     tables = {name: merge_table(path, name, raw.get(name, {}), d) for name, d in TABLES.items()}
     given = {k for n in ("parameters", "solver") for k in raw.get(n, {})}
@@ -227,7 +229,7 @@ def load_scene(path: str | Path, overrides: list[tuple[str, Any]] | None = ()) -
         owners = [n for n, d in TABLES.items() if key in d and n != "loading"]
         if not owners:
             allowed = sorted(k for n, d in TABLES.items() if n != "loading" for k in d)
-            raise SceneError(f"{path}: --set {key}: unknown key; allowed: {', '.join(allowed)}")
+            raise SceneError(f"{path}: {label} {key}: unknown key; allowed: {', '.join(allowed)}")
         tables[owners[0]][key] = value
         given.add(key)
     acc = _choice(path, "solver.accuracy", tables["solver"]["accuracy"], tuple(PRESETS))

@@ -45,7 +45,8 @@ def load(path: str | Path) -> Uncertainty:
     """Means and covariance from a ``calibration.json`` or an ``[uncertainty]`` TOML file."""
     path = Path(path)
     if not path.is_file():
-        raise InputError(f"{path}: file: no such uncertainty file; allowed: a regular file")
+        what = "not a regular file" if path.exists() else "no such uncertainty file"
+        raise InputError(f"{path}: file: {what}; allowed: a calibration.json or TOML file")
     if path.stat().st_size > 2**20:
         raise InputError(f"{path}: file: larger than 1 MiB; allowed: a calibration.json or TOML")
     note_input(path)

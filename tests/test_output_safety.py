@@ -162,3 +162,22 @@ def test_a_file_added_to_a_result_is_not_deleted_without_overwrite(tmp_path, cap
     assert (out / "my_notes.txt").read_text() == "keep me"
     assert _run(scene, out, "--overwrite") == 0
     assert not (out / "my_notes.txt").exists() and (out / "summary.json").is_file()
+
+
+def test_out_names_that_cannot_be_made_are_refused_before_the_run(tmp_path, capsys):
+    """A name too long, a dangling link, a loop of links (as --out or on its way): each was an
+    internal error or a whole run ending in a misleading "changed during the run"."""
+    scene = PROBLEMS / "fig4_double_reversal.toml"
+    (tmp_path / "dangling").symlink_to(tmp_path / "nowhere")
+    (tmp_path / "loop_a").symlink_to(tmp_path / "loop_b")
+    (tmp_path / "loop_b").symlink_to(tmp_path / "loop_a")
+    for out, says in ((tmp_path / ("x" * 300), "File name too long"),
+                      (tmp_path / "new" / ("x" * 300) / "x", "File name too long"),
+                      (tmp_path / "dangling", "is a symbolic link to"),
+                      (tmp_path / "loop_a", "does not exist or loops"),
+                      (tmp_path / "loop_a" / "sub", "loop_a is a symbolic link"),
+                      (tmp_path / "dangling" / "sub", "dangling is a symbolic link")):  # fmt: skip
+        assert _run(scene, out) == 2
+        err = capsys.readouterr().err
+        assert says in err and len(err.strip().splitlines()) == 1, err
+    assert not (tmp_path / "nowhere").exists() and not (tmp_path / "new").exists()

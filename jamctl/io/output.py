@@ -96,6 +96,15 @@ def foreign_entries(out: Path) -> list[str] | None:
 def check_target(out: str | Path, overwrite: bool = False, flag: str = "--out") -> Path:
     """Raise :class:`InputError` if ``out`` may not be (re)written; return it as a Path.
     ``flag``: how the caller names the target in messages (``--out``, or ``save: out``)."""
+    try:
+        return _check_target(out, overwrite, flag)
+    except OSError as e:  # a name too long, a loop of links, a folder that cannot be read
+        raise InputError(
+            f"{flag}: {out}: {e.strerror or e}; allowed: a directory path that can be created"
+        ) from None
+
+
+def _check_target(out, overwrite: bool, flag: str) -> Path:
     if not isinstance(overwrite, bool):
         what = "--overwrite" if flag == "--out" else flag.replace("out", "overwrite")
         raise InputError(f"{what}: {overwrite!r} is not allowed; allowed: True or False")
@@ -104,6 +113,11 @@ def check_target(out: str | Path, overwrite: bool = False, flag: str = "--out") 
     if not str(out).strip():
         raise InputError(f"{flag}: '' is not allowed; allowed: a directory path")
     out = Path(out)
+    if out.is_symlink() and not out.exists():
+        raise InputError(
+            f"{flag}: {out}: is a symbolic link to {os.readlink(out)}, which does not exist or "
+            "loops; allowed: a directory, or a link to one"
+        )
     if out.exists() and not out.is_dir():
         raise InputError(
             f"{flag}: {out}: is a file; allowed: a new or empty directory, or one that jamctl wrote"
@@ -127,6 +141,11 @@ def check_target(out: str | Path, overwrite: bool = False, flag: str = "--out") 
             )
     anc = out.absolute().parent
     while not anc.exists():
+        if anc.is_symlink():  # a dangling link or a loop of links on the way
+            raise InputError(
+                f"{flag}: {out}: {anc} is a symbolic link to {os.readlink(anc)}, which does not "
+                "exist or loops; allowed: a path through existing directories or new names"
+            )
         anc = anc.parent
     if not anc.is_dir():
         raise InputError(f"{flag}: {out}: {anc} is a file; allowed: a path under a directory")

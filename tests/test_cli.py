@@ -282,3 +282,13 @@ def test_scenes_lists_and_copies_and_names_what_is_missing(tmp_path, capsys):
         assert main(["scenes", *argv]) == 2
         err = capsys.readouterr().err
         assert says in err and len(err.strip().splitlines()) == 1, err
+
+
+def test_a_scene_that_is_a_fifo_or_a_device_is_named_so(tmp_path, capsys):
+    from jamctl.cli import main
+
+    os.mkfifo(tmp_path / "scene.toml")
+    for path in (tmp_path / "scene.toml", "/dev/null"):
+        assert main(["run", str(path), "--out", str(tmp_path / "o")]) == 2
+        assert "file: not a regular file" in capsys.readouterr().err
+    assert not (tmp_path / "o").exists()

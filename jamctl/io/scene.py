@@ -175,6 +175,8 @@ def load_scene(path: str | Path, overrides: list[tuple[str, Any]] | None = (),
     path = resolve(path)
     if path.is_dir():
         raise SceneError(f"{path}: file: is a directory; allowed: a scene file (TOML)")
+    if path.exists() and not path.is_file():  # a FIFO, a device, a socket
+        raise SceneError(f"{path}: file: not a regular file; allowed: a scene file (TOML)")
     if not path.is_file():
         names = ", ".join(bundled_scenes())
         raise SceneError(f"{path}: file: no such scene file; allowed: a scene file or a "

@@ -53,3 +53,29 @@ def test_calibration_json_as_input(tmp_path):
     (tmp_path / "x.toml").write_text("[uncertainty]\nbeta = [1.0, 0.1]\n")
     with pytest.raises(InputError, match="beta: allowed parameters: mu_s"):
         U.load(tmp_path / "x.toml")
+
+
+def test_a_spread_of_zero_or_a_foreign_table_is_refused_and_a_failed_draw_is_reported(
+    tmp_path, monkeypatch
+):
+    """sd = 0 (once a NaN band and an internal error), a table beside [uncertainty] (once
+    ignored); a draw CVODES cannot integrate (a huge psi: CV_TOO_MUCH_WORK, once an internal
+    error) is a failed sample, reported."""
+    (tmp_path / "z.toml").write_text("[uncertainty]\npsi_c = [0.85, 0.0]\n")
+    with pytest.raises(InputError, match=r"psi_c\[1\]: 0.0 is out of range; allowed: a finite "):
+        U.load(tmp_path / "z.toml")
+    (tmp_path / "e.toml").write_text("[uncertainty]\npsi_c = [0.85, 0.02]\n[draws]\nn = 5\n")
+    with pytest.raises(InputError, match="draws: unknown key; allowed: uncertainty"):
+        U.load(tmp_path / "e.toml")
+    from jamctl import buffers
+
+    real = buffers.call
+
+    def stalls(fn, *a, **k):
+        if "stacked" in fn.name():
+            raise RuntimeError('CVode returned "CV_TOO_MUCH_WORK"')
+        return real(fn, *a, **k)
+
+    monkeypatch.setattr(buffers, "call", stalls)
+    out = U.sample_chunk([([0.3, 0.6], U.base_vector(0.0, 0.38, True), ("psi_c",), [0.9])])
+    assert out[0].startswith("failed: strain path: cvodes could not integrate the grid")

@@ -255,7 +255,9 @@ def _uncertainty(out, bnd, st, unc, samples, seed, executor, scheduler, workers,
         "truncation": "draws outside the admissible set (scene ranges, 0 <= eta < 1 over the "
         "r_g range) are rejected: the normal distribution truncated to it",
         "failed_samples": b["failed_samples"],
-        "max_rel_diff_sd_sampled_vs_linear": float(np.nanmax(np.abs(ratio - 1))),
+        "max_rel_diff_sd_sampled_vs_linear": (
+            float(np.nanmax(np.abs(ratio - 1))) if np.isfinite(ratio).any() else None
+        ),
         "seed": seed,
     }
 

@@ -302,7 +302,14 @@ def stacked_grid(a0, par, tol: float, npts: int, columns: int | None = None) -> 
         par = np.hstack([par, rest])
     F = _stacked_integrator(float(tol), int(npts), N)
     p = np.vstack([par[:2], _stacked_factors(par[2:])])
-    xf = buffers.call(F, x0=a0.ravel(order="F"), p=p.ravel(order="F"))[0]
+    try:
+        xf = buffers.call(F, x0=a0.ravel(order="F"), p=p.ravel(order="F"))[0]
+    except RuntimeError as err:  # e.g. a stiff draw (a huge psi) CVODES cannot step through
+        from jamctl import interrupt
+
+        interrupt.check(err)
+        raise SolverError(f"strain path: cvodes could not integrate the grid of {n} shapes: "
+                          f"{failure(err)}") from None  # fmt: skip
     return xf.reshape(3, N, npts, order="F")[:, :n]
 
 

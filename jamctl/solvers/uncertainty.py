@@ -61,9 +61,13 @@ def load(path: str | Path) -> Uncertainty:
         names, mean, cov, model = _from_calibration(path, text)
     else:
         try:
-            tab = tomllib.loads(text).get("uncertainty")
+            doc = tomllib.loads(text)
         except tomllib.TOMLDecodeError as e:
             raise InputError(f"{path}: file: not valid TOML ({' '.join(str(e).split())})") from None
+        extra = sorted(set(doc) - {"uncertainty"})
+        if extra:
+            raise InputError(f"{path}: {extra[0]}: unknown key; allowed: uncertainty")
+        tab = doc.get("uncertainty")
         if not isinstance(tab, dict) or not tab:
             raise InputError(f"{path}: uncertainty: required, name = [mean, sd]")
         names = tuple(tab)
@@ -73,7 +77,7 @@ def load(path: str | Path) -> Uncertainty:
             if not (isinstance(val, list) and len(val) == 2):
                 raise InputError(f"{path}: uncertainty.{n}: allowed: [mean, sd]")
             mean.append(v.number(f"uncertainty.{n}[0]", val[0], v.POSITIVE, str(path)))
-            sd.append(v.number(f"uncertainty.{n}[1]", val[1], v.NON_NEGATIVE, str(path)))
+            sd.append(v.number(f"uncertainty.{n}[1]", val[1], v.POSITIVE, str(path)))
         mean, cov = np.array(mean), np.diag(np.square(sd))
     for n in names:
         if n not in NAMES:

@@ -96,12 +96,12 @@ class CaseResult:
 
     def plot(self):
         """Shear rate and strain against t_hat (a ``matplotlib.figure.Figure``)."""
-        return plots.rate_strain([self], f"case {self.label}")
+        return plots.rate_strain([self], plots.case_words(self.label))
 
     def plot_fields(self):
         """Layered cases: local shear rate and A_p over (t_hat, y/H)."""
         self._need_layered()
-        return plots.fields(self, f"case {self.label}: local fields")
+        return plots.fields(self, f"{plots.case_words(self.label)}: local fields")
 
     def to_xarray(self):
         """Layered fields as an ``xarray.Dataset`` (dims ``t_hat``, ``y``; extra ``xarray``).
@@ -248,7 +248,9 @@ class SimulationResult:
                                 c.field_A_p[k, i],
                             ]
                         )
-                title = f"{self.scene}, case {c.label}"
+                title = (f"{plots.parameter_title(self.summary['parameters'])}; "
+                         f"{plots.case_words(c.label)}; layered model, "
+                         f"{self.summary['model_cells']} cells")  # fmt: skip
                 plots.save(plots.fields(c, title), out / f"fields_{file_label(c.label)}.png")
                 _maybe_netcdf(c, out / f"fields_{file_label(c.label)}.nc")
             write_csv(out / "fields.csv", ["case", "t_hat", "y_over_H", "shear_rate", "A_p"], frows)

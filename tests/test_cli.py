@@ -292,3 +292,18 @@ def test_a_scene_that_is_a_fifo_or_a_device_is_named_so(tmp_path, capsys):
         assert main(["run", str(path), "--out", str(tmp_path / "o")]) == 2
         assert "file: not a regular file" in capsys.readouterr().err
     assert not (tmp_path / "o").exists()
+
+
+def test_a_folder_named_like_a_bundled_scene_does_not_hide_it(tmp_path, monkeypatch):
+    """`jamctl run fig5_no_jam --out fig5_no_jam`, run twice: the second run once read the
+    first one's output folder as the scene ("is a directory")."""
+    from jamctl.io.scene import BUNDLED, resolve
+
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "fig5_no_jam").mkdir()
+    assert resolve("fig5_no_jam") == BUNDLED / "fig5_no_jam.toml"
+    (tmp_path / "fig5_no_jam.toml").write_text("mine")
+    assert (
+        resolve("fig5_no_jam.toml") == tmp_path / "fig5_no_jam.toml"
+        or resolve("fig5_no_jam.toml").resolve() == (tmp_path / "fig5_no_jam.toml").resolve()
+    )

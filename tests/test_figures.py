@@ -94,3 +94,24 @@ def test_protocol_figure_is_titled_by_the_parameters_run():
     assert "$r_g$ = 0.6" in title and r"$\psi_c$ = 0.8" in title and "protocol_least" not in title
     assert f"{d.value:.5g}" in title
     _no_code(_texts(d.plot()))
+
+
+def test_named_cases_and_layered_fields_are_titled_by_what_ran(tmp_path, monkeypatch):
+    """A [[cases]] schedule's name is its legend (it once read "|tau_b| = ramp tau_cr^s"); a
+    layered case's fields figure is titled by the parameters, the case and the model (it once
+    read "layered_disordered_band, case 1.3": the scene's file name)."""
+    scene = tmp_path / "s.toml"
+    scene.write_text('description = "named"\n[parameters]\nrg = 0.6\ncells = 8\n'
+                     '[solver]\nmodel = "layered"\n[[cases]]\nlabel = "ramp"\npre = 1.2\n'
+                     'schedule = [[0.0, 1.2], [40.0, 1.3]]\n')  # fmt: skip
+    res = jamctl.simulate(jamctl.load_scene(scene, accuracy="fast"))
+    legend = [t.get_text() for t in res.plot().axes[0].get_legend().get_texts()]
+    assert legend == ["ramp"]
+    assert plots.case_words("1.13") == r"$|\tau_b|$ = 1.13 $\tau_{cr}^s$"
+    saved = {}
+    monkeypatch.setattr(plots, "save", lambda fig, path: saved.setdefault(path.name, fig))
+    res.save(tmp_path / "out")
+    title = saved["fields_ramp.png"].axes[0].get_title()
+    assert "$r_g$ = 0.6" in title and "ramp" in title and "layered model, 8 cells" in title
+    assert "s.toml" not in title and "case" not in title
+    _no_code(_texts(saved["fields_ramp.png"]))

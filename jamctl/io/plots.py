@@ -65,6 +65,16 @@ def parameter_title(P, flow: bool = True) -> str:
     return ", ".join(parts)
 
 
+def case_words(label: str) -> str:
+    """A simulated case in a legend or title: a level case (``loading.levels``, labelled by
+    its level) as the traction it holds, a named ``[[cases]]`` schedule by its name."""
+    try:
+        float(label)
+    except (TypeError, ValueError):
+        return str(label)
+    return rf"$|\tau_b|$ = {label} $\tau_{{cr}}^s$"
+
+
 def subplots(nrows: int = 1, ncols: int = 1, figsize=(7.0, 5.0), **kw):
     """A new ``Figure`` with an axes grid (``Figure.subplots`` keywords), constrained layout,
     in the house style."""
@@ -136,8 +146,7 @@ def rate_strain(cases, title: str):
         if len(t_all) > 1 and t_all[0] == t_all[1]:  # the row before the first reversal
             keep[0] = False
         t = t_all[keep]
-        ax1.plot(t, np.asarray(case.shear_rate)[keep],
-                 label=rf"$|\tau_b|$ = {case.label} $\tau_{{cr}}^s$", **st)  # fmt: skip
+        ax1.plot(t, np.asarray(case.shear_rate)[keep], label=case_words(case.label), **st)
         ax2.plot(t, np.asarray(case.gamma)[keep], **st)
         events = (getattr(case, "summary", None) or {}).get("events", [])
         for ev in events:

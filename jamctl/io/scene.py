@@ -82,13 +82,14 @@ def bundled_scenes() -> dict[str, tuple[Path, str]]:
 
 
 def resolve(scene: str | Path) -> Path:
-    """A scene file: ``scene`` itself if it exists (a path always wins), else the bundled scene
-    of that name (``fig4_double_reversal`` or ``fig4_double_reversal.toml``)."""
+    """A scene file: ``scene`` itself if it is a file (a path always wins over a name), else the
+    bundled scene of that name (``fig4_double_reversal`` or ``fig4_double_reversal.toml``;
+    also where a folder of that name, e.g. an earlier ``--out``, sits in the current one)."""
     if not isinstance(scene, (str, os.PathLike)) or not str(scene).strip():
         raise SceneError(f"scene: {scene!r} is not allowed; allowed: a Scene, the path of a "
                          "scene file or the name of a bundled scene")  # fmt: skip
     path = Path(scene)
-    if path.exists() or len(path.parts) != 1:
+    if (path.exists() and not path.is_dir()) or len(path.parts) != 1:
         return path
     named = BUNDLED / (path.name if path.suffix == ".toml" else f"{path.name}.toml")
     return named if named.is_file() else path

@@ -303,7 +303,4 @@ def test_a_folder_named_like_a_bundled_scene_does_not_hide_it(tmp_path, monkeypa
     (tmp_path / "fig5_no_jam").mkdir()
     assert resolve("fig5_no_jam") == BUNDLED / "fig5_no_jam.toml"
     (tmp_path / "fig5_no_jam.toml").write_text("mine")
-    assert (
-        resolve("fig5_no_jam.toml") == tmp_path / "fig5_no_jam.toml"
-        or resolve("fig5_no_jam.toml").resolve() == (tmp_path / "fig5_no_jam.toml").resolve()
-    )
+    assert resolve("fig5_no_jam.toml").read_text() == "mine"  # a file of that name wins

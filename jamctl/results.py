@@ -284,6 +284,10 @@ def _read_csv(path: Path, data: bytes | None) -> tuple[list[str], list[list[str]
     return rows[0], rows[1:]
 
 
+def _no_constant(name: str):
+    raise ValueError(f"{name} is not JSON")
+
+
 def load_result(path: str | Path) -> SimulationResult:
     """Read a result directory written by ``SimulationResult.save`` (or ``jamctl run``)."""
     from jamctl.io.output import read_consistent
@@ -297,9 +301,10 @@ def load_result(path: str | Path) -> SimulationResult:
         )
     files = read_consistent(path, ["summary.json", "timeseries.csv", "fields.csv"])
     try:
-        summary = json.loads(files["summary.json"].decode("utf-8"))
+        summary = json.loads(files["summary.json"].decode("utf-8"), parse_constant=_no_constant)
     except (UnicodeDecodeError, ValueError):
-        raise InputError(f"{summary_file}: file: not valid JSON") from None
+        raise InputError(f"{summary_file}: file: not valid JSON (jamctl writes no NaN or "
+                         "Infinity)") from None  # fmt: skip
     ok = isinstance(summary, dict) and isinstance(summary.get("cases"), list)
     if (
         not ok

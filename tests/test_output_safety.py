@@ -70,6 +70,15 @@ def test_a_reader_never_mixes_files_of_two_runs(tmp_path):
     shutil.copy(tmp_path / "b" / "timeseries.csv", tmp_path / "a" / "timeseries.csv")
     with pytest.raises(InputError, match="do not match the marker"):
         jamctl.load_result(tmp_path / "a")
+    # without a marker (a result from an older jamctl, or copied by hand) the files are read as
+    # they are, but a NaN, which jamctl never writes, is refused (it was loaded as t_jam = nan)
+    (tmp_path / "b" / MARKER).unlink()
+    text = (tmp_path / "b" / "summary.json").read_text()
+    (tmp_path / "b" / "summary.json").write_text(
+        text.replace('"t_jam": ', '"t_jam": NaN, "x": ', 1)
+    )
+    with pytest.raises(InputError, match="jamctl writes no NaN"):
+        jamctl.load_result(tmp_path / "b")
 
 
 @pytest.mark.parametrize("bad", ["no", 1, None])

@@ -690,7 +690,11 @@ def _control_status(res: dict) -> int:
     they show how); fallbacks to the safest move are reported."""
     s = res["summary"]
     if s["fallbacks"]:
-        print(f"jamctl: the controller's OCP failed at {s['fallbacks']} samples; the safest "
+        fell = [r for r in res.get("steps", []) if r["controller"]["fallback"]]
+        where = ", ".join(f"{r['t_hat']:g}" for r in fell[:3]) + (" ..." if len(fell) > 3 else "")
+        why = fell[0]["controller"]["status"].split("; ")[-1] if fell else ""
+        print(f"jamctl: the controller's OCP had no solution at {s['fallbacks']} of "
+              f"{len(res.get('steps', [])) - 1} samples (t_hat = {where}; {why}); the safest "
               "admissible move (towards level_max) was applied there", file=sys.stderr)  # fmt: skip
     if s["estimator_failures"]:
         print(f"jamctl: the MHE's NLP failed at {s['estimator_failures']} samples; the estimate "

@@ -434,3 +434,17 @@ def test_property_a_closed_loop_never_reports_an_impossible_number(write_scene, 
         assert math.isfinite(r["margin_estimated"]) and math.isfinite(r["margin_true"])
     assert math.isfinite(s["work"]) and s["work"] > 0 and math.isfinite(s["min_true_margin"])
     assert s["jammed"] == (s["t_jam"] is not None)
+
+
+def test_fallbacks_are_reported_with_their_samples_and_reason(capsys):
+    from jamctl.cli import _control_status
+
+    steps = [{"t_hat": 10.0 * k, "controller": {"fallback": k in (0, 3),
+              "status": "sqp: Search_Direction_Becomes_Too_Small; ipopt: Infeasible_Problem_"
+                        "Detected"}} for k in range(7)]  # fmt: skip
+    summary = {"fallbacks": 2, "estimator_failures": 0, "jammed": False, "goal_reached": True}
+    assert _control_status({"summary": summary, "steps": steps}) == 0
+    err = capsys.readouterr().err
+    assert (
+        "no solution at 2 of 6 samples (t_hat = 0, 30; ipopt: Infeasible_Problem_Detected)" in err
+    )

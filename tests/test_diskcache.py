@@ -65,13 +65,17 @@ def test_the_key_covers_arguments_versions_and_the_model_source(monkeypatch):
     assert {"equations.py", "strain.py", "layer.py"} <= set(sources)
 
 
-@pytest.mark.parametrize("scene", ["layered_disordered_band", "fig4_double_reversal"])
-def test_outputs_are_the_same_bit_for_bit_cold_warm_and_off(tmp_path, scene):
+@pytest.mark.parametrize("scene, t_end", [("layered_disordered_band", 400.0),
+                                          ("fig4_double_reversal", 1200.0)])  # fmt: skip
+def test_outputs_are_the_same_bit_for_bit_cold_warm_and_off(tmp_path, scene, t_end):
+    """Three processes (a cold cache, a warm one, none) write the same bytes; the runs are
+    shortened (past the reversals), which changes nothing for the comparison."""
+
     def run(cache, out):
         env = {**os.environ, "JAMCTL_CACHE_DIR": str(cache)}
         r = subprocess.run(
             [sys.executable, "-m", "jamctl.cli", "run", str(PROBLEMS / f"{scene}.toml"),
-             "--out", str(out), "--quiet", "--set", "cells=16"],
+             "--out", str(out), "--quiet", "--set", "cells=16", "--set", f"loading.t_end={t_end}"],
             capture_output=True, text=True, env=env,
         )  # fmt: skip
         assert r.returncode == 0, r.stderr

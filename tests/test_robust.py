@@ -133,17 +133,18 @@ def test_the_verification_workers_end_without_a_traceback():
     """The forked verification workers inherited jamctl's SIGTERM handler: when a pool ended
     (terminate: SIGTERM), an idle worker raised ``Interrupted`` and printed its traceback on
     the user's terminal (about one robust design in six). Their initializer restores the
-    default. Measured the old way in this script: 2 tracebacks in 20 pools."""
+    default; a worker still starting when the pool ends holds the signal until then
+    (:func:`fork_pool`: with the initializer alone, one run of this script in about 60 left a
+    worker alive and the pool's exit waiting for it, and another printed tracebacks)."""
     import subprocess
     import sys
 
     script = (
-        "from multiprocessing import get_context\n"
         "from jamctl import interrupt\n"
-        "from jamctl.solvers.protocol.robust import _default_signals\n"
+        "from jamctl.solvers.protocol.robust import fork_pool\n"
         "interrupt.install()\n"
         "for _ in range(40):\n"
-        "    with get_context('fork').Pool(2, initializer=_default_signals) as pool:\n"
+        "    with fork_pool(2) as pool:\n"
         "        pool.map(abs, range(4))\n"
     )
     r = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=120)

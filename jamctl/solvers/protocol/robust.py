@@ -17,6 +17,7 @@ for the nominal (single-scenario) design, side by side.
 
 from __future__ import annotations
 
+from contextlib import contextmanager
 from dataclasses import replace
 
 import numpy as np
@@ -181,11 +182,34 @@ def _verify_task(k: int) -> dict:
 def _default_signals() -> None:
     """In a forked worker: SIGTERM ends it quietly, SIGINT is the parent's to handle (it kills
     its workers); the inherited handlers raised :class:`~jamctl.interrupt.Interrupted` in the
-    worker, whose traceback reached the user's terminal when the pool ended."""
+    worker, whose traceback reached the user's terminal when the pool ended. Then the signals
+    :func:`fork_pool` blocked are let through (one that came meanwhile is handled now)."""
     import signal
 
     signal.signal(signal.SIGTERM, signal.SIG_DFL)
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT, signal.SIGTERM})
+
+
+@contextmanager
+def fork_pool(n: int):
+    """A pool of ``n`` forked workers that a signal cannot catch half-started: SIGINT and
+    SIGTERM are blocked while the parent forks (the workers inherit the mask, and the pool's
+    own threads, which fork any replacement) and each worker unblocks them once it has the
+    default handling. Without it, a pool ended (SIGTERM) while a worker was still starting ran
+    the inherited handler there: a traceback, and in about one of 60 runs of 40 pools the
+    worker survived the signal and the pool's exit waited for it for ever."""
+    import signal
+    from multiprocessing import get_context
+
+    sigs = {signal.SIGINT, signal.SIGTERM}
+    old = signal.pthread_sigmask(signal.SIG_BLOCK, sigs)
+    try:
+        pool = get_context("fork").Pool(n, initializer=_default_signals)
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, old)
+    with pool:
+        yield pool
 
 
 def verify_all(probs_labels, nominal: Problem, schedules, mids: set) -> list[list[dict]]:
@@ -206,11 +230,9 @@ def verify_all(probs_labels, nominal: Problem, schedules, mids: set) -> list[lis
         if cores() < 2 or n < 4 or not sys.platform.startswith("linux"):
             out = [_verify_task(k) for k in range(n)]
         else:
-            from multiprocessing import get_context
-
             from jamctl import interrupt
 
-            with get_context("fork").Pool(2, initializer=_default_signals) as pool:
+            with fork_pool(2) as pool:
                 with interrupt.children(lambda: [w.pid for w in pool._pool]):
                     out = pool.map(_verify_task, range(n), chunksize=(n + 1) // 2)
                 pool.close()  # let the workers end, not the SIGTERM of the pool's exit

@@ -515,10 +515,11 @@ def _critical(args) -> int:
     mu_s, coupling, shape = _strain_settings(args.set)
     mu_s = 0.38 if mu_s is None else mu_s
     coupling = True if coupling is None else coupling
-    res = critical_shear(
-        rgs, levels, mu_s=mu_s, normal_stress_coupling=coupling, tol=tol, method=args.method,
-        sensitivities=args.sensitivities, **shape,
-    )  # fmt: skip
+    with _as_flags(api="critical_shear", flags="--rg, --set"):
+        res = critical_shear(
+            rgs, levels, mu_s=mu_s, normal_stress_coupling=coupling, tol=tol, method=args.method,
+            sensitivities=args.sensitivities, **shape,
+        )  # fmt: skip
     recs = [c.to_dict() for c in res]
     if args.json:
         # indented on a terminal; compact when piped (the C encoder: 1 ms against 24 ms for
@@ -625,9 +626,9 @@ def _phase(args) -> int:
 
 
 @contextmanager
-def _as_flags(*names: str):
+def _as_flags(*names: str, api: str | None = None, flags: str = ""):
     """An input error that names an API keyword (``rg_max: ...``) names the command's flag
-    instead (``--rg-max: ...``)."""
+    instead (``--rg-max: ...``); one that names the API function ``api`` names ``flags``."""
     try:
         yield
     except InputError as e:
@@ -635,6 +636,8 @@ def _as_flags(*names: str):
         for n in names:
             if msg.startswith(f"{n}:"):
                 raise type(e)("--" + n.replace("_", "-") + msg[len(n) :]) from None
+        if api is not None and msg.startswith(f"{api}: "):
+            raise type(e)(f"{flags}: {msg[len(api) + 2 :]}") from None
         raise
 
 

@@ -230,6 +230,8 @@ FLAG_CASES = {
     "phase points 1": (["phase-diagram", "--points", "1"], "--points"),
     "phase level-min nan": (["phase-diagram", "--level-min", "nan"], "--level-min"),
     "phase rg order": (["phase-diagram", "--rg-min", "0.9", "--rg-max", "0.1"], "--rg-max"),
+    # an inadmissible shape named by the command's flags, not by the API function
+    "critical eta over 1": (["critical", "--rg", "0.999999"], "--rg, --set: eta = 1.0000"),
     "phase points huge": (["phase-diagram", "--points", "100000"], "work bound"),
     "phase set rg": (["phase-diagram", "--set", "rg=0.2"], "--set rg"),
     "bench repeats 0": (["bench", "--repeats", "0"], "--repeats"),

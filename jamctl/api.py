@@ -202,7 +202,7 @@ def critical_shear(
     add their exact derivatives in rg, mu_s and every Eq. (5) entry (implicit-function
     theorem, :mod:`jamctl.solvers.sensitivity`)."""
     from jamctl.io import validate as v
-    from jamctl.job_results import CriticalShear, _reversal
+    from jamctl.job_results import CriticalShear, LevelTable, _reversal
     from jamctl.jobs.critical_record import critical_record, make_record
     from jamctl.model import admissible
 
@@ -258,7 +258,7 @@ def critical_shear(
             rg=r, tau_cr_max_ratio=rec["tau_cr_max_ratio"], gamma_at_max=rec["gamma_at_max"],
             tau_cr_min_ratio=rec["tau_cr_min_ratio"], gamma_at_min=rec["gamma_at_min"],
             tau_cr_0_ratio=rec["tau_cr_0_ratio"],
-            gamma_cr={float(lv): rec["gamma_cr"][v.level_key(lv)] for lv in levels},
+            gamma_cr=LevelTable({float(lv): rec["gamma_cr"][v.level_key(lv)] for lv in levels}),
             steady_A=np.array(rec["steady_A"]), steady_stable=rec["steady_stable"],
             normal_stress_coupling=normal_stress_coupling, mu_s=mu_s, record=rec, tol=tol,
             shape=shape, sensitivities=rec.get("sensitivities"))

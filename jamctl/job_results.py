@@ -20,6 +20,16 @@ from jamctl.model import equations
 
 
 # ---- strain space ------------------------------------------------------------------------------
+class LevelTable(dict):
+    """``{level: value}`` of the levels computed; a level that was not computed is a
+    :class:`NotFoundError` naming the ones that were (a ``KeyError`` too)."""
+
+    def __missing__(self, key):
+        have = ", ".join(f"{k:g}" for k in self) or "none"
+        raise NotFoundError(f"gamma_cr[{key!r}]: no such level (computed: {have}); allowed: a "
+                            "level passed as levels=[...]")  # fmt: skip
+
+
 @dataclass(frozen=True, eq=False)
 class CriticalShear:
     """Critical shear of one grain shape after a reversal from steady shear (strain space).
@@ -134,7 +144,13 @@ class JobResult:
     files: dict[str, bytes] = field(repr=False)
 
     def __getitem__(self, key: str):
-        return self.data[key]
+        try:
+            return self.data[key]
+        except (KeyError, TypeError):
+            raise NotFoundError(
+                f"{self.kind} result: {key!r}: no such entry; allowed: "
+                f"{', '.join(map(str, self.data))}"
+            ) from None
 
     def to_dict(self) -> dict:
         return dict(self.data)

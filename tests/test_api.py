@@ -246,3 +246,16 @@ def test_api_arguments_of_the_wrong_kind_are_input_errors(tmp_path):
         jamctl.load_scene("fig5_no_jam", colour=1)
     with pytest.raises(jamctl.InputError, match="file: not a regular file"):
         jamctl.phase_diagram(points=3, uncertainty=tmp_path)
+
+
+def test_missing_levels_and_entries_are_not_found_errors():
+    """gamma_cr[a level not computed] and job_result["no such key"] were bare KeyErrors."""
+    cs = jamctl.critical_shear(0.6, levels=[1.1])
+    with pytest.raises(jamctl.NotFoundError, match=r"no such level \(computed: 1.1\)"):
+        cs.gamma_cr[1.2]
+    with pytest.raises(KeyError):  # still a KeyError, as a mapping's lookup is
+        cs.gamma_cr[1.2]
+    assert cs.gamma_cr == {1.1: cs.gamma_cr[1.1]} and cs.gamma_cr.get(1.2) is None
+    ex = jamctl.export("fig4_double_reversal")
+    with pytest.raises(jamctl.NotFoundError, match="'nope': no such entry; allowed: "):
+        ex["nope"]

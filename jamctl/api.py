@@ -550,21 +550,24 @@ def export(
     model: str | None = None,
     orientation: str | None = None,
     force: bool = False,
+    compile: str = "O2",
 ) -> ExportResult:
     """Export the model's functions and exact Jacobians (CasADi files, C, manifest); written
     to ``out`` when given (``data`` is the manifest). ``force``: beyond the cell bound of
-    ``jamctl run``."""
+    ``jamctl run``. ``compile``: the C compiler's optimisation level for the library the check
+    and your calls load (``"O2"``, ``"O1"``, ``"O0"``), or ``"off"`` (the C source only)."""
     from jamctl.io import validate as v
-    from jamctl.io.export import FORMATS, run_export
+    from jamctl.io.export import COMPILE, FORMATS, run_export
 
     scene = _as_scene(scene)
     check, force = v.boolean("check", check), v.boolean("force", force)
+    level = v.choice("compile", compile, COMPILE)
     bad = [f for f in formats if f not in FORMATS] or ([] if formats else ["(none)"])
     if bad:
         raise InputError(f"export: formats: {bad[0]!r}; allowed: {', '.join(FORMATS)}")
     res = _job(
         "export",
-        lambda d: run_export(scene, d, list(formats), check, model, orientation, force),
+        lambda d: run_export(scene, d, list(formats), check, model, orientation, force, level),
         "ExportResult",
     )
     if out is not None:

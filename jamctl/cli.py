@@ -324,6 +324,10 @@ def _parser() -> argparse.ArgumentParser:
     e.add_argument("scene", help="scene file whose model (cells, orientation, beta) is exported")
     _add_out(e, "the exported functions, C code and manifest.json")
     e.add_argument("--format", default="casadi,c", help="comma list of: casadi, c (default both)")
+    e.add_argument("--compile", default="O2", choices=("O2", "O1", "O0", "off"),
+                   help="the C compiler's optimisation level for jamctl_model.so (default O2; "
+                   "the compile grows fast with the cells: O0 took a fifth of O2's time at 128 "
+                   "cells), or off: the C source only")  # fmt: skip
     e.add_argument(
         "--check",
         action="store_true",
@@ -765,7 +769,7 @@ def _export(args) -> int:
     scene = load_scene(args.scene, _overrides(args.set))
     res = export(
         scene, formats=fmts, check=args.check, model=args.model, orientation=args.orientation,
-        force=args.force,
+        force=args.force, compile=args.compile,
     )  # fmt: skip
     res.save(args.out, args.overwrite)
     man = res.data

@@ -134,3 +134,24 @@ def test_no_nan_in_exported_jacobians_at_jamming_and_rg_zero(beta):
         J += list(funcs["dae_jac"](a, np.tile([1.0, 0.0], 3), 0.0, [0.1, 1.0], prm))
         for M in J:
             assert np.all(np.isfinite(np.array(ca.densify(ca.DM(M)))))
+
+
+def test_compile_level_and_off(exported, tmp_path):
+    """``--compile``: the optimisation level is the manifest's; ``off`` writes the C source
+    without a library (and the check compares the CasADi files alone)."""
+    import jamctl
+
+    out, man = exported
+    if man["compiled"]["compiler"]:
+        assert man["compiled"]["flags"] == "-O2" and (out / "jamctl_model.so").is_file()
+    res = jamctl.export("fig4_double_reversal", tmp_path / "off", compile="off", check=True)
+    comp = res.data["compiled"]
+    assert comp == {"compiler": None, "library": None, "flags": None, "why_not": "--compile off"}
+    assert (tmp_path / "off" / "jamctl_model.c").is_file()
+    assert not (tmp_path / "off" / "jamctl_model.so").exists()
+    assert res.data["check"]["passed"] and res.data["check"]["max_rel_diff_compiled"] is None
+    if shutil.which("cc") or shutil.which("gcc"):
+        o0 = jamctl.export("fig4_double_reversal", compile="O0", check=True).data
+        assert o0["compiled"]["flags"] == "-O0" and o0["check"]["max_rel_diff_compiled"] < 1e-12
+    with pytest.raises(jamctl.InputError, match="compile: 'O9' is not allowed; allowed: O2"):
+        jamctl.export("fig4_double_reversal", compile="O9")

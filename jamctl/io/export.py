@@ -173,18 +173,24 @@ def _io(f: ca.Function, i: int, kind: str) -> dict:
     return {"name": name, "shape": [sp.size1(), sp.size2()], "nnz": sp.nnz()}
 
 
-def compile_c(c_file: Path, so_file: Path) -> str | None:
-    """Compile with the system C compiler; returns the compiler used or None if none found."""
+#: How the exported C is compiled (``compile``): the compiler's optimisation level, or not at
+#: all. The compiler's time grows faster than the file: for the 2.8 MB of 128 cells, -O2 took
+#: 55 s, -O1 36 s and -O0 11 s on a 2-core machine (at 1024 cells -O2 took over 10 min).
+COMPILE = ("O2", "O1", "O0", "off")
+
+
+def compile_c(c_file: Path, so_file: Path, level: str = "O2") -> str | None:
+    """Compile with the system C compiler at ``-{level}``; returns the compiler used, or None
+    if there is none (or ``level`` is ``off``)."""
     cc = shutil.which("cc") or shutil.which("gcc")
-    if cc is None:
+    if cc is None or level == "off":
         return None
     from jamctl.io.progress import log
 
-    # the compiler's time grows faster than the file (-O2: ~1 min for the 2.8 MB of 128 cells)
     log.info(f"  compiling {c_file.name} ({c_file.stat().st_size / 1e6:.1f} MB) with "
-             f"{Path(cc).name} -O2 ...")  # fmt: skip
+             f"{Path(cc).name} -{level} (--compile O0 or off for less) ...")  # fmt: skip
     subprocess.run(
-        [cc, "-O2", "-fPIC", "-shared", str(c_file), "-o", str(so_file), "-lm"],
+        [cc, f"-{level}", "-fPIC", "-shared", str(c_file), "-o", str(so_file), "-lm"],
         check=True,
         capture_output=True,
     )
@@ -192,8 +198,9 @@ def compile_c(c_file: Path, so_file: Path) -> str | None:
 
 
 def write_export(
-    out: Path, funcs, formats, scene_name: str, choice: Choice, cells: int, params_order: dict
-) -> dict:
+    out: Path, funcs, formats, scene_name: str, choice: Choice, cells: int, params_order: dict,
+    level: str = "O2",
+) -> dict:  # fmt: skip
     manifest = {
         "jamctl": __version__,
         "casadi": ca.__version__,
@@ -224,8 +231,14 @@ def write_export(
         shutil.copy(Path(__file__).parent / "examples" / "call_tau_cr.c", out / "call_tau_cr.c")
         files += ["jamctl_model.c", "jamctl_model.h", "call_tau_cr.c"]
         so = out / "jamctl_model.so"
-        cc = compile_c(out / "jamctl_model.c", so)
-        manifest["compiled"] = {"compiler": cc, "library": so.name if cc else None}
+        cc = compile_c(out / "jamctl_model.c", so, level)
+        why_not = None if cc else "--compile off" if level == "off" else "no C compiler found"
+        manifest["compiled"] = {
+            "compiler": cc,
+            "library": so.name if cc else None,
+            "flags": f"-{level}" if cc else None,
+            "why_not": why_not,
+        }
         if cc:
             files.append(so.name)
     for e in funcs:
@@ -407,10 +420,11 @@ def plot_sparsity(path: Path, funcs, title: str) -> None:
 
 def run_export(
     scene, out: Path, formats=FORMATS, check: bool = False, force_model=None,
-    force_orientation=None, force: bool = False,
+    force_orientation=None, force: bool = False, level: str = "O2",
 ) -> dict:  # fmt: skip
     """``jamctl export``: write the functions, the manifest (with the check report) and the
-    sparsity picture into ``out``. The grid has the bound of ``jamctl run`` (``force``)."""
+    sparsity picture into ``out``. The grid has the bound of ``jamctl run`` (``force``);
+    ``level``: how the C is compiled (:data:`COMPILE`)."""
     from jamctl.discretise.reduction import choose
     from jamctl.io import bounds
 
@@ -442,7 +456,7 @@ def run_export(
         "shape_values": dict(zip(SHAPE_NAMES, P.shape_vector())),
         "beta (compiled into dae_*)": P["beta"],
     }
-    manifest = write_export(out, funcs, formats, scene.name, choice, cells, order)
+    manifest = write_export(out, funcs, formats, scene.name, choice, cells, order, level)
     plot_sparsity(
         out / "dae_jacobian_sparsity.png",
         funcs,

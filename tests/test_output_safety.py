@@ -144,6 +144,7 @@ def test_out_never_replaces_the_working_directory_home_or_an_input(tmp_path, mon
     monkeypatch.chdir(work / "sub")
     monkeypatch.setenv("HOME", str(tmp_path))
     for out, why in ((".", "holds the current directory"), ("..", "holds the current directory"),
+                     ("not_there/..", "holds the current directory"),
                      (tmp_path, "is the home directory"), (work / "sub", "holds the current"),
                      ("/", "is the file system root")):  # fmt: skip
         assert _run("scene.toml", out, "--overwrite") == 2

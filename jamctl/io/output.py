@@ -64,8 +64,11 @@ def note_input(path: str | Path) -> None:
 
 
 def _never_replaced(out: Path, flag: str) -> None:
-    """Raise :class:`InputError` if ``out`` is a directory no result may replace as a whole."""
+    """Raise :class:`InputError` if ``out`` is (or, through ``..``, names) a directory no
+    result may replace as a whole."""
     real = Path(os.path.realpath(out))
+    if not real.is_dir():
+        return
     ours = f"allowed: a directory of its own for the results, e.g. {Path(out) / 'results'}"
     if real == Path(real.anchor) or real == Path(os.path.realpath(Path.home())):
         what = "the file system root" if real == Path(real.anchor) else "the home directory"
@@ -122,8 +125,7 @@ def _check_target(out, overwrite: bool, flag: str) -> Path:
         raise InputError(
             f"{flag}: {out}: is a file; allowed: a new or empty directory, or one that jamctl wrote"
         )
-    if out.is_dir():
-        _never_replaced(out, flag)
+    _never_replaced(out, flag)
     if out.is_dir() and not overwrite and any(out.iterdir()):
         extra = foreign_entries(out)
         if extra is None:
@@ -231,8 +233,7 @@ def _recheck(out: Path, overwrite: bool, before: tuple | None, flag: str) -> Non
     now = _identity(out)
     if now is None:
         return
-    if out.is_dir():
-        _never_replaced(out, flag)
+    _never_replaced(out, flag)
     if overwrite:
         if now == before:
             return

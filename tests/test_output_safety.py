@@ -172,6 +172,9 @@ def test_a_file_added_to_a_result_is_not_deleted_without_overwrite(tmp_path, cap
     assert (out / "my_notes.txt").read_text() == "keep me"
     assert _run(scene, out, "--overwrite") == 0
     assert not (out / "my_notes.txt").exists() and (out / "summary.json").is_file()
+    (out / MARKER).write_text('{"written_by": "simulate"}\n')  # a marker that lists no files
+    assert _run(scene, out) == 2
+    assert "does not list the files of the run" in capsys.readouterr().err
 
 
 def test_out_names_that_cannot_be_made_are_refused_before_the_run(tmp_path, capsys):

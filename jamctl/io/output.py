@@ -128,6 +128,12 @@ def _check_target(out, overwrite: bool, flag: str) -> Path:
     _never_replaced(out, flag)
     if out.is_dir() and not overwrite and any(out.iterdir()):
         extra = foreign_entries(out)
+        if extra is None and (out / MARKER).is_file():
+            raise InputError(
+                f"{flag}: {out}: its marker ({MARKER}) does not list the files of the run that "
+                "wrote it (an older jamctl, or altered); allowed: a new directory, or pass "
+                "--overwrite to replace it"
+            )
         if extra is None:
             raise InputError(
                 f"{flag}: {out}: is a non-empty directory that jamctl did not write; "

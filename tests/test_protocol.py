@@ -215,6 +215,7 @@ def test_start_from_the_jammed_state_of_an_earlier_run(tmp_path, write_scene):
             'start = "jammed"        # the state a reversal at start_level jammed in',
             f'start = "run"\nstart_run = "{out / "summary.json"}"\nstart_case = "1.1"',
         )
+        .replace("start_level = 1.1\n", "")  # the run's case gives it (refused beside it)
     )
     from_run = P.problem_from_scene(load_scene(write_scene(text)))
     from jamctl.solvers.critical import Reversal
@@ -343,3 +344,20 @@ def test_a_start_run_summary_is_validated_before_use(tmp_path, content, what):
                      'start_run = "run.json"\nstart_case = "1.1"\n')  # fmt: skip
     with pytest.raises(jamctl.InputError, match=re.escape(what)):
         jamctl.design_protocol(scene)
+
+
+@pytest.mark.parametrize("start, given, what", [
+    ("steady", 'start_run = "run.json"', 'start_run: applies with start = "run" only'),
+    ("steady", "start_level = 1.1", 'start_level: applies with start = "jammed" only'),
+    ("jammed", 'start_case = "1.1"', 'start_case: applies with start = "run" only'),
+    ("run", 'start_run = "run.json"\nstart_case = "1.1"\nstart_level = 1.2',
+     'start_level: applies with start = "jammed" only'),
+])  # fmt: skip
+def test_a_start_option_the_start_ignores_is_refused(tmp_path, start, given, what):
+    """start_run beside start = "steady" (or start_level beside "run", which takes the run's
+    level) was silently ignored."""
+    scene = tmp_path / "s.toml"
+    scene.write_text(f'description = "d"\nkind = "protocol"\n[protocol]\nstart = "{start}"\n'
+                     f"{given}\n")  # fmt: skip
+    with pytest.raises(jamctl.InputError, match=re.escape(what)):
+        P.problem_from_scene(load_scene(scene))

@@ -76,6 +76,11 @@ def problem_from_scene(scene: Scene, method: str | None = None) -> Problem:
         table["method"] = method
     spec = ProtocolSettings.from_table(table, str(scene.path))  # the one validation path
     key = lambda k: f"{scene.path}: protocol.{k}"
+    uses = {"start_level": "jammed", "start_run": "run", "start_case": "run"}
+    for k, start in uses.items():  # an option the scene ignores is refused
+        if k in (scene.protocol or {}) and spec["start"] != start:
+            raise SceneError(f'{key(k)}: applies with start = "{start}" only; this scene has '
+                             f'start = "{spec["start"]}", which ignores it')  # fmt: skip
     T, ls = spec.T, spec.level_start
     P = scene.parameters
     rg, mu_s, coupling = P["rg"], P["mu_s"], P["normal_stress_coupling"]

@@ -441,3 +441,18 @@ def test_targets_out_of_reach_are_a_lack_of_fit_whatever_the_weighting(tmp_path)
     off = [m["tolerances_off"] for m in res["targets_outside_tolerance"]]
     assert res["status"] == "ok" and off and all(1 < abs(x) <= 3 for x in off)
     assert sum("jamctl: note: target" in line for line in r.stderr.splitlines()) == len(off)
+
+
+def test_a_time_series_idas_cannot_follow_is_a_solver_failure(tmp_path):
+    """level = 1e6: IDAS fails at once (IDA_CONV_FAIL); that was an internal error (a CasADi
+    RuntimeError through the Jacobian's wrapper), now a solver failure naming the series."""
+    t = [10.0 * k for k in range(1, 11)]
+    p = tmp_path / "ts.toml"
+    p.write_text('description = "ts"\nkind = "calibrate"\n[parameters]\nrg = 0.6\n'
+                 "[calibrate.free]\nmu_1 = [5.0, 45.2, 200.0]\n[[data]]\n"
+                 f'kind = "time_series"\nrg = 0.6\nlevel = 1e6\nt_hat = {t}\n'
+                 f"shear_rate = {[0.02] * 10}\n")  # fmt: skip
+    with pytest.raises(
+        jamctl.SolverError, match=r"IDAS could not integrate the run at level 1e\+06"
+    ):
+        jamctl.calibrate(p)

@@ -591,17 +591,12 @@ def _phase(args) -> int:
         "--points, --level-points or --gamma0-points",
         args.force,
     )
-    with _as_flags("rg_min", "rg_max", "points", "level_min", "level_max", "level_points",
-                   "gamma0_max", "gamma0_points", "samples", "seed"):  # fmt: skip
+    keys = ("rg_min", "rg_max", "points", "level_min", "level_max", "level_points",
+            "gamma0_max", "gamma0_points")  # fmt: skip
+    grid = {k: getattr(args, k) for k in keys}
+    with _as_flags(*grid, "samples", "seed"):
         res = phase_diagram(
-            rg_min=args.rg_min,
-            rg_max=args.rg_max,
-            points=args.points,
-            level_min=args.level_min,
-            level_max=args.level_max,
-            level_points=args.level_points,
-            gamma0_max=args.gamma0_max,
-            gamma0_points=args.gamma0_points,
+            **grid,
             mu_s=mu_s,
             normal_stress_coupling=coupling,
             executor=args.executor,

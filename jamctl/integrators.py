@@ -7,6 +7,7 @@ the scaled time sigma in [0, 1] of the caller's ``dae``, with SUNDIALS' internal
 from __future__ import annotations
 
 from collections.abc import Sequence
+from contextlib import contextmanager
 
 import casadi as ca
 
@@ -46,3 +47,18 @@ def failure(err: BaseException) -> str:
     for plugin in ("CVODES", "IDAS"):
         why = why.replace(f"Consult {plugin} documentation.", "")
     return why.strip()[:120]
+
+
+@contextmanager
+def failing_as(what: str, after: str = ""):
+    """Around an integrator call: its failure (CasADi's RuntimeError; an interruption stays
+    one) becomes a one-line :class:`~jamctl.errors.SolverError`,
+    ``"{what}: {failure(err)}{after}"``."""
+    try:
+        yield
+    except RuntimeError as err:
+        from jamctl import interrupt
+        from jamctl.errors import SolverError
+
+        interrupt.check(err)
+        raise SolverError(f"{what}: {failure(err)}{after}") from None

@@ -18,7 +18,7 @@ import numpy as np
 
 from jamctl import buffers, diskcache
 from jamctl.errors import SolverError
-from jamctl.integrators import failure, integrator
+from jamctl.integrators import failing_as, integrator
 from jamctl.model import equations as model
 from jamctl.model.columns import on_columns
 
@@ -302,14 +302,9 @@ def stacked_grid(a0, par, tol: float, npts: int, columns: int | None = None) -> 
         par = np.hstack([par, rest])
     F = _stacked_integrator(float(tol), int(npts), N)
     p = np.vstack([par[:2], _stacked_factors(par[2:])])
-    try:
+    # e.g. a stiff draw (a huge psi) CVODES cannot step through
+    with failing_as(f"strain path: cvodes could not integrate the grid of {n} shapes"):
         xf = buffers.call(F, x0=a0.ravel(order="F"), p=p.ravel(order="F"))[0]
-    except RuntimeError as err:  # e.g. a stiff draw (a huge psi) CVODES cannot step through
-        from jamctl import interrupt
-
-        interrupt.check(err)
-        raise SolverError(f"strain path: cvodes could not integrate the grid of {n} shapes: "
-                          f"{failure(err)}") from None  # fmt: skip
     return xf.reshape(3, N, npts, order="F")[:, :n]
 
 
@@ -453,14 +448,8 @@ def integrate(
 def _call_path(fn, a0, par, method: str, gamma: float, rg: float) -> np.ndarray:
     """``fn(x0=a0, p=par)["xf"]``, an integrator failure (e.g. too many steps to a huge strain)
     raised as one-line :class:`SolverError`."""
-    try:
+    with failing_as(f"strain path: {method} could not integrate to gamma = {gamma:g} (rg={rg})"):
         return np.array(fn(x0=a0, p=par)["xf"])
-    except RuntimeError as err:
-        from jamctl import interrupt
-
-        interrupt.check(err)
-        raise SolverError(f"strain path: {method} could not integrate to gamma = {gamma:g} "
-                          f"(rg={rg}): {failure(err)}") from None  # fmt: skip
 
 
 def trajectory(

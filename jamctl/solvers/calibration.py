@@ -27,7 +27,7 @@ import casadi as ca
 import numpy as np
 
 from jamctl.errors import InputError, SolverError
-from jamctl.integrators import integrator
+from jamctl.integrators import failing_as, integrator
 from jamctl.model import equations as model
 from jamctl.model import strain
 from jamctl.solvers.critical import Reversal
@@ -246,17 +246,10 @@ def residuals(prob: Problem, theta) -> tuple[np.ndarray, np.ndarray, list[np.nda
         v = np.r_[q, prob.run_parameters(theta)]  # [q, mu_1, H_over_d]
         vidx = tuple(i if i >= 0 else len(v) + i for i in idx)
         fn = _run_with_jacobian(tuple(ts.t), ts.level, ts.what, prob.beta, vidx)
-        try:
+        # e.g. a level so high that IDAS cannot follow the layer
+        with failing_as(f"time series {ts.label}: IDAS could not integrate the run at level "
+                        f"{ts.level:g} (rg={ts.rg:g})"):  # fmt: skip
             m, Jm = (np.array(M) for M in fn(v, _guess(ts.rg, q)))
-        except RuntimeError as err:  # e.g. a level so high that IDAS cannot follow the layer
-            from jamctl import interrupt
-            from jamctl.integrators import failure
-
-            interrupt.check(err)
-            raise SolverError(
-                f"time series {ts.label}: IDAS could not integrate the run at "
-                f"level {ts.level:g} (rg={ts.rg:g}): {failure(err)}"
-            ) from None
         m = m.ravel()
         vals.append(m)
         r.append((m - ts.y) / ts.sigma)

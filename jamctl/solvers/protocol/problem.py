@@ -11,8 +11,7 @@ import casadi as ca
 import numpy as np
 
 from jamctl.discretise import layer as dae
-from jamctl.errors import SolverError
-from jamctl.integrators import failure, integrator
+from jamctl.integrators import failing_as, integrator
 from jamctl.io.scene import Scene, SceneError, merge_table
 from jamctl.io.settings import ProtocolSettings
 from jamctl.model import equations as model
@@ -294,18 +293,12 @@ def path_facts(prob: Problem) -> dict:
         """Time to reach the goal at a constant level (inf if it jams on the way)."""
         if level <= thr:
             return np.inf
-        try:
+        hint = (" (with normal_stress_coupling the path may leave the positive pressures: "
+                "lower protocol.level_max)") if prob.coupling else ""  # fmt: skip
+        with failing_as(f"protocol: the time to the goal strain {prob.gamma_goal:g} at the "
+                        f"constant level {level:g} (rg={prob.rg:g}) could not be integrated",
+                        hint):  # fmt: skip
             return float(T_of(x0=prob.a0, p=level * prob.tau_s)["qf"])
-        except RuntimeError as err:
-            from jamctl import interrupt
-
-            interrupt.check(err)
-            hint = (" (with normal_stress_coupling the path may leave the positive pressures: "
-                    "lower protocol.level_max)") if prob.coupling else ""  # fmt: skip
-            raise SolverError(
-                f"protocol: the time to the goal strain {prob.gamma_goal:g} at the constant "
-                f"level {level:g} (rg={prob.rg:g}) could not be integrated: {failure(err)}{hint}"
-            ) from None
 
     facts["t_to_goal"] = t_to_goal
     # fastest reversal: level_max throughout (a lower bound when the start level is fixed and

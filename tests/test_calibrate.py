@@ -143,7 +143,12 @@ def test_residual_jacobian_is_exact(tmp_path):
     """d residuals / d theta (CasADi: rootfinder IFT + CVODES sensitivities; envelope and
     implicit-function theorems for targets) against central differences, every parameter."""
     write_data(tmp_path, n=15)
+    g = np.linspace(0.0, 6.0, 12)  # an orientation curve too: the A_p row of the path Jacobian
+    ap = baselines.reversal_curves(0.45, g, TRUTH, coupling=True)[1]
+    (tmp_path / "ap.csv").write_text("gamma,A_p_ratio,rg,sigma\n" + "".join(
+        f"{a!r},{b!r},0.45,0.01\n" for a, b in zip(g.tolist(), ap.tolist())))  # fmt: skip
     data = '[[data]]\nkind = "critical_curve"\nfile = "curve.csv"\n'
+    data += '[[data]]\nkind = "orientation_curve"\nfile = "ap.csv"\n'
     data += '[[data]]\nkind = "targets"\nrg = 0.6\ntau_cr_max_ratio = [1.2, 0.01]\n'
     data += 'tau_cr_min_ratio = [0.98, 0.01]\n"gamma_cr.1.1" = [0.5, 0.02]\n'
     # the bounds do not enter the derivative at the start; they stay inside the admissible set

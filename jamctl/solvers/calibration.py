@@ -464,6 +464,13 @@ class Fit:
     J: np.ndarray
 
 
+def _gauss_newton_decrease(A: np.ndarray, g: np.ndarray) -> float:
+    """The cost decrease ``g^T A^-1 g / 2`` the Gauss-Newton model predicts for its full step
+    (``A = J^T J``, ``g = J^T r``; a least-squares solve where A is singular)."""
+    step = np.linalg.lstsq(A, g, rcond=None)[0]
+    return 0.5 * float(g @ step)
+
+
 def levenberg_marquardt(prob: Problem, start, max_iter: int = 100) -> Fit:
     """Bounded Levenberg-Marquardt from ``start`` (steps projected on the bounds)."""
     lo, hi = prob.lower, prob.upper
@@ -487,6 +494,12 @@ def levenberg_marquardt(prob: Problem, start, max_iter: int = 100) -> Fit:
         free = ~(((th <= lo) & (g > 0)) | ((th >= hi) & (g < 0)))
         if np.linalg.norm(g[free]) <= 1e-12 * max(1.0, 2 * cost) and it > 1:
             return Fit(th, cost, "converged (gradient)", it, r, J)
+        # the full Gauss-Newton step would lower the cost by less than 1e-12 of it (SciPy's
+        # ftol, at the setting the peers use): below the cost's rounding from the integration
+        gn = _gauss_newton_decrease(A[np.ix_(free, free)], g[free]) if free.any() else 0.0
+        if it > 1 and gn <= 1e-12 * cost:
+            return Fit(th, cost, "converged (predicted decrease below 1e-12 of the cost)", it,
+                       r, J)  # fmt: skip
         while True:
             step = np.zeros_like(th)
             if free.any():

@@ -338,6 +338,7 @@ def _parser() -> argparse.ArgumentParser:
     e.add_argument("--force", action="store_true",
                    help="export more cells than jamctl run accepts (4096)")  # fmt: skip
     _add_reduction(e)
+    _add_quiet(e)
 
     sc = sub.add_parser(
         "scenes", help="list the bundled scenes, or copy one to edit", epilog=EPILOG,
@@ -768,8 +769,10 @@ def _export(args) -> int:
     )  # fmt: skip
     res.save(args.out, args.overwrite)
     man = res.data
-    print(f"jamctl: exported {len(man['functions'])} functions to {args.out}", file=sys.stderr)
-    if args.check:
+    if not args.quiet:
+        print(f"jamctl: exported {len(man['functions'])} functions to {args.out}",
+              file=sys.stderr)  # fmt: skip
+    if args.check and not (args.quiet and man["check"]["passed"]):  # a failed check always
         c = man["check"]
         print(
             f"  check: {'passed' if c['passed'] else 'FAILED'}: loaded "

@@ -114,3 +114,64 @@ def test_license_changelog_and_citation():
     exe = shutil.which("cffconvert") or str(Path(sys.executable).with_name("cffconvert"))
     r = subprocess.run([exe, "--validate", "-i", str(cff)], capture_output=True, text=True)
     assert r.returncode == 0 and "are valid" in r.stdout, r.stdout + r.stderr
+
+
+def _shell_examples() -> list[tuple[str, list[str]]]:
+    """``(page, argv)`` of every ``jamctl`` line in the README's and the docs' shell blocks,
+    comments dropped, in page order."""
+    import shlex
+
+    out = []
+    for page in [ROOT / "README.md", *sorted((ROOT / "docs").rglob("*.md"))]:
+        if {"_build", "_generated", "out"} & set(page.parts):
+            continue
+        for block in re.findall(r"```(?:bash|console|sh|shell)\n(.*?)```", page.read_text(), re.S):
+            for line in block.splitlines():
+                line = line.split("#")[0].strip()
+                if "jamctl " in line and "[" not in line:  # "[--executor ...]": a usage line
+                    out.append((page.name, shlex.split(line[line.index("jamctl ") :])[1:]))
+    return out
+
+
+def test_every_documented_command_line_parses_and_names_a_scene_that_exists():
+    """Each ``jamctl`` line the docs show is a valid command line of today's CLI (its flags and
+    choices), and a scene it names is a bundled scene or a repository file."""
+    from jamctl.cli import _parser
+    from jamctl.io.scene import resolve
+
+    lines = _shell_examples()
+    assert len(lines) >= 25
+    commands = set()
+    for page, argv in lines:
+        try:
+            args = _parser().parse_args(argv)
+        except SystemExit:
+            pytest.fail(f"{page}: jamctl {' '.join(argv)} does not parse")
+        commands.add(argv[0])
+        scene = getattr(args, "scene", None)
+        if isinstance(scene, str) and argv[0] != "scenes":
+            path = resolve(scene)
+            assert path.is_file() or (ROOT / path).is_file(), (page, scene)
+    assert {"run", "critical", "phase-diagram", "calibrate", "protocol", "control",
+            "export"} <= commands  # fmt: skip
+
+
+@pytest.mark.slow
+def test_every_documented_command_line_runs(tmp_path):
+    """The docs' ``jamctl`` lines as written, from a folder holding the bundled scenes
+    (``problems/``): each exits 0. A line that reads what another writes (the phase diagram's
+    ``--uncertainty out/fit/calibration.json``) is retried after the others (about 4 minutes)."""
+    shutil.copytree(ROOT / "problems", tmp_path / "problems")
+    todo = list(dict.fromkeys(tuple(argv) for _, argv in _shell_examples()))
+    failed: dict = {}
+    for _ in range(2):
+        for argv in todo:
+            quiet = ["--quiet"] if "--out" in argv else []
+            r = subprocess.run([sys.executable, "-m", "jamctl", *argv, *quiet],
+                               capture_output=True, text=True, cwd=tmp_path)  # fmt: skip
+            if r.returncode:
+                failed[argv] = r.stderr[-2000:]
+            else:
+                failed.pop(argv, None)
+        todo = list(failed)
+    assert not failed, failed

@@ -155,3 +155,17 @@ def test_compile_level_and_off(exported, tmp_path):
         assert o0["compiled"]["flags"] == "-O0" and o0["check"]["max_rel_diff_compiled"] < 1e-12
     with pytest.raises(jamctl.InputError, match="compile: 'O9' is not allowed; allowed: O2"):
         jamctl.export("fig4_double_reversal", compile="O9")
+
+
+def test_quiet_export_prints_nothing_and_writes_everything(tmp_path):
+    """``--quiet`` as on every command that writes files: no summary, no check line (a passed
+    check), the same files."""
+    out = tmp_path / "q"
+    r = subprocess.run([sys.executable, "-m", "jamctl", "export", "fig4_double_reversal", "--out",
+                        str(out), "--format", "casadi", "--check", "--quiet"],
+                       capture_output=True, text=True, timeout=600)  # fmt: skip
+    assert r.returncode == 0 and r.stderr == "" and r.stdout == "", r.stderr
+    man = json.loads((out / "manifest.json").read_text())
+    assert man["check"]["passed"] and {f["name"] for f in man["functions"]} == {
+        p.stem for p in out.glob("*.casadi")
+    }

@@ -291,15 +291,15 @@ class PhaseDiagram(JobResult):
 
     def plot(self, name: str | None = None):
         """The phase diagram (default) or ``"preshear_threshold.png"``, drawn from the arrays."""
-        if name in (None, "phase_diagram.png"):
-            from jamctl.provenance import scene_keys
+        from jamctl.provenance import scene_keys
 
-            m = self.data["provenance"]["model"]
+        m = self.data["provenance"]["model"]
+        who = plots.parameter_title(scene_keys(m), flow=False)
+        if name in (None, "phase_diagram.png"):
             return plots.phase_map(self.rg, self.levels, self.gamma_cr, self.tau_cr_max_ratio,
-                                   m["normal_stress_coupling"],
-                                   plots.parameter_title(scene_keys(m), flow=False))  # fmt: skip
+                                   m["normal_stress_coupling"], who)  # fmt: skip
         if name == "preshear_threshold.png":
-            return plots.preshear(*self.preshear())
+            return plots.preshear(*self.preshear(), who)
         return super().plot(name)
 
 

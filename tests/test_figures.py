@@ -50,9 +50,60 @@ def test_strain_space_and_phase_figures_name_the_pressure_reading(tmp_path):
     )
     pd = jamctl.phase_diagram(rg_min=0.3, rg_max=0.8, points=4, level_points=3, gamma0_points=1,
                               psi_c=0.7, normal_stress_coupling=False)  # fmt: skip
-    fig = pd.plot()
+    for fig in (pd.plot(), pd.plot("preshear_threshold.png")):
+        title = fig.axes[0].get_title()
+        assert r"$\psi_c$ = 0.7" in title and r"$p = \sigma_n$" in title, title
+        _no_code(_texts(fig))
+
+
+def test_critical_shear_and_letter_figures_are_titled_by_the_parameters_run(monkeypatch):
+    """A shape's tau_cr curve (``CriticalShear.plot``) and the Figs. 2/3 job: r_g, the
+    constants and the pressure reading run (here another psi_c), not the scene's."""
+    fig = jamctl.critical_shear(0.5, levels=1.1, psi_c=0.8).plot()
     title = fig.axes[0].get_title()
-    assert r"$\psi_c$ = 0.7" in title and r"$p = \sigma_n$" in title
+    assert "$r_g$ = 0.5" in title and r"$\psi_c$ = 0.8" in title and r"$\sigma_{yy}" in title
+    _no_code(_texts(fig))
+    saved = {}
+    monkeypatch.setattr(plots, "save", lambda fig, path: saved.setdefault(path.name, fig))
+    jamctl.run_scene(jamctl.load_scene("fig2_fig3_critical_shear", psi_c=0.8))
+    for name, what in (("fig2_tau_cr.png", r"$\tau_{cr}/\tau_{cr}^s$"), ("fig3_A_p.png", "$A_p")):
+        top = saved[name]._suptitle.get_text()
+        assert what in top and r"$\psi_c$ = 0.8" in top, (name, top)
+        _no_code(_texts(saved[name]))
+
+
+def test_uncertainty_band_names_the_spread_and_the_model(monkeypatch, tmp_path):
+    """phase_uncertainty.png: the uncertain constants, the draws and the pressure reading run;
+    a second panel shows the band's deviation (visible at any sd)."""
+    f = tmp_path / "u.toml"
+    f.write_text("[uncertainty]\npsi_c = [0.85, 0.02]\n")
+    saved = {}
+    monkeypatch.setattr(plots, "save", lambda fig, path: saved.setdefault(path.name, fig))
+    jamctl.phase_diagram(points=4, level_points=3, gamma0_points=1, uncertainty=f, samples=20,
+                         normal_stress_coupling=False)  # fmt: skip
+    fig = saved["phase_uncertainty.png"]
+    title = fig.axes[0].get_title()
+    assert r"$\psi_c$" in title and "20 draws" in title and r"$p = \sigma_n$" in title, title
+    assert fig.axes[1].get_ylabel() == "deviation from the mean"
+    _no_code(_texts(fig))
+
+
+def test_robust_design_figure_sorts_the_scenarios_and_draws_the_required_margin(monkeypatch):
+    """The robust design's figure: the nominal shape and the constants run, the scenarios'
+    r_g range, the verified scenarios sorted by r_g (midpoints starred) and the margin line."""
+    saved = {}
+    monkeypatch.setattr(plots, "save", lambda fig, path: saved.setdefault(path.name, fig))
+    jamctl.design_protocol(jamctl.load_scene("protocol_robust", {"protocol.intervals": 8},
+                                             psi_c=0.8))  # fmt: skip
+    fig = saved["protocol.png"]
+    title = fig.axes[0].get_title().replace("\n", " ")
+    assert "nominal $r_g$ = 0.6" in title and r"$\psi_c$ = 0.8" in title
+    assert "scenarios $r_g$ = 0.5–0.7 (9 verified)" in title
+    ticks = [t.get_text() for t in fig.axes[1].get_xticklabels()]
+    assert [float(t.rstrip("*")) for t in ticks] == sorted(float(t.rstrip("*")) for t in ticks)
+    assert sum(t.endswith("*") for t in ticks) == 4
+    legend = [t.get_text() for t in fig.axes[1].get_legend().get_texts()]
+    assert "required margin 0.02" in legend
     _no_code(_texts(fig))
 
 

@@ -245,13 +245,16 @@ def phase_map(rg, levels, gamma_cr, tau_max, coupling: bool, title: str | None =
 
 
 @styled
-def preshear(rg, gamma0, threshold):
-    """The jamming threshold after a pre-shear gamma_0 from isotropy, over (r_g, gamma_0)."""
+def preshear(rg, gamma0, threshold, title: str):
+    """The jamming threshold after a pre-shear gamma_0 from isotropy, over (r_g, gamma_0);
+    ``title``: the parameters run (:func:`parameter_title`)."""
     fig, ax = subplots(figsize=(7, 5))
     m = ax.pcolormesh(rg, gamma0, threshold, shading="nearest", cmap="magma")
     fig.colorbar(m, ax=ax, label=r"jamming threshold $\tau_{cr}^{max}/\tau_{cr}^s$")
     ax.set_xlabel(r"aspect ratio $r_g$")
     ax.set_ylabel(r"pre-shear $\gamma_0$ from isotropy")
+    ax.set_title(wrap(f"the jamming threshold after a pre-shear from isotropy; {title}", 90),
+                 fontsize=9)  # fmt: skip
     return fig
 
 

@@ -244,7 +244,8 @@ def _uncertainty(out, bnd, st, unc, samples, seed, executor, scheduler, workers,
     write_csv(out / "phase_uncertainty.csv", ["rg", "tau_cr_max_ratio", "linear_sd",
               "linear_lo95", "linear_hi95", "sample_mean", "sample_sd", "sample_q025",
               "sample_q975"], rows)  # fmt: skip
-    plots.save(_plot_band(b, unc, z), out / "phase_uncertainty.png")
+    who = plots.parameter_title(_settings_keys(st), flow=False)
+    plots.save(_plot_band(b, unc, z, who), out / "phase_uncertainty.png")
     ratio = b["sample_sd"] / np.where(b["linear_sd"] > 0, b["linear_sd"], np.nan)
     return {
         "source": unc.source,
@@ -270,7 +271,7 @@ def _plot_phase(out, bnd, levels, pre, g0s, rg2, st):
     plots.save(plots.phase_map(rg, levels, G, tau_max, st.coupling, title),
                out / "phase_diagram.png")  # fmt: skip
     T = np.array([p["threshold_ratio"] for p in pre]).reshape(len(g0s), len(rg2))
-    plots.save(plots.preshear(rg2, g0s, T), out / "preshear_threshold.png")
+    plots.save(plots.preshear(rg2, g0s, T, title), out / "preshear_threshold.png")
 
 
 def _settings_keys(st: Settings) -> dict:
@@ -281,9 +282,10 @@ def _settings_keys(st: Settings) -> dict:
 
 
 @plots.styled
-def _plot_band(b: dict, unc, z: float):
+def _plot_band(b: dict, unc, z: float, who: str):
     """The boundary with its bands (top) and the bands' deviation from the boundary (bottom:
-    a band of sd 1e-4 on a 1.0-1.26 axis would be invisible above)."""
+    a band of sd 1e-4 on a 1.0-1.26 axis would be invisible above); ``who``: the parameters
+    run (:func:`jamctl.io.plots.parameter_title`)."""
     fig, (ax, dev) = plots.subplots(2, 1, figsize=(7, 6), sharex=True,
                                     gridspec_kw={"height_ratios": [2, 1]})  # fmt: skip
     rg, nom = np.array(b["rg"]), np.asarray(b["nominal"])
@@ -292,8 +294,8 @@ def _plot_band(b: dict, unc, z: float):
     ax.plot(rg, nom, "k-", label=r"$\tau_{cr}^{max}/\tau_{cr}^s$ at the mean")
     ax.set_ylabel(r"jamming threshold $\tau_{cr}^{max}/\tau_{cr}^s$")
     names = ", ".join(f"${plots.SYMBOLS.get(n, n)}$" for n in unc.names)
-    ax.set_title(plots.wrap(f"jamming boundary with the uncertainty of {names}; "
-                            f"{b['samples']} draws"))  # fmt: skip
+    ax.set_title(plots.wrap(f"jamming boundary with the uncertainty of {names} "
+                            f"({b['samples']} draws); {who}"))  # fmt: skip
     ax.legend(fontsize=8)
     dev.fill_between(rg, lo - nom, hi - nom, alpha=0.3, color="C0", label="sampled 95 %")
     dev.plot(rg, z * sd, "k--", lw=0.8, label="linearised 95 %")

@@ -3,6 +3,7 @@ plant, generated code, seeds, bad input and the controller's fallback."""
 
 import json
 import math
+import re
 import subprocess
 import sys
 from dataclasses import replace
@@ -277,6 +278,22 @@ def test_bad_control_input_is_one_line_exit_2(write_scene, tmp_path, key, value,
     assert r.returncode == 2, r.stderr
     assert words in r.stderr and len(r.stderr.strip().splitlines()) == 1
     assert not out.exists()
+
+
+@pytest.mark.parametrize(
+    "old, new, words",
+    [
+        ("rg_range = [0.5, 0.7, 5]", "rg_range = [0.7, 0.5, 5]", "rg_range: allowed: lower <"),
+        ("rg_range = [0.5, 0.7, 5]", 'rg_range = "wide"', "rg_range: allowed: [lower, upper"),
+        ("rg_range = [0.5, 0.7, 5]", "rg_range = [0.5, 0.7, 5]\nfoo = 1", "foo: unknown"),
+    ],
+)
+def test_the_robust_comparison_is_named_as_the_scene_names_it(write_scene, old, new, words):
+    """``[control.robust]`` errors name ``control.robust`` (they once said protocol.robust)."""
+    text = (ROOT / "problems" / "control_mismatch.toml").read_text()
+    assert old in text
+    with pytest.raises(jamctl.errors.InputError, match=rf": control\.robust\.{re.escape(words)}"):
+        jamctl.control(write_scene(text.replace(old, new)))
 
 
 def test_codegen_without_a_compiler_says_so(write_scene, monkeypatch):

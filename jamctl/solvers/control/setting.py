@@ -129,8 +129,8 @@ def robust_design(st: Setting, view: Scene, nominal, spec) -> dict:
     where = str(view.path)
     if not isinstance(spec, dict):
         raise InputError(f"{where}: control.robust: must be a table")
-    agg = robust.aggregate_of(spec, where)
-    scen, _ = robust.scenarios(view, spec)
+    agg = robust.aggregate_of(spec, where, "control.robust")
+    scen, _ = robust.scenarios(view, spec, "control.robust")
     probs = [robust.scenario_problem(view, over, "multiple-shooting") for _, over in scen]
     labels = [lab for lab, _ in scen]
     facts = [path_facts(p) for p in probs]

@@ -33,44 +33,46 @@ from jamctl.solvers.roots import illinois
 KEYS = {"rg", "rg_range", "sets", "aggregate", "midpoints"}
 
 
-def scenarios(scene, spec: dict) -> tuple[list[tuple[str, dict]], list[tuple[str, dict]]]:
-    """``(scenarios, midpoints)``: labels and parameter overrides, validated."""
+def scenarios(scene, spec: dict, table: str = "protocol.robust"
+              ) -> tuple[list[tuple[str, dict]], list[tuple[str, dict]]]:  # fmt: skip
+    """``(scenarios, midpoints)``: labels and parameter overrides, validated (``table``: the
+    scene table ``spec`` was read from, as errors name it)."""
     where = str(scene.path)
     unknown = sorted(set(spec) - KEYS)
     if unknown:
-        raise v.InputError(f"{where}: protocol.robust.{unknown[0]}: unknown; allowed: "
+        raise v.InputError(f"{where}: {table}.{unknown[0]}: unknown; allowed: "
                            f"{', '.join(sorted(KEYS))}")  # fmt: skip
     rgs = []
     if "rg" in spec:
         if not isinstance(spec["rg"], list) or not spec["rg"]:
-            raise v.InputError(f"{where}: protocol.robust.rg: allowed: a list of shapes")
-        rgs = [v.number(f"protocol.robust.rg[{i}]", r, v.OPEN_UNIT, where)
+            raise v.InputError(f"{where}: {table}.rg: allowed: a list of shapes")
+        rgs = [v.number(f"{table}.rg[{i}]", r, v.OPEN_UNIT, where)
                for i, r in enumerate(spec["rg"])]  # fmt: skip
     if "rg_range" in spec:
         r = spec["rg_range"]
         if not (isinstance(r, list) and len(r) == 3):
-            raise v.InputError(f"{where}: protocol.robust.rg_range: allowed: [lower, upper, K]")
-        lo = v.number("protocol.robust.rg_range[0]", r[0], v.OPEN_UNIT, where)
-        hi = v.number("protocol.robust.rg_range[1]", r[1], v.OPEN_UNIT, where)
-        n = v.number("protocol.robust.rg_range[2]", r[2], v.Range(2, 200, integer=True), where)
+            raise v.InputError(f"{where}: {table}.rg_range: allowed: [lower, upper, K]")
+        lo = v.number(f"{table}.rg_range[0]", r[0], v.OPEN_UNIT, where)
+        hi = v.number(f"{table}.rg_range[1]", r[1], v.OPEN_UNIT, where)
+        n = v.number(f"{table}.rg_range[2]", r[2], v.Range(2, 200, integer=True), where)
         if hi <= lo:
-            raise v.InputError(f"{where}: protocol.robust.rg_range: allowed: lower < upper")
+            raise v.InputError(f"{where}: {table}.rg_range: allowed: lower < upper")
         rgs += list(np.linspace(lo, hi, int(n)))
     rgs = sorted(set(float(r) for r in rgs))
     out = [(f"rg={r:.4g}", {"rg": r}) for r in rgs]
     sets = spec.get("sets", [])
     if not isinstance(sets, list) or not all(isinstance(s, dict) for s in sets):
-        raise v.InputError(f"{where}: protocol.robust.sets: allowed: a list of tables")
+        raise v.InputError(f"{where}: {table}.sets: allowed: a list of tables")
     for k, s in enumerate(sets):
         bad = sorted(set(s) - set(Parameters.defaults()))
         if bad:
-            raise v.InputError(f"{where}: protocol.robust.sets[{k}].{bad[0]}: unknown; allowed: "
+            raise v.InputError(f"{where}: {table}.sets[{k}].{bad[0]}: unknown; allowed: "
                                "parameters keys")  # fmt: skip
         out.append((f"set {k}: " + ", ".join(f"{a}={b}" for a, b in s.items()), dict(s)))
     if not out:
-        raise v.InputError(f"{where}: protocol.robust: no scenarios; allowed: rg, rg_range, sets")
+        raise v.InputError(f"{where}: {table}: no scenarios; allowed: rg, rg_range, sets")
     mids = []
-    if v.boolean("protocol.robust.midpoints", spec.get("midpoints", True), where):
+    if v.boolean(f"{table}.midpoints", spec.get("midpoints", True), where):
         mids = [(f"rg={0.5 * (a + b):.4g} (midpoint)", {"rg": 0.5 * (a + b)})
                 for a, b in zip(rgs, rgs[1:])]  # fmt: skip
     return out, mids
@@ -243,6 +245,7 @@ def verify_all(probs_labels, nominal: Problem, schedules, mids: set) -> list[lis
     return [out[i::m] for i in range(m)]
 
 
-def aggregate_of(spec: dict, where: str) -> str:
-    return v.choice("protocol.robust.aggregate", spec.get("aggregate", "worst"),
-                    ("worst", "mean"), where)  # fmt: skip
+def aggregate_of(spec: dict, where: str, table: str = "protocol.robust") -> str:
+    """The scenarios' aggregate (``worst`` or ``mean``) of a ``table``, validated."""
+    return v.choice(f"{table}.aggregate", spec.get("aggregate", "worst"), ("worst", "mean"),
+                    where)  # fmt: skip

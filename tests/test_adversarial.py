@@ -219,6 +219,8 @@ FLAG_CASES = {
     "critical tol big": (["critical", "--rg", "0.6", "--tol", "0.5"], "--tol"),
     "phase gamma0-points 0": (["phase-diagram", "--gamma0-points", "0"], "--gamma0-points"),
     "phase gamma0-max -5": (["phase-diagram", "--gamma0-max", "-5"], "--gamma0-max"),
+    # a grid of 17 pre-shears all at 0 (once exit 0 with 17 identical rows)
+    "phase gamma0-max 0": (["phase-diagram", "--gamma0-max", "0"], "--gamma0-max: 0 is not"),
     "phase workers 0": (["phase-diagram", "--executor", "processes", "--workers", "0"], "workers"),
     "phase workers serial": (["phase-diagram", "--workers", "2"], "--workers"),
     "phase scheduler serial": (

@@ -141,8 +141,12 @@ def phase_arguments(**a) -> dict:
     number("level_min", a["level_min"], POSITIVE)
     number("level_max", a["level_max"], Range(a["level_min"], None, lo_open=True))
     number("level_points", a["level_points"], Range(2, None, integer=True))
-    number("gamma0_max", a["gamma0_max"], NON_NEGATIVE)
     number("gamma0_points", a["gamma0_points"], COUNT)
+    number("gamma0_max", a["gamma0_max"], NON_NEGATIVE)
+    if a["gamma0_max"] == 0 and a["gamma0_points"] > 1:  # every row would be gamma_0 = 0 again
+        raise InputError(f"gamma0_max: 0 is not allowed with {a['gamma0_points']} pre-shear "
+                         "points (each would be 0); allowed: a number > 0 (the grid's end), or "
+                         "one pre-shear point (0 alone)")  # fmt: skip
     number("mu_s", a["mu_s"], POSITIVE)
     if a["workers"] is not None:
         number("workers", a["workers"], COUNT)

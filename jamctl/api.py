@@ -80,6 +80,9 @@ def load_scene(path: str | Path, overrides: dict[str, Any] | None = None, **keys
     any table's key by its dotted name (``{"protocol.level_max": 1.15}``)."""
     from jamctl.io.scene import load_scene as load_scene_file
 
+    if overrides is not None and not isinstance(overrides, Mapping):
+        raise InputError(f"load_scene: overrides: {type(overrides).__name__} is not allowed; "
+                         'allowed: a mapping of dotted keys ({"loading.t_end": 600})')  # fmt: skip
     return load_scene_file(path, [*(overrides or {}).items(), *keys.items()], label="keyword")
 
 
@@ -309,7 +312,8 @@ def phase_diagram(
 ) -> PhaseDiagram:
     """Jam/flow phase diagram over (r_g, level) and the pre-shear threshold (CSV, PNG, JSON).
     ``model_keys``: the Eq. (5) keys (``SHAPE_KEYS``). ``uncertainty``: a ``calibration.json``
-    or an ``[uncertainty]`` TOML file: the boundary's band, linearised and by ``samples``
+    or an ``[uncertainty]`` TOML file (or that table as a mapping, ``{"psi_c": [0.85, 0.02]}``):
+    the boundary's band, linearised and by ``samples``
     draws (``phase_uncertainty.csv``/``.png``; :mod:`jamctl.solvers.uncertainty`). One model
     for the whole output: with a ``calibration.json`` the boundary is drawn with the fit's model
     (its pressure reading, mu_s and Eq. (5) constants, fitted ones at their values), and a
@@ -562,6 +566,11 @@ def export(
     scene = _as_scene(scene)
     check, force = v.boolean("check", check), v.boolean("force", force)
     level = v.choice("compile", compile, COMPILE)
+    if isinstance(formats, str):  # "casadi" or "casadi,c", as the flag takes it
+        formats = [f.strip() for f in formats.split(",")]
+    if not isinstance(formats, Sequence):
+        raise InputError(f"export: formats: {formats!r} is not allowed; allowed: a list of "
+                         f"{', '.join(FORMATS)}")  # fmt: skip
     bad = [f for f in formats if f not in FORMATS] or ([] if formats else ["(none)"])
     if bad:
         raise InputError(f"export: formats: {bad[0]!r}; allowed: {', '.join(FORMATS)}")

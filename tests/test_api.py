@@ -246,6 +246,31 @@ def test_api_arguments_of_the_wrong_kind_are_input_errors(tmp_path):
         jamctl.load_scene("fig5_no_jam", colour=1)
     with pytest.raises(jamctl.InputError, match="file: not a regular file"):
         jamctl.phase_diagram(points=3, uncertainty=tmp_path)
+    # each once an internal AttributeError / TypeError, or a format named by its first letter
+    with pytest.raises(jamctl.InputError, match="^load_scene: overrides: list is not allowed"):
+        jamctl.load_scene("fig4_double_reversal", [("rg", 0.5)])
+    with pytest.raises(jamctl.InputError, match="^phase_diagram: uncertainty: 5 is not allowed"):
+        jamctl.phase_diagram(points=3, uncertainty=5)
+    with pytest.raises(jamctl.InputError, match=r"^phase_diagram: uncertainty.psi_c: allowed"):
+        jamctl.phase_diagram(points=3, uncertainty={"psi_c": 0.85})
+    with pytest.raises(jamctl.InputError, match="^show_progress: on: 'yes' is not allowed"):
+        jamctl.show_progress("yes")
+    assert set(jamctl.export("fig5_no_jam", formats="casadi").files) == set(
+        jamctl.export("fig5_no_jam", formats=["casadi"]).files
+    )
+
+
+def test_uncertainty_from_python_is_the_table_of_the_file(tmp_path):
+    """``phase_diagram(uncertainty={name: [mean, sd]})`` draws the band a TOML file with that
+    ``[uncertainty]`` table draws (the same seed: the same band)."""
+    f = tmp_path / "u.toml"
+    f.write_text("[uncertainty]\npsi_c = [0.85, 0.02]\n")
+    kw = {"points": 3, "level_points": 2, "gamma0_points": 1, "samples": 10}
+    a = jamctl.phase_diagram(uncertainty={"psi_c": [0.85, 0.02]}, **kw).band
+    b = jamctl.phase_diagram(uncertainty=f, **kw).band
+    assert a.keys() == b.keys()
+    for k in a:
+        np.testing.assert_array_equal(a[k], b[k])
 
 
 def test_missing_levels_and_entries_are_not_found_errors():

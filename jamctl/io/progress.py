@@ -96,6 +96,9 @@ def show_progress(on: bool = True, file=None) -> None:
     is not known in advance (IPOPT's iterations) counts up. ``on=False`` closes and removes
     them. Needs ``tqdm`` (the ``notebooks`` extra)."""
     global _BARS
+    from jamctl.io.validate import boolean
+
+    on = boolean("show_progress: on", on)
     if _BARS is not None:
         _BARS.close_all()
         if _BARS.callback in _CALLBACKS:

@@ -15,7 +15,9 @@ constants.
 from __future__ import annotations
 
 import json
+import os
 import tomllib
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -41,8 +43,17 @@ class Uncertainty:
     model: dict | None = None
 
 
-def load(path: str | Path) -> Uncertainty:
-    """Means and covariance from a ``calibration.json`` or an ``[uncertainty]`` TOML file."""
+def load(path: str | Path | Mapping, caller: str = "phase_diagram") -> Uncertainty:
+    """Means and covariance from a ``calibration.json`` or an ``[uncertainty]`` TOML file, or
+    from Python a mapping as that table (``{"psi_c": [0.85, 0.02]}``; errors then name the
+    ``caller``)."""
+    if isinstance(path, Mapping):
+        names, mean, cov = _from_table(caller, dict(path))
+        return Uncertainty(names, mean, cov, "uncertainty (a mapping)", None)
+    if not isinstance(path, (str, os.PathLike)) or not str(path).strip():
+        raise InputError(f"{caller}: uncertainty: {path!r} is not allowed; allowed: the path of a "
+                         "calibration.json or an [uncertainty] TOML file, or a mapping "
+                         "{name: [mean, sd]}")  # fmt: skip
     path = Path(path)
     if not path.is_file():
         what = "not a regular file" if path.exists() else "no such uncertainty file"
@@ -67,22 +78,29 @@ def load(path: str | Path) -> Uncertainty:
         extra = sorted(set(doc) - {"uncertainty"})
         if extra:
             raise InputError(f"{path}: {extra[0]}: unknown key; allowed: uncertainty")
-        tab = doc.get("uncertainty")
-        if not isinstance(tab, dict) or not tab:
-            raise InputError(f"{path}: uncertainty: required, name = [mean, sd]")
-        names = tuple(tab)
-        mean, sd = [], []
-        for n in names:
-            val = tab[n]
-            if not (isinstance(val, list) and len(val) == 2):
-                raise InputError(f"{path}: uncertainty.{n}: allowed: [mean, sd]")
-            mean.append(v.number(f"uncertainty.{n}[0]", val[0], v.POSITIVE, str(path)))
-            sd.append(v.number(f"uncertainty.{n}[1]", val[1], v.POSITIVE, str(path)))
-        mean, cov = np.array(mean), np.diag(np.square(sd))
+        names, mean, cov = _from_table(str(path), doc.get("uncertainty"))
     for n in names:
         if n not in NAMES:
             raise InputError(f"{path}: {n}: allowed parameters: {', '.join(NAMES)}")
     return Uncertainty(names, mean, cov, str(path), model)
+
+
+def _from_table(where: str, tab) -> tuple[tuple, np.ndarray, np.ndarray]:
+    """Names, means and (diagonal) covariance of an ``[uncertainty]`` table of ``name = [mean,
+    sd]``, each checked (``where``: the file, or ``uncertainty`` for a mapping)."""
+    if not isinstance(tab, dict) or not tab:
+        raise InputError(f"{where}: uncertainty: required, name = [mean, sd]")
+    names = tuple(tab)
+    mean, sd = [], []
+    for n in names:
+        if n not in NAMES:
+            raise InputError(f"{where}: uncertainty.{n}: allowed parameters: {', '.join(NAMES)}")
+        val = tab[n]
+        if not (isinstance(val, (list, tuple)) and len(val) == 2):
+            raise InputError(f"{where}: uncertainty.{n}: allowed: [mean, sd]")
+        mean.append(v.number(f"uncertainty.{n}[0]", val[0], v.POSITIVE, where))
+        sd.append(v.number(f"uncertainty.{n}[1]", val[1], v.POSITIVE, where))
+    return names, np.array(mean), np.diag(np.square(sd))
 
 
 def _from_calibration(path: Path, text: str) -> tuple[tuple, np.ndarray, np.ndarray, dict | None]:

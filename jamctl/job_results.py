@@ -170,7 +170,7 @@ class JobResult:
         import csv
         import io
 
-        if name not in self.files:
+        if name not in self.files or not name.endswith(".csv"):  # JSON: ``data``; PNG: plot()
             csvs = [n for n in self.files if n.endswith(".csv")]
             raise NotFoundError(f"no table {name!r}; tables: {', '.join(csvs)}")
         rows = list(csv.reader(io.StringIO(self.files[name].decode())))

@@ -193,13 +193,28 @@ class SimulationResult:
     def labels(self) -> list[str]:
         return [c.label for c in self.cases]
 
-    def plot(self):
-        """Fig. 4-like: every case's shear rate and strain against t_hat, titled by the
-        parameters run."""
+    def plot(self, name: str | None = None):
+        """A figure of the run, as ``save`` writes it: ``rate_strain.png`` (default; Fig. 4-like:
+        every case's shear rate and strain against t_hat, titled by the parameters run) or, for
+        a layered run, ``fields_<case>.png``."""
         P = self.summary["parameters"]
-        model = f"{self.model} model" + (f", {self.summary['model_cells']} cells"
-                                         if self.model == "layered" else "")  # fmt: skip
-        return plots.rate_strain(self.cases, f"{plots.parameter_title(P)}; {model}")
+        if name in (None, "rate_strain.png"):
+            model = f"{self.model} model" + (f", {self.summary['model_cells']} cells"
+                                             if self.model == "layered" else "")  # fmt: skip
+            return plots.rate_strain(self.cases, f"{plots.parameter_title(P)}; {model}")
+        fields = {f"fields_{file_label(c.label)}.png": c for c in self.cases}
+        if self.model == "layered" and name in fields:
+            return self._fields_figure(fields[name])
+        names = ["rate_strain.png", *(fields if self.model == "layered" else [])]
+        raise NotFoundError(f"no figure {name!r}; figures: {', '.join(names)}")
+
+    def _fields_figure(self, c: CaseResult):
+        """A layered case's local shear rate and A_p over (t_hat, y/H), titled by the
+        parameters, the case and the model."""
+        title = (f"{plots.parameter_title(self.summary['parameters'])}; "
+                 f"{plots.case_words(c.label)}; layered model, "
+                 f"{self.summary['model_cells']} cells")  # fmt: skip
+        return plots.fields(c, title)
 
     def to_dict(self) -> dict:
         return json.loads(json.dumps(self.summary))
@@ -248,10 +263,7 @@ class SimulationResult:
                                 c.field_A_p[k, i],
                             ]
                         )
-                title = (f"{plots.parameter_title(self.summary['parameters'])}; "
-                         f"{plots.case_words(c.label)}; layered model, "
-                         f"{self.summary['model_cells']} cells")  # fmt: skip
-                plots.save(plots.fields(c, title), out / f"fields_{file_label(c.label)}.png")
+                plots.save(self._fields_figure(c), out / f"fields_{file_label(c.label)}.png")
                 _maybe_netcdf(c, out / f"fields_{file_label(c.label)}.nc")
             write_csv(out / "fields.csv", ["case", "t_hat", "y_over_H", "shear_rate", "A_p"], frows)
         return out

@@ -255,6 +255,8 @@ def test_api_arguments_of_the_wrong_kind_are_input_errors(tmp_path):
         jamctl.phase_diagram(points=3, uncertainty={"psi_c": 0.85})
     with pytest.raises(jamctl.InputError, match="^show_progress: on: 'yes' is not allowed"):
         jamctl.show_progress("yes")
+    with pytest.raises(jamctl.errors.NotFoundError, match="no table 'calibration.json'"):
+        jamctl.calibrate("letter_fit", figure=False).table("calibration.json")  # once parsed
     assert set(jamctl.export("fig5_no_jam", formats="casadi").files) == set(
         jamctl.export("fig5_no_jam", formats=["casadi"]).files
     )

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import matplotlib
 import numpy as np
+import pytest
 
 import jamctl
 from jamctl.io import plots
@@ -166,3 +167,8 @@ def test_named_cases_and_layered_fields_are_titled_by_what_ran(tmp_path, monkeyp
     assert "$r_g$ = 0.6" in title and "ramp" in title and "layered model, 8 cells" in title
     assert "s.toml" not in title and "case" not in title
     _no_code(_texts(saved["fields_ramp.png"]))
+    # the same figures by name, as the other results' plot(name) (unknown names: NotFoundError)
+    assert res.plot("fields_ramp.png").axes[0].get_title() == title
+    assert res.plot("rate_strain.png").axes[0].get_title() == res.plot().axes[0].get_title()
+    with pytest.raises(jamctl.errors.NotFoundError, match="figures: rate_strain.png, fields_ramp"):
+        res.plot("fields.png")

@@ -93,6 +93,11 @@ def test_designed_schedule_is_verified_and_unsafe_one_is_caught(least_work):
     bad = P.verify(prob, res["times"], np.full(len(res["times"]), 0.995 * thr))
     assert not bad["verified"] and bad["min_margin"] < prob.margin
     assert bad["jammed"] or bad["gamma_final"] < prob.gamma_goal
+    # a traction below tau_cr at once (1.0 tau_cr^s: after the reversal tau_cr is 1.05 of it
+    # with the coupling) never sets the layer flowing: jammed at t = 0 and reported so (a jam
+    # at t = 0 was once left out, "jammed": false beside a strain of 0)
+    rest = P.verify(prob, res["times"], np.full(len(res["times"]), 1.0))
+    assert rest["jammed"] and rest["gamma_final"] == 0.0 and not rest["verified"]
 
 
 def test_multiple_shooting_and_collocation_agree():

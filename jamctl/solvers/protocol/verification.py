@@ -49,7 +49,12 @@ def verify(prob: Problem, times, levels, points_per_interval: int = 20) -> dict:
     lv = np.abs(np.asarray(tr.level)[keep])
     margin = lv / tcr - 1.0
     gamma = s * X[keep, -1] - (s * X[0, -1])
-    jammed = any(e[1] == "jam" and e[0] > 0 for e in tr.events)
+    # a jam after the start, or one at t = 0 that no unjam follows: a layer the schedule never
+    # set flowing (a jammed start is unjammed by the protocol; one left at rest is jammed)
+    jammed = any(e[1] == "jam" and e[0] > 0 for e in tr.events) or (
+        any(e[1] == "jam" and e[0] == 0 for e in tr.events)
+        and not any(e[1] == "unjam" for e in tr.events)
+    )
     # verified: no jamming, the goal strain reached (to verify_slack relative: the transcription's
     # discretisation error) and the margin held between the control points (to verify_slack)
     ok = (

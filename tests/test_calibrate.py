@@ -203,6 +203,10 @@ def test_fitted_scene_runs(tmp_path):
             "1.5,1.1,0.5,0.01\n2,1.1,0.5,0.01\n",
             "residuals .* overflow .* at point 2 of 5",
         ),
+        # a misspelt sigma column was ignored (every point weighed 1), a blank row was "not a
+        # number"
+        ("gamma,tau_cr_ratio,rg,sd\n0,1,0.5,0.01\n", "sd: unknown column; allowed: gamma, tau"),
+        ("gamma,tau_cr_ratio,rg,sigma\n0,1,0.5,0.01\n\n1,1,0.5,0.01\n", "row 3: blank"),
     ],
 )
 def test_bad_data_is_a_one_line_error(tmp_path, csv, match):

@@ -418,6 +418,12 @@ def _read_csv(path: Path, required: tuple, optional: tuple) -> dict[str, np.ndar
         raise InputError(f"{path}: {missing[0]}: missing column; required: {', '.join(required)}")
     if len(rows) - 1 > MAX_POINTS:
         raise InputError(f"{path}: file: {len(rows) - 1} rows; allowed: at most {MAX_POINTS}")
+    # a column the data set does not read is refused, not ignored: a misspelt "sigma" would
+    # otherwise weigh every point 1 without a word (an empty name: a trailing comma)
+    extra = [c for c in head if c and c not in (*required, *optional)]
+    if extra:
+        raise InputError(f"{path}: {extra[0]}: unknown column; allowed: "
+                         f"{', '.join((*required, *optional))}")  # fmt: skip
     out = {}
     for c in (*required, *optional):
         if c not in head:
@@ -425,6 +431,9 @@ def _read_csv(path: Path, required: tuple, optional: tuple) -> dict[str, np.ndar
         j = head.index(c)
         vals = []
         for i, row in enumerate(rows[1:], start=2):
+            if not any(x.strip() for x in row):
+                raise InputError(f"{path}: row {i}: blank; allowed: data rows without blank "
+                                 "rows between them")  # fmt: skip
             try:
                 x = float(row[j])
             except (ValueError, IndexError):

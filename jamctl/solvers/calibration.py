@@ -359,8 +359,8 @@ def _with_jacobian(gammas: tuple, row: int, idx: tuple) -> ca.Function:
     ``S = dA/dq[idx]``, from ``S(0) = d A_ss/d q[idx]`` (the rootfinder's implicit-function
     theorem), integrated with the state in one CVODES Adams run (functional iteration; the
     sensitivities error-controlled too). Measured on 3 shapes x 149 strains, 2 free constants:
-    2.1 ms a curve against 11.5 ms for CasADi's sensitivities of the integrator, values equal
-    to 2e-10 and the Jacobian to 1.6e-9 of a rtol 1e-13 reference (1.2e-9 before)."""
+    2.1 ms a curve, the Jacobian within 1.6e-9 of a rtol 1e-13 reference; CasADi's own
+    sensitivities of the integrator took 11.5 ms (within 1.2e-9), values equal to 2e-10."""
     fn = strain.strain_functions("planar")
     rf = strain._steady_rootfinder(min(TOL, 1e-12))
     k, nq = len(idx), strain.Q_SIZE

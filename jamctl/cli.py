@@ -502,6 +502,11 @@ def _run(args) -> int:
                   f"gamma_jam={f(c['gamma_jam'])} gamma_cr={f(c['gamma_cr'])} "
                   f"t_unjam={f(c['t_unjam'])} t_recover={f(c['t_recover'])} "
                   f"({c['wall_s']:.2f} s)", file=sys.stderr)  # fmt: skip
+            if c.get("solver_retries"):
+                r = c["solver_retries"]
+                print(f"jamctl: note: case {c['label']}: IDAS failed on {r['count']} "
+                      f"interval(s) (first at t_hat = {r['first_t_hat']:.4g}: {r['why']}); "
+                      "each was integrated again in shorter steps", file=sys.stderr)  # fmt: skip
     return 0
 
 

@@ -49,6 +49,17 @@ def failure(err: BaseException) -> str:
     return why.strip()[:120]
 
 
+def sundials_quiet():
+    """Around an integrator call: what SUNDIALS prints itself on a failed step (IDAS writes
+    "At t = ..., the corrector convergence failed ..." to stderr whatever the options) is
+    captured and dropped; the failure still raises CasADi's RuntimeError, which names it, and
+    the caller reports it."""
+    import io
+    from contextlib import redirect_stderr
+
+    return redirect_stderr(io.StringIO())
+
+
 @contextmanager
 def failing_as(what: str, after: str = ""):
     """Around an integrator call: its failure (CasADi's RuntimeError; an interruption stays

@@ -254,3 +254,27 @@ def test_a_strain_path_too_long_to_integrate_is_a_solver_failure(tmp_path):
     )  # fmt: skip
     err = r.stderr.strip().splitlines()
     assert r.returncode == 3 and len(err) == 1 and "level 1e+06" in err[0], r.stderr
+
+
+def test_recovered_idas_failures_are_one_note_not_a_flood(tmp_path):
+    """mu_1 = 1e-9: rates of order 1e9, IDAS fails on its first long steps and the simulator
+    integrates those intervals again in shorter steps. The answer stands (the jam strain is the
+    strain-space gamma_cr), summary.json counts the failures, and stderr carries one note per
+    case instead of SUNDIALS' own lines ("At t = ..., the corrector convergence failed")."""
+    import json
+    import subprocess
+    import sys
+
+    out = tmp_path / "o"
+    r = subprocess.run([sys.executable, "-m", "jamctl", "run", "fig4_double_reversal", "--out",
+                        str(out), "--set", "mu_1=1e-9", "--accuracy", "fast"],
+                       capture_output=True, text=True, timeout=300)  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    assert "corrector" not in r.stderr and "At t =" not in r.stderr
+    notes = [ln for ln in r.stderr.splitlines() if ln.startswith("jamctl: note: case")]
+    cases = json.loads((out / "summary.json").read_text())["cases"]
+    assert len(notes) == len(cases) == 2
+    for c, note in zip(cases, notes):
+        rt = c["solver_retries"]
+        assert rt["count"] >= 1 and "IDA_CONV_FAIL" in rt["why"] and f"{rt['count']} int" in note
+        assert c["jammed"] and abs(c["gamma_jam"] - c["gamma_cr"]) <= 1e-4 * c["gamma_cr"]

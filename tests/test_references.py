@@ -36,6 +36,9 @@ PER_TOL = 100.0
 #: round-off change may move them by one grid step).
 WALL = {"wall_s"}
 ON_GRID = {"t_recover"}
+#: Case fields added after the references were written, and their value on the bundled scenes
+#: (no IDAS call of theirs fails and is integrated again).
+ADDED = {"solver_retries": None}
 
 
 def _compare(new, ref, rel: float, grid: float, path: str = "") -> None:
@@ -43,7 +46,9 @@ def _compare(new, ref, rel: float, grid: float, path: str = "") -> None:
     max(1, |ref|)); grid-sampled times within one grid step."""
     if isinstance(ref, dict):
         keys = set(ref) - WALL
-        assert set(new) - WALL == keys, path
+        added = {k for k in ADDED if k in new and k not in ref}
+        assert set(new) - WALL - added == keys, path
+        assert all(new[k] == ADDED[k] for k in added), (path, {k: new[k] for k in added})
         for k in keys:
             _compare(new[k], ref[k], rel, grid, f"{path}.{k}")
     elif isinstance(ref, list):

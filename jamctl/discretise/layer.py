@@ -35,7 +35,7 @@ import casadi as ca
 import numpy as np
 
 from jamctl import buffers, diskcache
-from jamctl.integrators import integrator
+from jamctl.integrators import integrator, sundials_quiet
 from jamctl.model import equations as model
 from jamctl.model.columns import on_columns
 
@@ -248,7 +248,8 @@ class SegmentIntegrator:
         """One call on NumPy inputs, its outputs at the ``grid`` times written by IDAS into NumPy
         arrays (:mod:`jamctl.buffers`, no DM conversions): states ``(nx, grid)``, algebraic
         ``(nz, grid)`` and the strain increments ``(grid,)``. Raises RuntimeError as a call."""
-        X, Z, Q = buffers.call(self.F, x0=x0, z0=z0, p=p)[:3]
+        with sundials_quiet():  # a failure is raised, and reported by the simulator
+            X, Z, Q = buffers.call(self.F, x0=x0, z0=z0, p=p)[:3]
         return X, Z, Q.ravel()
 
     def stats(self) -> dict | None:

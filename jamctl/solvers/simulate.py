@@ -25,6 +25,7 @@ import numpy as np
 from jamctl import buffers, interrupt
 from jamctl.discretise import layer as daemod
 from jamctl.discretise.setup import Setup
+from jamctl.integrators import failure
 from jamctl.io.schedule import Schedule, Segment, ramp
 from jamctl.model import equations as model
 from jamctl.model.strain import SolverError
@@ -44,6 +45,8 @@ class Trajectory:
     flow: list = field(default_factory=list)  # cell flags (1 flowing, 0 jammed)
     tau_cr: list = field(default_factory=list)  # Eq. (7) per cell (units of sigma_n)
     events: list = field(default_factory=list)  # (t, "jam"/"unjam", [cells])
+    #: IDAS calls that failed and were integrated again in shorter steps: (t, why)
+    retries: list = field(default_factory=list)
     held: jamming.HeldReversal | None = None  # strain-space decision of the first hold
 
     def arrays(self) -> dict:
@@ -89,6 +92,7 @@ class Simulator:
         self.by_margin = setup.jam_criterion == "margin"
         self.eps = setup.jam_margin
         self._tcr_memo = None  # (state, direction, tau_cr) of the last single state asked
+        self.retries: list = []  # this run's failed IDAS calls, walked in shorter steps
         N = setup.cells  # Eq. (5) eta per cell, for Eq. (7): already in the constants of P
         self.eta = self.constants[2 * N : 3 * N]
 
@@ -220,7 +224,7 @@ class Simulator:
             X, Z, Q = self.step_idas.outputs(x[:-1], z0, P)
         except RuntimeError as err:
             interrupt.check(err)
-            raise _StepFailed(str(err).splitlines()[-1][:200]) from None
+            raise _StepFailed(failure(err)) from None
         xf, zf = np.r_[X.ravel(), x[-1] + Q[0]], Z.ravel()
         if not (np.isfinite(xf).all() and np.isfinite(zf).all()):
             raise _StepFailed("non-finite state")
@@ -244,6 +248,7 @@ class Simulator:
                 raise RuntimeError("non-finite state")
         except RuntimeError as err:
             interrupt.check(err)
+            self.retries.append((ta, failure(err)))
             out, t = [], ta
             while t < tb - 1e-12 * max(1.0, tb):
                 xs = x if not out else out[-1][1]
@@ -264,6 +269,7 @@ class Simulator:
         try:
             return self._step(x, ld, ta, tb) + (tb,)
         except _StepFailed as err:
+            self.retries.append((ta, str(err)))
             h = tb - ta
             while h > 1e-9 * max(1.0, abs(ta)):
                 h *= 0.5
@@ -281,9 +287,11 @@ class Simulator:
         self, schedule: Schedule, progress: Callable[[float], None] | None = None
     ) -> Trajectory:
         """Integrate through every segment of ``schedule``; the recorded :class:`Trajectory`."""
+        self.retries = []
         run = Stepper(self, schedule.pre, held=self._decide_hold(schedule))
         for seg in schedule.segments():
             run.advance(seg, progress)
+        run.trajectory.retries = self.retries
         return run.trajectory
 
     def _decide_hold(self, schedule: Schedule) -> jamming.HeldReversal | None:

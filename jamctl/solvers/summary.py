@@ -123,8 +123,18 @@ def case_summary(
         "final_shear_rate": float(np.abs(rate[-1])),
         "max_jammed_fraction": float(np.max(d["jammed_fraction"])),
         "events": [{"t_hat": float(e[0]), "kind": e[1], "cells": len(e[2])} for e in tr.events],
+        "solver_retries": _retries(tr),
         "wall_s": round(wall_s, 4),
     }
+
+
+def _retries(tr: Trajectory) -> dict | None:
+    """The IDAS calls that failed and were integrated again in shorter steps (the answer
+    stands: each shorter step met the tolerances), or None where none failed."""
+    if not tr.retries:
+        return None
+    t, why = tr.retries[0]
+    return {"count": len(tr.retries), "first_t_hat": float(t), "why": why}
 
 
 def _gamma_cr(setup: Setup, held: HeldReversal | None):

@@ -64,9 +64,12 @@ def sundials_quiet():
 def failing_as(what: str, after: str = ""):
     """Around an integrator call: its failure (CasADi's RuntimeError; an interruption stays
     one) becomes a one-line :class:`~jamctl.errors.SolverError`,
-    ``"{what}: {failure(err)}{after}"``."""
+    ``"{what}: {failure(err)}{after}"``; what SUNDIALS and CasADi print meanwhile (the failed
+    step, the inputs of every function the error passed through) is dropped
+    (:func:`sundials_quiet`)."""
     try:
-        yield
+        with sundials_quiet():
+            yield
     except RuntimeError as err:
         from jamctl import interrupt
         from jamctl.errors import SolverError

@@ -465,3 +465,8 @@ def test_a_time_series_idas_cannot_follow_is_a_solver_failure(tmp_path):
         jamctl.SolverError, match=r"IDAS could not integrate the run at level 1e\+06"
     ):
         jamctl.calibrate(p)
+    # the command says so in one line: IDAS' failed step and CasADi's dump of every input the
+    # error passed through (15 lines) once came before it
+    r = subprocess.run([sys.executable, "-m", "jamctl", "calibrate", str(p), "--out",
+                        str(tmp_path / "o")], capture_output=True, text=True)  # fmt: skip
+    assert r.returncode == 3 and len(r.stderr.strip().splitlines()) == 1, r.stderr

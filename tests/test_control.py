@@ -296,6 +296,33 @@ def test_the_robust_comparison_is_named_as_the_scene_names_it(write_scene, old, 
         jamctl.control(write_scene(text.replace(old, new)))
 
 
+def test_a_kalman_update_that_is_not_finite_keeps_the_last_estimate(write_scene, monkeypatch):
+    """An EKF step that breaks down (NaN from a linearisation far off: a plant with mu_1 = 10
+    against the model's 45.2 once ended the run in an internal error, NaN in control.json):
+    the previous estimate is kept and the sample's status says so; beside an MHE, the baseline's
+    A_p is null there."""
+    st = setting.read(load_scene(small(write_scene)))
+    cm, spec, h = st.cm, st.estimator, st.control.sample
+    steps = estimator.FilterSteps(cm, spec, spec.window, st.control.horizon)
+    ekf = estimator.EKF(cm, spec, 0.01, h, steps)
+    tau = st.plan["levels"][0] * cm.base.tau_s
+    y = np.array(cm.output(cm.start(), tau)[0]).ravel()
+    before = ekf.xi.copy()
+    monkeypatch.setattr(estimator.EKF, "kalman", lambda self, xi, P, *a: (xi * np.nan, P))
+    e = ekf.observe(tau, tau, y)
+    assert e["status"].startswith("failed: the Kalman update was not finite")
+    np.testing.assert_array_equal(e["xi"], before)
+    mhe = estimator.MHE(cm, spec, 0.01, h, steps)
+    assert mhe.observe(tau, tau, y)["ekf_xi"] is None
+
+
+def test_a_plant_that_finishes_within_one_sample_is_refused(write_scene):
+    """plant mu_1 = 1e-7: the whole reversal takes 2e-7 at level_max;
+    its open-loop runs once sheared it by ~1e9 and ran for hours (the small scene: a sample 20)."""
+    with pytest.raises(jamctl.errors.InputError, match="within one control.sample = 20: the loop"):
+        jamctl.control(load_scene(small(write_scene), [("plant.mu_1", 1e-7)]))
+
+
 def test_codegen_without_a_compiler_says_so(write_scene, monkeypatch):
     monkeypatch.setattr(job, "compiler", lambda: None)
     with pytest.raises(jamctl.errors.InputError, match="no C compiler"):

@@ -118,9 +118,14 @@ class EKF:
     def observe(self, tau0: float, tau1: float, y: np.ndarray) -> dict:
         """One sample (as :meth:`kalman`): the estimate and its statistics."""
         t0 = time.perf_counter()
-        self.xi, self.P = self.kalman(self.xi, self.P, tau0, tau1, y)
+        xi, P = self.kalman(self.xi, self.P, tau0, tau1, y)
+        status = "ok"
+        if np.isfinite(xi).all() and np.isfinite(P).all():
+            self.xi, self.P = xi, P
+        else:  # the linearisation broke down (e.g. a plant far faster than the model)
+            status = "failed: the Kalman update was not finite; the previous estimate kept"
         return {"xi": self.xi.copy(), "P": self.P.copy(), "solve_s": time.perf_counter() - t0,
-                "iterations": 0, "status": "ok"}  # fmt: skip
+                "iterations": 0, "status": status}  # fmt: skip
 
 
 class MHE:
@@ -177,7 +182,7 @@ class MHE:
         self.xi, self.P = traj[-1], self._covariance(j0, traj)
         return {"xi": self.xi.copy(), "P": self.P.copy(), "solve_s": wall,
                 "iterations": int(stats.get("iter_count", -1)), "status": status,
-                "ekf_xi": ekf["xi"]}  # fmt: skip
+                "ekf_xi": ekf["xi"] if ekf["status"] == "ok" else None}  # fmt: skip
 
     def _covariance(self, j0: int, traj: list) -> np.ndarray:
         """The covariance now: filter steps from the window's start along its estimates."""

@@ -161,8 +161,8 @@ def _row(st, pl, truth, y, xi, level, back, e, m, k) -> dict:
     }  # fmt: skip
     for i, name in enumerate(cm.estimate):
         out[f"{name}_estimated"] = float(xi[4 + i])
-    if "ekf_xi" in e:
-        out["A_p_ekf"] = float(e["ekf_xi"][0] + e["ekf_xi"][1])
+    if "ekf_xi" in e:  # None where the baseline's update failed
+        out["A_p_ekf"] = None if e["ekf_xi"] is None else float(e["ekf_xi"][0] + e["ekf_xi"][1])
     return out
 
 
@@ -205,7 +205,7 @@ def _summary(st: Setting, pl: Plant, rows: list, est) -> dict:
     rec = plant_record(pl)
     after = [r for r in rows if r["k"] >= max(st.estimator.window, 1) and r["k"] > 0]
     err = [abs(r["A_p_estimated"] - r["A_p_true"]) for r in after]
-    ekf = [abs(r["A_p_ekf"] - r["A_p_true"]) for r in after if "A_p_ekf" in r]
+    ekf = [abs(r["A_p_ekf"] - r["A_p_true"]) for r in after if r.get("A_p_ekf") is not None]
     ctl = [r["controller"]["solve_s"] for r in rows[:-1]]
     est_s = [r["estimator"]["solve_s"] for r in rows[1:]]
     # the whole step (estimator with its filter steps, back-off, controller), samples 1 on
@@ -231,6 +231,8 @@ def _summary(st: Setting, pl: Plant, rows: list, est) -> dict:
             "A_p_max_after_window": max(err) if err else None,
             "A_p_rms_after_window": float(np.sqrt(np.mean(np.square(err)))) if err else None,
             "ekf_A_p_max_after_window": max(ekf) if ekf else None,
+            # samples at which the EKF beside the MHE failed (its A_p is null there)
+            "ekf_failures": sum(r.get("A_p_ekf", 0.0) is None for r in rows),
         },
         "solve_s": {
             "controller_median": float(np.median(ctl)),

@@ -76,9 +76,11 @@ def plant_facts(scene: Scene, plant: PlantSettings, control: ControlSettings,
 
 def check_plant(scene, plant: PlantSettings, nominal, control: ControlSettings,
                 where: str) -> None:  # fmt: skip
-    """A plant that jams at level_max on its own reversal path cannot be kept flowing, and one
+    """A plant that jams at level_max on its own reversal path cannot be kept flowing, one
     whose fastest reversal (level_max throughout) is slower than final_time cannot reach the
-    goal: both are refused before any run."""
+    goal, and one whose fastest reversal ends within one sample leaves the loop nothing to
+    control (and its runs would shear it by orders of magnitude more than the goal): all are
+    refused before any run."""
     facts = plant_facts(scene, plant, control, nominal.tau_s)
     thr = facts["threshold_sigma_n"]
     if control.level_max * nominal.tau_s <= thr:
@@ -93,6 +95,14 @@ def check_plant(scene, plant: PlantSettings, nominal, control: ControlSettings,
             f"control.final_time = {control.final_time:g}: at level_max throughout it takes "
             f"t_hat = {facts['T_fastest']:.4g}; allowed: a later final_time, a smaller goal "
             "or a higher level_max"
+        )
+    if facts["T_fastest"] < control.sample:
+        raise SceneError(
+            f"{where}: plant: it reaches control.goal_strain = {control.goal_strain:g} at "
+            f"level_max in t_hat = {facts['T_fastest']:.3g}, within one control.sample = "
+            f"{control.sample:g}: the loop would have nothing to control; allowed: a plant "
+            "whose reversal takes longer than one sample (e.g. a larger mu_1), or a shorter "
+            "sample"
         )
 
 

@@ -424,6 +424,11 @@ def _read_csv(path: Path, required: tuple, optional: tuple) -> dict[str, np.ndar
     if extra:
         raise InputError(f"{path}: {extra[0]}: unknown column; allowed: "
                          f"{', '.join((*required, *optional))}")  # fmt: skip
+    blank = next((i for i, row in enumerate(rows[1:], start=2)
+                  if not any(x.strip() for x in row)), None)  # fmt: skip
+    if blank is not None:
+        raise InputError(f"{path}: row {blank}: blank; allowed: data rows without blank rows "
+                         "between them")  # fmt: skip
     out = {}
     for c in (*required, *optional):
         if c not in head:
@@ -431,9 +436,6 @@ def _read_csv(path: Path, required: tuple, optional: tuple) -> dict[str, np.ndar
         j = head.index(c)
         vals = []
         for i, row in enumerate(rows[1:], start=2):
-            if not any(x.strip() for x in row):
-                raise InputError(f"{path}: row {i}: blank; allowed: data rows without blank "
-                                 "rows between them")  # fmt: skip
             try:
                 x = float(row[j])
             except (ValueError, IndexError):

@@ -79,15 +79,12 @@ def load(path: str | Path | Mapping, caller: str = "phase_diagram") -> Uncertain
         if extra:
             raise InputError(f"{path}: {extra[0]}: unknown key; allowed: uncertainty")
         names, mean, cov = _from_table(str(path), doc.get("uncertainty"))
-    for n in names:
-        if n not in NAMES:
-            raise InputError(f"{path}: {n}: allowed parameters: {', '.join(NAMES)}")
     return Uncertainty(names, mean, cov, str(path), model)
 
 
 def _from_table(where: str, tab) -> tuple[tuple, np.ndarray, np.ndarray]:
     """Names, means and (diagonal) covariance of an ``[uncertainty]`` table of ``name = [mean,
-    sd]``, each checked (``where``: the file, or ``uncertainty`` for a mapping)."""
+    sd]``, each checked (``where``: the file, or the API call for a mapping)."""
     if not isinstance(tab, dict) or not tab:
         raise InputError(f"{where}: uncertainty: required, name = [mean, sd]")
     names = tuple(tab)

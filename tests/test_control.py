@@ -18,7 +18,7 @@ import jamctl
 from jamctl.buffers import call
 from jamctl.io.scene import load_scene
 from jamctl.io.schedule import Schedule
-from jamctl.solvers.control import estimator, job, loop, setting
+from jamctl.solvers.control import codegen, estimator, job, loop, setting
 from jamctl.solvers.control.controller import NMPC
 from jamctl.solvers.protocol.transcription import IPOPT_OPTIONS
 from jamctl.solvers.simulate import Simulator
@@ -329,13 +329,19 @@ def test_codegen_without_a_compiler_says_so(write_scene, monkeypatch):
         jamctl.control(small(write_scene), codegen=True)
 
 
-@pytest.mark.skipif(job.compiler() is None, reason="no C compiler")
-def test_generated_code_gives_the_interpreted_moves(write_scene):
+@pytest.mark.skipif(codegen.compiler() is None, reason="no C compiler")
+def test_generated_code_gives_the_interpreted_moves(write_scene, tmp_path, monkeypatch):
     """Generated, compiled and loaded C (unoptimised here: it compiles in seconds) makes the
-    same moves as the interpreted NLP functions."""
+    same moves as the interpreted NLP functions; what the compiler wrote is gone, and nothing
+    was written to the working directory."""
     path = small(write_scene, horizon=2, est='kind = "mhe"\nwindow = 2')
     scene = load_scene(path, [("control.codegen_flags", "-O0")])
+    cwd, tmp = tmp_path / "cwd", tmp_path / "tmp"
+    cwd.mkdir(), tmp.mkdir()
+    monkeypatch.chdir(cwd)
+    monkeypatch.setattr(codegen.tempfile, "tempdir", str(tmp))
     res = jamctl.control(scene, codegen=True)
+    assert list(cwd.iterdir()) == [] and list(tmp.iterdir()) == []
     cg = res.data["codegen"]
     assert cg["max_move_difference"] <= job.CODEGEN_TOL
     assert cg["speed_up"] > 0 and cg["plant_sample_median_s"] > 0

@@ -4,4 +4,5 @@ orientation (:mod:`.estimator`), on the controller's homogeneous model (:mod:`.m
 a simulated plant (:mod:`.plant`) whose parameters or structure may differ.
 
 The pipeline, one module each: :mod:`.setting` (the scene read, the open-loop designs),
-:mod:`.loop` (the closed loop and the open-loop comparison), :mod:`.job` (files, plants)."""
+:mod:`.loop` (the closed loop and the open-loop comparison), :mod:`.job` (files, plants),
+:mod:`.codegen` (generated C)."""

@@ -26,6 +26,7 @@ import numpy as np
 
 from jamctl import buffers, interrupt
 from jamctl.io.control_settings import ControlSettings
+from jamctl.solvers.control.codegen import building
 from jamctl.solvers.control.model import ControlModel
 from jamctl.solvers.protocol.transcription import IPOPT_OPTIONS, shoot
 
@@ -134,7 +135,8 @@ class NMPC:
             opts = {"expand": not extra.get("jit", False), **extra}
             opts = sqp_options(opts) if kind == "sqp" else solver_options(opts)
             plugin = "sqpmethod" if kind == "sqp" else "ipopt"
-            self._solvers[kind] = ca.nlpsol(f"nmpc_{kind}", plugin, self.nlp, opts)
+            with building(opts):  # generated code built in a directory of its own
+                self._solvers[kind] = ca.nlpsol(f"nmpc_{kind}", plugin, self.nlp, opts)
         return self._solvers[kind]
 
     def move(self, xi: np.ndarray, level_now: float | None, h: list[float], need: float,

@@ -4,7 +4,6 @@ plant's spread, and ``--codegen``."""
 
 from __future__ import annotations
 
-import shutil
 from dataclasses import replace
 
 import numpy as np
@@ -13,6 +12,7 @@ from jamctl.errors import InputError, SolverError
 from jamctl.io.progress import log
 from jamctl.io.scene import Scene
 from jamctl.solvers.control import setting as settings
+from jamctl.solvers.control.codegen import codegen_options, compiler
 from jamctl.solvers.control.loop import Setting, run_closed_loop, run_open_loop
 
 #: Plants accepted without ``force`` (each is a closed loop of one NLP solve per sample).
@@ -306,19 +306,6 @@ def _plants_table(plants: dict):
 # --------------------------------------------------------------------------------------------
 # generated code
 # --------------------------------------------------------------------------------------------
-def compiler() -> str | None:
-    """The system C compiler (``cc``, ``gcc`` or ``clang``), or None."""
-    return next((c for c in ("cc", "gcc", "clang") if shutil.which(c)), None)
-
-
-def codegen_options(cc: str, flags: str = "-O1") -> dict:
-    """CasADi's options that generate the NLP's functions as C, compile them with ``cc`` and
-    load them back (its ``jit`` with the shell compiler). Measured on the mismatch scene: -O1
-    compiles in ~30 s for a 1.9-2.1x faster decision (docs: Closed-loop control)."""
-    return {"jit": True, "compiler": "shell",
-            "jit_options": {"compiler": cc, "flags": [flags], "verbose": False}}  # fmt: skip
-
-
 def generated(st: Setting, what: str = "--codegen") -> tuple[Setting, str]:
     """``st`` with its NLPs and filter steps to be built as compiled C (the scene's
     ``control.codegen_flags``) on first use, and the compiler; a one-line error without one."""

@@ -13,6 +13,7 @@ from jamctl.buffers import call
 from jamctl.io.control_settings import ControlSettings, EstimatorSettings, PlantSettings
 from jamctl.io.scene import Scene
 from jamctl.solvers.control import estimator as estimators
+from jamctl.solvers.control.codegen import building
 from jamctl.solvers.control.controller import NMPC
 from jamctl.solvers.control.model import ControlModel
 from jamctl.solvers.control.plant import Plant
@@ -54,13 +55,14 @@ def run_closed_loop(st: Setting, plant: PlantSettings | None = None, quiet: bool
 
     plant = plant or st.plant
     spec, cm = st.control, st.cm
-    if st.nmpc is None:
-        st.nmpc = NMPC(cm, spec, st.codegen)
-    if st.mhe is None and st.estimator.kind == "mhe":
-        st.mhe = estimators.MHEProblem(cm, st.estimator, spec.sample, st.codegen)
-    if st.filters is None:
-        st.filters = estimators.FilterSteps(cm, st.estimator, st.estimator.window, spec.horizon,
-                                            st.codegen)  # fmt: skip
+    with building(st.codegen):
+        if st.nmpc is None:
+            st.nmpc = NMPC(cm, spec, st.codegen)
+        if st.mhe is None and st.estimator.kind == "mhe":
+            st.mhe = estimators.MHEProblem(cm, st.estimator, spec.sample, st.codegen)
+        if st.filters is None:
+            st.filters = estimators.FilterSteps(cm, st.estimator, st.estimator.window,
+                                                spec.horizon, st.codegen)  # fmt: skip
     nmpc = st.nmpc
     nmpc.reset()
     pl = _plant(st, plant)

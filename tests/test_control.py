@@ -401,6 +401,12 @@ def test_plants_from_the_spread_run_in_processes_as_in_series(write_scene):
             for k in ("jammed", "goal_reached", "work", "min_true_margin"):
                 assert cell[f"{strategy}_{k}"] == rec[strategy][k]
         assert cell["closed_loop_A_p_max_error"] == rec["closed_loop"]["A_p_max_error"]
+        assert cell["closed_loop_ekf_A_p_max_error"] == rec["closed_loop"]["ekf_A_p_max_error"]
+    errs = [r["closed_loop"]["A_p_max_error"] for r in a["records"]]
+    est = s["estimation"]["A_p_max_error"]
+    assert est["median"] == pytest.approx(float(np.median(errs)), rel=1e-15)
+    assert est["largest"] == max(errs) and est["plants"] == 2
+    assert est["within_0.01"] == sum(e <= 0.01 for e in errs)
 
 
 def _same_but_times(a, b):

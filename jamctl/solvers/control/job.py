@@ -62,6 +62,15 @@ def run_control(scene: Scene, out, plants: int | None = None, codegen: bool = Fa
                                  f"{v['goal_reached']}, median work {v['median_work']:.4g}"
                                  for k, v in summ.items() if isinstance(v, dict)
                                  and "jammed" in v))  # fmt: skip
+            for key, who in (
+                ("A_p_max_error", st.estimator.kind),
+                ("ekf_A_p_max_error", "EKF beside it"),
+            ):
+                e = summ["estimation"][key]
+                if e is not None:
+                    log.info(f"  A_p error after the window ({who}): median {e['median']:.3g}, "
+                             f"largest {e['largest']:.3g}, within 0.01 on {e['within_0.01']} "
+                             f"of {e['plants']}")  # fmt: skip
     write_json(out / "control.json", result)
     write_csv(out / "control.csv", *steps_table(res["steps"]))
     from jamctl.io import plots
@@ -243,7 +252,21 @@ def run_plants(st: Setting, plant_draws: list[dict], executor: str, workers, sch
             "median_work_robust": float(np.median([r["robust"]["work"] for r in both])),
         }
     summary["goal_reachable"] = sum(r["goal_reachable"] for r in recs)
+    summary["estimation"] = _estimation_summary([r["closed_loop"] for r in recs])
     return {"n": n, "summary": summary, "records": recs}
+
+
+def _estimation_summary(closed: list[dict]) -> dict:
+    """The estimator's largest A_p error after the window fills, over the plants: median,
+    largest and how many within 0.01, for the estimator and for the EKF beside it (None where
+    there is none: the EKF itself, or the true state)."""
+    out = {}
+    for key in ("A_p_max_error", "ekf_A_p_max_error"):
+        errs = [c[key] for c in closed if c.get(key) is not None]
+        out[key] = {"median": float(np.median(errs)), "largest": float(max(errs)),
+                    "within_0.01": sum(e <= 0.01 for e in errs), "plants": len(errs)} \
+            if errs else None  # fmt: skip
+    return out
 
 
 _SETTINGS: dict = {}
@@ -266,6 +289,8 @@ def _plants_chunk(items: list) -> list[dict]:
                "closed_loop": {**_brief(cl), "fallbacks": cl["fallbacks"],
                                "rescues": cl["rescues"],
                                "A_p_max_error": cl["estimation_error"]["A_p_max_after_window"],
+                               "ekf_A_p_max_error":
+                                   cl["estimation_error"]["ekf_A_p_max_after_window"],
                                "per_step_median_s": cl["solve_s"]["per_step_median"]},
                "nominal": _brief(run_open_loop(st, st.plan, plant))}  # fmt: skip
         if st.robust_plan is not None:
@@ -282,13 +307,13 @@ def goal_reachable(st: Setting, plant) -> bool:
 
 
 #: The closed loop's own columns of plants.csv, after the four every strategy has.
-_CLOSED_LOOP_ONLY = ("fallbacks", "rescues", "A_p_max_error")
+_CLOSED_LOOP_ONLY = ("fallbacks", "rescues", "A_p_max_error", "ekf_A_p_max_error")
 
 
 def _plants_table(plants: dict):
     """plants.csv: one row per plant, its drawn parameters, whether its goal is reachable at
-    all, and per strategy what it did (the closed loop also its fallbacks, rescues and A_p
-    error)."""
+    all, and per strategy what it did (the closed loop also its fallbacks, rescues, and A_p
+    errors of its estimator and of the EKF beside it)."""
     recs = plants["records"]
     names = list(recs[0]["parameters"])
     strategies = [s for s in ("closed_loop", "nominal", "robust") if s in recs[0]]

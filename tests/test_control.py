@@ -323,6 +323,19 @@ def test_a_plant_that_finishes_within_one_sample_is_refused(write_scene):
         jamctl.control(load_scene(small(write_scene), [("plant.mu_1", 1e-7)]))
 
 
+def test_a_spread_with_a_plant_faster_than_one_sample_is_refused_before_any_run(write_scene):
+    """--plants with plant.spread mu_1 = [1e-7, 2e-7]: each draw's whole reversal takes far
+    less than a sample; such a run once went on for hours. Refused before any run, naming the
+    draw."""
+    path = small(write_scene, plant="rg = 0.55\nnoise = 0.01\n[plant.spread]\n"
+                 "mu_1 = [1e-7, 2e-7]")  # fmt: skip
+    st = setting.read(load_scene(path))
+    with pytest.raises(jamctl.errors.InputError,
+                       match=r"plant.spread: draw 0 \(mu_1 = 1.\d+e-07\) .* within one "
+                       "control.sample = 20"):  # fmt: skip
+        job.plants_to_run(st, 2, False)
+
+
 def test_codegen_without_a_compiler_says_so(write_scene, monkeypatch):
     monkeypatch.setattr(job, "compiler", lambda: None)
     with pytest.raises(jamctl.errors.InputError, match="no C compiler"):

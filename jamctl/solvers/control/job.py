@@ -212,11 +212,25 @@ def draws(st: Setting, n: int) -> list[dict]:
 
 
 def plants_to_run(st: Setting, n: int, force: bool) -> list[dict]:
-    """The ``n`` plants' parameters (:func:`draws`), with the work bound checked."""
+    """The ``n`` plants' parameters (:func:`draws`), with the work bound checked, and each
+    draw's fastest reversal checked to take longer than one sample (a faster plant leaves the
+    loop nothing to control, and its runs shear it for hours): refused before any run."""
     from jamctl.io import bounds
 
     bounds.count(str(st.scene.path), "plants", n, MAX_PLANTS, "--plants", force)
-    return draws(st, n)
+    out = draws(st, n)
+    for k, values in enumerate(out):
+        plant = st.plant.with_parameters(values, f"{st.scene.path}: plant draw {k}")
+        fast = settings.plant_facts(st.scene, plant, st.control, st.cm.base.tau_s)["T_fastest"]
+        if fast < st.control.sample:
+            drawn = ", ".join(f"{name} = {v:.4g}" for name, v in values.items())
+            raise InputError(
+                f"{st.scene.path}: plant.spread: draw {k} ({drawn}) reaches the goal at "
+                f"level_max in t_hat = {fast:.3g}, within one control.sample = "
+                f"{st.control.sample:g}; allowed: ranges whose plants all take longer than one "
+                "sample (e.g. a larger mu_1), or a shorter sample"
+            )
+    return out
 
 
 def run_plants(st: Setting, plant_draws: list[dict], executor: str, workers, scheduler,

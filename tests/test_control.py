@@ -260,6 +260,11 @@ def test_an_infeasible_controller_ocp_falls_back_to_the_safest_move(write_scene)
         ("control.horizon", 50, "longer than the remaining time"),
         ("estimator.window", 50, "estimator.window"),
         ("plant.noise", -0.1, "plant.noise"),
+        (
+            "plant.noise",
+            1.0,
+            "plant.noise: 1.0 is out of range; allowed: a finite number in [0, 0.5]",
+        ),
         ("estimator.estimate", ["beta"], "'beta' is not allowed"),
         ("plant.rg", 0.2, "cannot flow at control.level_max"),
         ("plant.psi_c", 5.0, "cannot reach control.goal_strain = "),

@@ -130,7 +130,9 @@ class EstimatorSettings(Settings):
 #: Keys of ``[plant]`` that are not model parameters or initial-state keys.
 PLANT_KEYS = {
     "model": ("homogeneous", ("homogeneous", "layered"), "the plant's spatial model"),
-    "noise": (0.01, v.NON_NEGATIVE, "relative sd of every measurement"),
+    # at a relative sd above 1/2 a measured rate changes sign too often (2 % of samples) for
+    # the estimators' relative noise model
+    "noise": (0.01, v.Range(0.0, 0.5), "relative sd of every measurement"),
     "seed": (1, v.Range(0, 2**32 - 1, integer=True), "seed of the measurement noise"),
     "reltol": (1e-8, v.Range(1e-12, 1e-4), "the plant simulation's IDAS relative tolerance"),
 }

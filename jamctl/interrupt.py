@@ -98,8 +98,6 @@ def check(err: BaseException | None = None) -> None:
 
 def run_interruptible(fn: Callable[[], int]) -> int:
     """Run ``fn`` in a worker thread; return its exit status, or 128 + signal if interrupted."""
-    from jamctl.io.output import abandon_stages
-
     box: dict = {}
     done = threading.Event()
 
@@ -121,6 +119,9 @@ def run_interruptible(fn: Callable[[], int]) -> int:
         while not done.wait(0.02):
             pass
     except KeyboardInterrupt as e:  # ours, or a library's default handler (plain SIGINT)
+        # the unwinding worker says nothing more (a note it printed after the line below was
+        # the last line of an interrupted run): its stderr goes nowhere, ours is kept
+        err, sys.stderr = sys.stderr, open(os.devnull, "w")  # noqa: SIM115
         global _received
         if _received is None:
             _received = getattr(e, "signum", signal.SIGINT)
@@ -130,8 +131,11 @@ def run_interruptible(fn: Callable[[], int]) -> int:
             time.sleep(0.02)
         kill_children()
         if not done.is_set():  # still inside a C call: clean up for it
+            from jamctl.io.output import abandon_stages  # (imported here: a signal that came
+            # while it was imported before the wait would have ended in a traceback)
+
             abandon_stages()
-        print("jamctl: interrupted", file=sys.stderr, flush=True)
+        print("jamctl: interrupted", file=err, flush=True)
         sys.stdout.flush()
         # leave without interpreter finalisation: CasADi objects of an unwound or abandoned
         # solve are not safe to destroy from here (seen: SIGSEGV/SIGABRT at exit)

@@ -473,6 +473,30 @@ def test_interrupt_leaves_previous_out_untouched(tmp_path, sig, status, cmd):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["out"]  # nothing new, no staging
 
 
+WORKER_TALKS = """
+import sys
+from jamctl import interrupt
+interrupt.install()
+def job():
+    print("started", flush=True)
+    while True:  # a worker that never reaches a check point and keeps writing notes
+        print("a note", file=sys.stderr, flush=True)
+interrupt.run_interruptible(job)
+"""
+
+
+def test_an_interrupted_job_ends_on_the_interrupted_line():
+    """A worker still writing to stderr after the signal (a note of the run's setup once came
+    after "jamctl: interrupted"): nothing of it follows that line."""
+    proc = subprocess.Popen([sys.executable, "-c", WORKER_TALKS], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)  # fmt: skip
+    assert proc.stdout.readline() == "started\n"
+    proc.send_signal(signal.SIGTERM)
+    err = proc.communicate(timeout=30)[1]
+    assert proc.returncode == 143
+    assert err.splitlines()[-1] == "jamctl: interrupted" and err.count("interrupted") == 1
+
+
 def test_integer_ranges_are_written_in_full():
     from jamctl.io.validate import Range
 

@@ -87,6 +87,11 @@ def install() -> None:
         signal.signal(sig, _handler)
 
 
+def signalled() -> bool:
+    """Whether SIGINT or SIGTERM has arrived (the job is being interrupted)."""
+    return _received is not None
+
+
 def check(err: BaseException | None = None) -> None:
     """Raise :class:`Interrupted` if a signal arrived, or if ``err`` (a solver's RuntimeError)
     is CasADi's wrapping of a KeyboardInterrupt."""
@@ -119,9 +124,6 @@ def run_interruptible(fn: Callable[[], int]) -> int:
         while not done.wait(0.02):
             pass
     except KeyboardInterrupt as e:  # ours, or a library's default handler (plain SIGINT)
-        # the unwinding worker says nothing more (a note it printed after the line below was
-        # the last line of an interrupted run): its stderr goes nowhere, ours is kept
-        err, sys.stderr = sys.stderr, open(os.devnull, "w")  # noqa: SIM115
         global _received
         if _received is None:
             _received = getattr(e, "signum", signal.SIGINT)
@@ -135,7 +137,10 @@ def run_interruptible(fn: Callable[[], int]) -> int:
             # while it was imported before the wait would have ended in a traceback)
 
             abandon_stages()
-        print("jamctl: interrupted", file=err, flush=True)
+        # to the process's own stderr: the worker may be inside an integrator call whose
+        # SUNDIALS messages are being dropped (sys.stderr redirected, for every thread), and
+        # its own messages are dropped from now on (:func:`signalled`)
+        print("jamctl: interrupted", file=sys.__stderr__, flush=True)
         sys.stdout.flush()
         # leave without interpreter finalisation: CasADi objects of an unwound or abandoned
         # solve are not safe to destroy from here (seen: SIGSEGV/SIGABRT at exit)

@@ -11,6 +11,7 @@ import os
 import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -459,7 +460,6 @@ def test_interrupt_leaves_previous_out_untouched(tmp_path, sig, status, cmd):
         stdout=subprocess.DEVNULL,
         text=True,
     )
-    import time
 
     time.sleep(2.5)
     assert proc.poll() is None, "the job finished before the signal: make it longer"
@@ -474,23 +474,29 @@ def test_interrupt_leaves_previous_out_untouched(tmp_path, sig, status, cmd):
 
 
 WORKER_TALKS = """
-import sys
-from jamctl import interrupt
+import time
+from jamctl import integrators, interrupt
+from jamctl.io.progress import log, setup_cli_logging
 interrupt.install()
+setup_cli_logging(False)
 def job():
     print("started", flush=True)
-    while True:  # a worker that never reaches a check point and keeps writing notes
-        print("a note", file=sys.stderr, flush=True)
+    while True:  # a worker that never reaches a check point, integrates and writes notes
+        with integrators.sundials_quiet():  # (sys.stderr redirected, as around IDAS)
+            time.sleep(0.002)
+        log.info("a note")
 interrupt.run_interruptible(job)
 """
 
 
 def test_an_interrupted_job_ends_on_the_interrupted_line():
-    """A worker still writing to stderr after the signal (a note of the run's setup once came
-    after "jamctl: interrupted"): nothing of it follows that line."""
+    """The signal while the job is inside an integrator call, whose messages are dropped (the
+    line went there and was lost), and a job still writing notes after it (a note of a run's
+    setup once came after the line): the line is there, once, and last."""
     proc = subprocess.Popen([sys.executable, "-c", WORKER_TALKS], stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)  # fmt: skip
     assert proc.stdout.readline() == "started\n"
+    time.sleep(0.2)
     proc.send_signal(signal.SIGTERM)
     err = proc.communicate(timeout=30)[1]
     assert proc.returncode == 143

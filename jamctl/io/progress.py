@@ -42,11 +42,15 @@ log = _Log()
 
 @cache
 def _stderr_handler() -> type:
-    """The handler class that writes to whatever ``sys.stderr`` is at the time of the message
-    (defined on first use, with ``logging``)."""
+    """The handler class that writes to whatever ``sys.stderr`` is at the time of the message,
+    nothing once the job is interrupted (defined on first use, with ``logging``)."""
     import logging
 
     class StderrHandler(logging.StreamHandler):
+        def emit(self, record):
+            if not interrupt.signalled():  # an interrupted job's last line is "interrupted"
+                super().emit(record)
+
         @property
         def stream(self):
             return sys.stderr

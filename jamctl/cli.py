@@ -719,6 +719,10 @@ def _control(args) -> int:
     from jamctl.api import control
 
     _check_executor_flags(args)
+    if args.plants is not None:  # (the API's message would name its keyword)
+        from jamctl.io import validate as v
+
+        v.number("--plants", args.plants, v.COUNT)
     scene = _scene_of_kind(args, "control")
     res = control(scene, plants=args.plants, codegen=args.codegen, executor=args.executor,
                   workers=args.workers, scheduler=args.scheduler, quiet=args.quiet,

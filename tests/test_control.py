@@ -470,6 +470,26 @@ def test_a_missing_calibration_of_the_spread_is_refused_before_any_solve(write_s
     assert "closed loop" not in r.stdout + r.stderr
 
 
+def test_a_spread_end_out_of_range_names_the_spread_key(write_scene):
+    """A range end no plant may have: the error names plant.spread.rg and the end (it named
+    parameters.rg after plant.spread.rg)."""
+    path = small(write_scene, plant="noise = 0.01\n[plant.spread]\nrg = [0.45, 1.5]")
+    with pytest.raises(jamctl.errors.InputError) as e:
+        setting.read(load_scene(path))
+    assert str(e.value).endswith(": plant.spread.rg: 1.5 is out of range; allowed: a finite "
+                                 "number in (-1, 1)")  # fmt: skip
+
+
+@pytest.mark.parametrize("n", ["0", "-1"])
+def test_plants_out_of_range_names_the_flag(write_scene, n):
+    path = small(write_scene)
+    r = subprocess.run([sys.executable, "-m", "jamctl", "control", str(path), "--out",
+                        str(path.parent / "out"), "--plants", n], capture_output=True,
+                       text=True)  # fmt: skip
+    assert r.returncode == 2
+    assert r.stderr == f"jamctl: error: --plants: {n} is out of range; allowed: an integer >= 1\n"
+
+
 @settings(
     max_examples=3,
     deadline=None,

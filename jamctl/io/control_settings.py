@@ -211,7 +211,11 @@ def _spread(table, params: Parameters, where: str) -> dict:
         lo, hi = (v.number(k, x, v.ANY, where) for x in rng)
         if not lo < hi:
             raise v.InputError(f"{where}: {k}: [{lo:g}, {hi:g}]; allowed: lo < hi")
-        for x in (lo, hi):  # each end a valid plant
-            Parameters.from_table({**params.to_dict(), key: x}, f"{where}: {k}")
+        for x in (lo, hi):  # each end a valid plant, the error naming the range
+            try:
+                Parameters.from_table({**params.to_dict(), key: x}, where)
+            except v.InputError as e:
+                msg = str(e).removeprefix(f"{where}: ").removeprefix(f"parameters.{key}: ")
+                raise v.InputError(f"{where}: {k}: {msg}") from None
         out[key] = (float(lo), float(hi))
     return out

@@ -63,11 +63,14 @@ def test_bad_robust_tables_are_one_line_errors(write_scene):
     ("sets = [{rg = 1.5}]", {}, r"protocol.robust.sets\[0\].rg: 1.5 is out of range"),
     ("sets = [{eta_c = 1.5}]", {}, r"protocol.robust.sets\[0\]: eta = 1.797.*admissible: 0 <= eta"),
     ("rg = [0.6, 0.99]", {"eta_c": 0.8}, r"protocol.robust: scenario rg = 0.99: eta = 1.07"),
+    ("sets = [{psi_c = 0.9, cells = 64}]", {}, r"protocol.robust.sets\[0\].cells: has no effect"),
+    ("sets = [{alpha = 2.0}]", {}, r"protocol.robust.sets\[0\].alpha: has no effect"),
 ])  # fmt: skip
 def test_a_scenario_outside_the_admissible_set_is_named_as_written(write_scene, line, over,
                                                                    match):  # fmt: skip
     """A scenario's parameters are checked as a [parameters] table is, and the error names the
-    scenario (it named parameters.mu_s, a key the scene does not have)."""
+    scenario (it named parameters.mu_s, a key the scene does not have); a key no scenario
+    depends on (the layer's cells and alpha) is refused, not ignored."""
     text = SCENE.read_text().replace("rg_range = [0.5, 0.7, 5]", line)
     with pytest.raises(InputError, match=match):
         jamctl.design_protocol(jamctl.load_scene(write_scene(text), over))

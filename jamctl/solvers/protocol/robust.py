@@ -31,6 +31,9 @@ from jamctl.solvers.protocol.verification import verify
 from jamctl.solvers.roots import illinois
 
 KEYS = {"rg", "rg_range", "sets", "aggregate", "midpoints"}
+#: Parameters a scenario cannot vary: each is the homogeneous cell (no layer: cells, alpha),
+#: driven by one physical traction (sigma_n, the unit of every scenario's stresses).
+NO_EFFECT = ("alpha", "cells", "sigma_n")
 
 
 def scenarios(scene, spec: dict, table: str = "protocol.robust"
@@ -70,6 +73,11 @@ def scenarios(scene, spec: dict, table: str = "protocol.robust"
         if bad:
             raise v.InputError(f"{where}: {table}.sets[{k}].{bad[0]}: unknown; allowed: "
                                "parameters keys")  # fmt: skip
+        inert = [key for key in NO_EFFECT if key in s]
+        if inert:
+            raise v.InputError(f"{where}: {table}.sets[{k}].{inert[0]}: has no effect on a "
+                               "scenario (the homogeneous cell under one physical traction); "
+                               f"allowed: parameters keys but {', '.join(NO_EFFECT)}")  # fmt: skip
         _check_scenario(scene, s, f"{table}.sets[{k}]")
         out.append((f"set {k}: " + ", ".join(f"{a}={b}" for a, b in s.items()), dict(s)))
     if not out:

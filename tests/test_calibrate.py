@@ -207,6 +207,8 @@ def test_fitted_scene_runs(tmp_path):
         # number"
         ("gamma,tau_cr_ratio,rg,sd\n0,1,0.5,0.01\n", "sd: unknown column; allowed: gamma, tau"),
         ("gamma,tau_cr_ratio,rg,sigma\n0,1,0.5,0.01\n\n1,1,0.5,0.01\n", "row 3: blank"),
+        # a value under no column (a shifted row) was dropped without a word
+        ("gamma,tau_cr_ratio,rg\n0,1,0.5\n1,1.1,0.5,7\n", "row 3: 4 values under 3 columns"),
     ],
 )
 def test_bad_data_is_a_one_line_error(tmp_path, csv, match):

@@ -429,6 +429,11 @@ def _read_csv(path: Path, required: tuple, optional: tuple) -> dict[str, np.ndar
     if blank is not None:
         raise InputError(f"{path}: row {blank}: blank; allowed: data rows without blank rows "
                          "between them")  # fmt: skip
+    long = next((i for i, row in enumerate(rows[1:], start=2)
+                 if any(x.strip() for x in row[len(head):])), None)  # fmt: skip
+    if long is not None:  # a value under no column (a shifted row): refused, not dropped
+        raise InputError(f"{path}: row {long}: {len(rows[long - 1])} values under "
+                         f"{len(head)} columns; allowed: one value per column")  # fmt: skip
     out = {}
     for c in (*required, *optional):
         if c not in head:

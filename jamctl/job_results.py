@@ -87,6 +87,9 @@ class CriticalShear:
 
     def plot(self, gamma_end: float = 20.0):
         """Fig. 2-like: ``tau_cr / tau_cr^s`` against strain, with the levels and extrema."""
+        from jamctl.io import validate as v
+
+        v.number("gamma_end", gamma_end, v.POSITIVE)
         gam = np.linspace(0.0, gamma_end, 400)
         fig, ax = plots.subplots(figsize=(7, 4.5))
         ax.plot(gam, self.curve(gam), color="C0", label=rf"$r_g$ = {self.rg:g}")

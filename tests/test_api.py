@@ -233,6 +233,9 @@ def test_numpy_scalars_no_levels_and_what_is_not_a_scene():
                 fn(bad)
     with pytest.raises(SolverError, match=r"could not integrate to gamma = 1e\+07"):
         jamctl.critical_shear(0.6).curves(1e7, 10)
+    for bad in ("nothing", -1.0):  # a string was a NumPy DTypePromotionError
+        with pytest.raises(InputError, match="gamma_end: "):
+            jamctl.critical_shear(0.6).plot(bad)
 
 
 def test_api_arguments_of_the_wrong_kind_are_input_errors(tmp_path):

@@ -503,6 +503,20 @@ def test_an_interrupted_job_ends_on_the_interrupted_line():
     assert err.splitlines()[-1] == "jamctl: interrupted" and err.count("interrupted") == 1
 
 
+@pytest.mark.parametrize("name, key", [("protocol_least_work", "cells"),
+                                       ("protocol_robust", "alpha"), ("letter_fit", "cells"),
+                                       ("fig2_fig3_critical_shear", "alpha")])  # fmt: skip
+def test_a_layer_key_on_a_homogeneous_scene_is_refused(name, key):
+    """cells or alpha on a protocol, calibrate or critical scene (all the homogeneous cell)
+    had no effect and was accepted; a simulate or control scene (a layered plant) takes them."""
+    import jamctl
+
+    with pytest.raises(jamctl.SceneError, match=rf"parameters.{key}: has no effect on a kind"):
+        jamctl.load_scene(name, {key: 2})
+    for name in ("fig4_double_reversal", "control_mismatch"):
+        assert jamctl.load_scene(name, {key: 2}).parameters[key] == 2
+
+
 def test_integer_ranges_are_written_in_full():
     from jamctl.io.validate import Range
 

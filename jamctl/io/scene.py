@@ -62,6 +62,11 @@ KIND_TABLES = {
 }
 TOP_KEYS = {"description", "kind", "cases", "data", *TABLES, *sum(KIND_TABLES.values(), ())}
 KINDS = ("simulate", "critical", "protocol", "calibrate", "control")
+#: Parameters of the layer only (cells, orientational diffusion), and the kinds whose model is
+#: the homogeneous cell: there these keys have no effect and are refused. (A control scene's
+#: [parameters] are also its plant's, which may be layered.)
+LAYER_KEYS = ("cells", "alpha")
+HOMOGENEOUS_KINDS = ("critical", "protocol", "calibrate")
 #: Tables ``--set table.key=value`` may set.
 SET_TABLES = {*TABLES, *sum(KIND_TABLES.values(), ())}
 MAX_SCENE_BYTES = 2**20  #: a scene file is settings, not data
@@ -235,6 +240,11 @@ def load_scene(path: str | Path, overrides: list[tuple[str, Any]] | None = (),
             raise SceneError(f"{path}: {label} {key}: unknown key; allowed: {', '.join(allowed)}")
         tables[owners[0]][key] = value
         given.add(key)
+    inert = [k for k in LAYER_KEYS if k in given]
+    if kind in HOMOGENEOUS_KINDS and inert:
+        raise SceneError(f'{path}: parameters.{inert[0]}: has no effect on a kind = "{kind}" '
+                         "scene (its model is the homogeneous cell, no layer); allowed: omit "
+                         "it")  # fmt: skip
     acc = _choice(path, "solver.accuracy", tables["solver"]["accuracy"], tuple(PRESETS))
     for key, value in PRESETS[acc].items():
         if key not in given:

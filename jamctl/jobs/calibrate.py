@@ -130,11 +130,12 @@ def _write_fitted(path: Path, scene, prob, theta) -> None:
         "",
         "[parameters]",
     ]
+    from jamctl.io.scene import LAYER_KEYS
     from jamctl.io.settings import DIRECT
 
     hidden = {c for key, (_, consts) in DIRECT.items() if P.get(key) is not None for c in consts}
     for k, val in P.items():
-        if val is None:
+        if val is None or k in LAYER_KEYS:  # no layer in a critical scene (refused there)
             continue
         if k in hidden:  # no effect beside the factor given directly (and refused with it)
             lines.append(f"# {k} = {_toml(val)}: no effect, its factor is given directly")

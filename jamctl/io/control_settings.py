@@ -8,7 +8,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from jamctl.io import validate as v
-from jamctl.io.settings import InitialState, Parameters, Settings, _spec
+from jamctl.io.settings import InitialState, Parameters, Settings, _spec, parameters_of
 
 #: Model parameters an estimator may estimate beside the orientation (``estimator.estimate``).
 ESTIMABLE = ("rg", "mu_s", "mu_1", "H_over_d", "lambda_k", "psi_c", "psi_k", "eta_c", "eta_k")
@@ -212,10 +212,6 @@ def _spread(table, params: Parameters, where: str) -> dict:
         if not lo < hi:
             raise v.InputError(f"{where}: {k}: [{lo:g}, {hi:g}]; allowed: lo < hi")
         for x in (lo, hi):  # each end a valid plant, the error naming the range
-            try:
-                Parameters.from_table({**params.to_dict(), key: x}, where)
-            except v.InputError as e:
-                msg = str(e).removeprefix(f"{where}: ").removeprefix(f"parameters.{key}: ")
-                raise v.InputError(f"{where}: {k}: {msg}") from None
+            parameters_of({**params.to_dict(), key: x}, where, k, key)
         out[key] = (float(lo), float(hi))
     return out

@@ -153,6 +153,25 @@ DIRECT = {"lam": ("lambda", ("lambda_k",)), "psi": ("psi", ("psi_c", "psi_k")),
           "eta": ("eta", ("eta_c", "eta_k"))}  # fmt: skip
 
 
+def parameters_of(values: Mapping[str, Any], where: str, key: str,
+                  name: str | None = None) -> Parameters:  # fmt: skip
+    """``values`` checked as a ``[parameters]`` table is (ranges, Eq. 5 admissibility), an error
+    naming the scene ``key`` they came from instead: ``key.<parameter>`` for a value out of
+    range (``key`` alone for ``name``, the one parameter ``key`` holds), ``key:`` before an
+    admissibility message."""
+    try:
+        return Parameters.from_table(dict(values), where)
+    except v.InputError as e:
+        msg = str(e).removeprefix(f"{where}: ")
+        if name is not None and msg.startswith(f"parameters.{name}: "):
+            msg = f"{key}: {msg.removeprefix(f'parameters.{name}: ')}"
+        elif msg.startswith("parameters."):
+            msg = f"{key}.{msg.removeprefix('parameters.')}"
+        else:
+            msg = f"{key}: {msg}"
+        raise v.InputError(f"{where}: {msg}") from None
+
+
 def check_direct(given: Mapping[str, Any], where: str | None) -> None:
     """A factor given directly (``lam``, ``psi``, ``eta``) with a constant of the Eq. (5) form
     it replaces (``lambda_k``; ``psi_c``, ``psi_k``; ``eta_c``, ``eta_k``) also given: that

@@ -23,7 +23,7 @@ from dataclasses import replace
 import numpy as np
 
 from jamctl.io import validate as v
-from jamctl.io.settings import Parameters
+from jamctl.io.settings import Parameters, parameters_of
 from jamctl.solvers.protocol.problem import Infeasible, Problem, _cell, path_facts
 from jamctl.solvers.protocol.problem import problem_from_scene as _single
 from jamctl.solvers.protocol.transcription import simulate_nodes, solve_scenarios
@@ -63,7 +63,7 @@ def scenarios(scene, spec: dict, table: str = "protocol.robust"
         rgs += list(np.linspace(lo, hi, int(n)))
     rgs = sorted(set(float(r) for r in rgs))
     for r in rgs:
-        _check_scenario(scene, {"rg": r}, f"{table}: scenario rg = {r:.4g}")
+        parameters_of({**dict(scene.parameters), "rg": r}, where, f"{table}: scenario rg = {r:.4g}")
     out = [(f"rg={r:.4g}", {"rg": r}) for r in rgs]
     sets = spec.get("sets", [])
     if not isinstance(sets, list) or not all(isinstance(s, dict) for s in sets):
@@ -78,7 +78,7 @@ def scenarios(scene, spec: dict, table: str = "protocol.robust"
             raise v.InputError(f"{where}: {table}.sets[{k}].{inert[0]}: has no effect on a "
                                "scenario (the homogeneous cell under one physical traction); "
                                f"allowed: parameters keys but {', '.join(NO_EFFECT)}")  # fmt: skip
-        _check_scenario(scene, s, f"{table}.sets[{k}]")
+        parameters_of({**dict(scene.parameters), **s}, where, f"{table}.sets[{k}]")
         out.append((f"set {k}: " + ", ".join(f"{a}={b}" for a, b in s.items()), dict(s)))
     if not out:
         raise v.InputError(f"{where}: {table}: no scenarios; allowed: rg, rg_range, sets")
@@ -87,21 +87,6 @@ def scenarios(scene, spec: dict, table: str = "protocol.robust"
         mids = [(f"rg={0.5 * (a + b):.4g} (midpoint)", {"rg": 0.5 * (a + b)})
                 for a, b in zip(rgs, rgs[1:])]  # fmt: skip
     return out, mids
-
-
-def _check_scenario(scene, overrides: dict, key: str) -> None:
-    """The scene's parameters with a scenario's ``overrides`` checked as a ``[parameters]``
-    table is (ranges, Eq. 5 admissibility); an error names the scenario's ``key``."""
-    where = str(scene.path)
-    try:
-        Parameters.from_table({**dict(scene.parameters), **overrides}, where)
-    except v.InputError as e:
-        msg = str(e).removeprefix(f"{where}: ")
-        if msg.startswith("parameters."):
-            msg = f"{key}.{msg.removeprefix('parameters.')}"
-        else:
-            msg = f"{key}: {msg}"
-        raise v.InputError(f"{where}: {msg}") from None
 
 
 def scenario_problem(scene, overrides: dict, method: str | None = None) -> Problem:

@@ -286,6 +286,27 @@ def test_bad_control_input_is_one_line_exit_2(write_scene, tmp_path, key, value,
 
 
 @pytest.mark.parametrize(
+    "key, value, allowed",
+    [
+        ("prior_sd", 2.0, "a finite number in (0, 1]"),
+        ("prior_sd", 0.0, "a finite number in (0, 1]"),
+        ("process_noise", 1e6, "a finite number in [0, 1]"),
+        ("parameter_sd", 5.0, "a finite number in (0, 1]"),
+        ("strain_noise", 100.0, "a finite number in [0, 10]"),
+        ("noise_floor", 0.9, "a finite number in (0, 0.5]"),
+    ],
+)
+def test_estimator_noise_beyond_what_an_orientation_can_be_is_refused(
+    write_scene, key, value, allowed
+):
+    """An sd above 1 of the orientation's components (which lie in [-1, 1]) says nothing."""
+    path = small(write_scene)
+    with pytest.raises(jamctl.errors.InputError, match=re.escape(f"estimator.{key}: ")) as e:
+        setting.read(load_scene(path, [(f"estimator.{key}", value)]))
+    assert str(e.value).endswith(f"allowed: {allowed}") and str(path) in str(e.value)
+
+
+@pytest.mark.parametrize(
     "old, new, words",
     [
         ("rg_range = [0.5, 0.7, 5]", "rg_range = [0.7, 0.5, 5]", "rg_range: allowed: lower <"),

@@ -106,16 +106,24 @@ class EstimatorSettings(Settings):
     window: int = _spec(10, v.Range(1, 200, integer=True), "past samples in the MHE window")
     estimate: tuple = _spec((), _names(ESTIMABLE, False), "parameters estimated beside A")
     measure: tuple = _spec(("rate", "strain"), _names(MEASURABLE, True), "what is measured")
+    # the orientation's components lie in [-1, 1] (A is positive semidefinite with trace 1),
+    # so an sd above 1 says nothing; relative sds are bounded as the plant's noise is
     process_noise: float = _spec(
-        1e-3, v.NON_NEGATIVE, "sd of each orientation component's model error per sample"
+        1e-3, v.Range(0, 1), "sd of each orientation component's model error per sample"
     )
     strain_noise: float = _spec(
-        0.1, v.NON_NEGATIVE, "sd of the strain's model error, relative to a sample's increment"
+        0.1, v.Range(0, 10), "sd of the strain's model error, relative to a sample's increment"
     )
-    prior_sd: float = _spec(0.02, v.POSITIVE, "sd of the start orientation's components")
-    parameter_sd: float = _spec(0.1, v.POSITIVE, "relative prior sd of estimated parameters")
+    prior_sd: float = _spec(
+        0.02, v.Range(0, 1, lo_open=True), "sd of the start orientation's components"
+    )
+    parameter_sd: float = _spec(
+        0.1, v.Range(0, 1, lo_open=True), "relative prior sd of estimated parameters"
+    )
     noise_floor: float = _spec(
-        1e-3, v.POSITIVE, "least relative sd assumed of a measurement (noise = 0 included)"
+        1e-3,
+        v.Range(0, 0.5, lo_open=True),
+        "least relative sd assumed of a measurement (noise = 0 included)",
     )
 
     def check_against(self, samples: int, where):

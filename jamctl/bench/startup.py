@@ -5,9 +5,9 @@ reference (the SciPy script at a tight tolerance); for the layered problems the 
 the loosest of its tolerances that is at least as accurate as jamctl, so each ratio is at equal
 or better accuracy for the peer.
 
-Every command runs once untimed first, and the child processes may write bytecode (this VM sets
-``PYTHONDONTWRITEBYTECODE=1``; a user's installation has compiled ``.pyc`` files), so both sides
-are timed as a user runs them, not with their Python sources compiled afresh each time.
+Every command runs once untimed first, and the child processes may write bytecode even where the
+caller sets ``PYTHONDONTWRITEBYTECODE=1`` (a user's installation has compiled ``.pyc`` files), so
+both sides are timed as a user runs them, not with their Python sources compiled afresh each time.
 
 Each ratio is given twice: the ratio of the two medians, and the quartiles of the per-pair ratios
 (``ratio_pair_quartiles``; each pair ran back to back, so a drift of the machine's speed cancels).

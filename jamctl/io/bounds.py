@@ -2,8 +2,8 @@
 time or memory on a 2-core, 24 GiB machine, naming the estimate and the key to change.
 ``force=True`` (``--force``) lets an expert go on.
 
-The time model is deliberately conservative (measured here: the band scene, 64 cells to
-t_hat = 1100 at output_dt = 2, takes ~0.05 s; the model says ~0.2 s): a bound, not a forecast.
+The time model is deliberately conservative (the band scene, 64 cells to t_hat = 1100 at
+output_dt = 2, took ~0.05 s on a 2-core machine; the model says ~0.2 s): a bound, not a forecast.
 """
 
 from __future__ import annotations

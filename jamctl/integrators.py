@@ -6,6 +6,9 @@ the scaled time sigma in [0, 1] of the caller's ``dae``, with SUNDIALS' internal
 
 from __future__ import annotations
 
+import io
+import sys
+import threading
 from collections.abc import Sequence
 from contextlib import contextmanager
 
@@ -49,15 +52,32 @@ def failure(err: BaseException) -> str:
     return why.strip()[:120]
 
 
+_quiet_lock = threading.Lock()
+_quiet = {"depth": 0, "saved": None}
+
+
+@contextmanager
 def sundials_quiet():
     """Around an integrator call: what SUNDIALS prints itself on a failed step (IDAS writes
     "At t = ..., the corrector convergence failed ..." to stderr whatever the options) is
     captured and dropped; the failure still raises CasADi's RuntimeError, which names it, and
-    the caller reports it."""
-    import io
-    from contextlib import redirect_stderr
+    the caller reports it.
 
-    return redirect_stderr(io.StringIO())
+    Safe from several threads: ``sys.stderr`` is replaced while any thread is inside (CasADi's
+    own worker threads print through it too) and given back when the last one leaves, so
+    sections that end in another order than they began never leave it replaced."""
+    with _quiet_lock:
+        if _quiet["depth"] == 0:
+            _quiet["saved"] = sys.stderr
+            sys.stderr = io.StringIO()
+        _quiet["depth"] += 1
+    try:
+        yield
+    finally:
+        with _quiet_lock:
+            _quiet["depth"] -= 1
+            if _quiet["depth"] == 0:
+                sys.stderr, _quiet["saved"] = _quiet["saved"], None
 
 
 @contextmanager

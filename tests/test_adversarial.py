@@ -542,3 +542,42 @@ def test_a_factor_given_directly_with_its_constant_is_refused(direct, const, tmp
     assert not (tmp_path / "out").exists()
     assert main(["run", SCENE, "--out", out, "--set", f"{direct}=0.5", "--quiet", "--accuracy",
                  "fast"]) == 0  # alone, the factor is a scene key like any other  # fmt: skip
+
+
+def test_quiet_sections_ending_out_of_order_give_stderr_back(monkeypatch):
+    """Two threads integrating at once (the API from a thread pool): the first to enter a
+    quiet section leaves first. stderr is quiet while either is inside and is the caller's
+    again when both have left (a plain redirect, restored by each section in turn, left it
+    pointing at the second section's buffer)."""
+    import io
+    import threading
+
+    from jamctl import integrators
+
+    mine = io.StringIO()
+    monkeypatch.setattr(sys, "stderr", mine)
+    a_in, b_in, a_out = threading.Event(), threading.Event(), threading.Event()
+
+    def a():
+        with integrators.sundials_quiet():
+            a_in.set()
+            b_in.wait(5)
+            print("from a", file=sys.stderr)
+        a_out.set()
+
+    def b():
+        a_in.wait(5)
+        with integrators.sundials_quiet():
+            b_in.set()
+            a_out.wait(5)
+            print("from b", file=sys.stderr)  # a has left: still quiet, b is inside
+
+    threads = [threading.Thread(target=f) for f in (a, b)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(10)
+    assert a_out.is_set() and not any(t.is_alive() for t in threads)
+    assert sys.stderr is mine
+    print("after", file=sys.stderr)
+    assert mine.getvalue() == "after\n"

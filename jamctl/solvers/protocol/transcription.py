@@ -110,8 +110,10 @@ def trajectory(opti, prob: Problem, tau, h, g_tau, g_X):
         q = collocate(opti, prob, (f, z0f, tcr), X, h, tau, g_tau, g_X)
     else:
         q = shoot(opti, _shooting_integrator(prob, f, z0f), X, h, tau)
-    for k in range(prob.K + 1):
-        opti.subject_to(tau[k] >= (1 + prob.margin) * tcr(X[:, k]))
+    # one vector constraint per kind (Opti's subject_to costs ~0.5-1.6 ms a call, whatever its
+    # size), the rows in the order of one call per node
+    margins = ca.vertcat(*[tcr(X[:, k]) for k in range(prob.K + 1)])
+    opti.subject_to(tau[: prob.K + 1] >= (1 + prob.margin) * margins)
     opti.subject_to(q[0] >= prob.gamma_goal)
     return X, q
 
@@ -122,12 +124,13 @@ def collocate(opti, prob: Problem, cell, X, h, tau, g_tau, g_X):
     f, z0f, tcr = cell
     ct, C, B = _radau(prob.degree)
     q = [0, 0, 0]
+    rows = {"p": [], "coll": [], "slope": [], "alg": [], "t": [], "tcr": [], "end": [], "x": []}
     for k in range(prob.K):
         Xc = opti.variable(3, prob.degree)
         Zc = opti.variable(2, prob.degree)
         # a simple bound keeps IPOPT's iterates where the model is defined (p > 0): without
         # it a step can reach sqrt(p < 0) = NaN
-        opti.subject_to(Zc[0, :] >= 1e-3)
+        rows["p"].append(Zc[0, :].T)
         xs = [X[:, k]] + [Xc[:, j] for j in range(prob.degree)]
         for j in range(1, prob.degree + 1):
             tj = tau[k] + (tau[k + 1] - tau[k]) * ct[j]
@@ -136,12 +139,23 @@ def collocate(opti, prob: Problem, cell, X, h, tau, g_tau, g_X):
             opti.set_initial(Xc[:, j - 1], xg)
             opti.set_initial(Zc[:, j - 1], np.array(z0f(xg, tg)).ravel())
             adot, alg, qd = f(xs[j], Zc[:, j - 1], tj)
-            opti.subject_to(sum(C[r, j] * xs[r] for r in range(prob.degree + 1)) == h * adot)
-            opti.subject_to(alg == 0)
-            opti.subject_to(tj >= (1 + prob.margin) * tcr(xs[j]))
+            rows["coll"].append(sum(C[r, j] * xs[r] for r in range(prob.degree + 1)))
+            rows["slope"].append(h * adot)
+            rows["alg"].append(alg)
+            rows["t"].append(tj)
+            rows["tcr"].append(tcr(xs[j]))
             for i in range(3):
                 q[i] += B[j] * h * qd[i]
-        opti.subject_to(X[:, k + 1] == xs[-1])
+        rows["end"].append(X[:, k + 1])
+        rows["x"].append(xs[-1])
+    # one vector constraint per kind (Opti's subject_to costs ~0.5-1.6 ms a call, whatever
+    # its size): the DAE at the collocation points, the margin there, continuity
+    v = {key: ca.vertcat(*r) for key, r in rows.items()}
+    opti.subject_to(v["p"] >= 1e-3)
+    opti.subject_to(v["coll"] == v["slope"])
+    opti.subject_to(v["alg"] == 0)
+    opti.subject_to(v["t"] >= (1 + prob.margin) * v["tcr"])
+    opti.subject_to(v["end"] == v["x"])
     return q
 
 
@@ -155,12 +169,13 @@ def shoot(opti, F, X, h, tau, extra=()):
     opti.subject_to(opti.bounded(0, X[0:2, 1:], 1))
     opti.subject_to(X[0, 1:] + X[1, 1:] <= 1)
     opti.subject_to(opti.bounded(-0.5, X[2, 1:], 0.5))
-    q = 0
+    q, ends = 0, []
     for k in range(X.shape[1] - 1):
         hk = h[k] if isinstance(h, list) else h
         r = F(x0=X[:, k], p=ca.vertcat(hk, tau[k], tau[k + 1], *extra))
-        opti.subject_to(X[:, k + 1] == r["xf"])
+        ends.append(r["xf"])
         q += r["qf"]
+    opti.subject_to(ca.vec(X[:, 1:]) == ca.vertcat(*ends))  # continuity, interval by interval
     return [q[0], q[1], q[2]]
 
 

@@ -19,11 +19,11 @@ import numpy as np
 from jamctl.errors import InputError
 from jamctl.letter import LETTER
 from jamctl.model import equations
-from jamctl.results import CaseResult, SimulationResult, load_result
+from jamctl.results import JOB_RESULTS, CaseResult, SimulationResult, load_result
 
 if TYPE_CHECKING:
     from jamctl.io.scene import Scene
-    from jamctl.job_results import (
+    from jamctl.results.jobs import (
         CalibrationResult,
         ControlResult,
         CriticalShear,
@@ -33,25 +33,14 @@ if TYPE_CHECKING:
         ProtocolDesign,
     )
 
-#: The result classes of the jobs other than simulation, defined in :mod:`jamctl.job_results`
-#: (imported when a job makes one) and reachable here too (``jamctl.api.CriticalShear``).
-_JOB_RESULTS = (
-    "CriticalShear",
-    "CalibrationResult",
-    "ControlResult",
-    "JobResult",
-    "ExportResult",
-    "WorkPrecisionResult",
-    "PhaseDiagram",
-    "ProtocolDesign",
-)
-
 
 def __getattr__(name: str):
-    if name in _JOB_RESULTS:
-        from jamctl import job_results
+    """The jobs' result classes are reachable here too (``jamctl.api.CriticalShear``), loaded
+    on first use (:mod:`jamctl.results`)."""
+    if name in JOB_RESULTS:
+        from jamctl.results import jobs
 
-        return getattr(job_results, name)
+        return getattr(jobs, name)
     raise AttributeError(f"module 'jamctl.api' has no attribute {name!r}")
 
 
@@ -205,9 +194,9 @@ def critical_shear(
     add their exact derivatives in rg, mu_s and every Eq. (5) entry (implicit-function
     theorem, :mod:`jamctl.solvers.sensitivity`)."""
     from jamctl.io import validate as v
-    from jamctl.job_results import CriticalShear, LevelTable, _reversal
     from jamctl.jobs.critical_record import critical_record, make_record
     from jamctl.model import admissible
+    from jamctl.results.jobs import CriticalShear, LevelTable, _reversal
 
     many = not np.isscalar(rg) and rg is not None
     if many and not isinstance(rg, (Sequence, np.ndarray)):  # a set has no order; None no rg
@@ -272,8 +261,8 @@ def critical_shear(
 
 def _job(kind: str, run: Callable[[Path], dict], cls: str = "JobResult") -> JobResult:
     """Run a file-writing job in a private folder and keep its files in memory, as the result
-    class ``cls`` of :mod:`jamctl.job_results`."""
-    from jamctl import job_results
+    class ``cls`` of :mod:`jamctl.results.jobs`."""
+    from jamctl.results import jobs
 
     tmp = Path(tempfile.mkdtemp(prefix="jamctl-"))
     try:
@@ -285,7 +274,7 @@ def _job(kind: str, run: Callable[[Path], dict], cls: str = "JobResult") -> JobR
         }
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
-    return getattr(job_results, cls)(kind=kind, data=data, files=files)
+    return getattr(jobs, cls)(kind=kind, data=data, files=files)
 
 
 def phase_diagram(

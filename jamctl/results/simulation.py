@@ -1,4 +1,4 @@
-"""Result objects of the public API: typed, frozen, with arrays, ``.plot()``, ``.save(dir)`` and
+"""The result of a simulation: typed, frozen, with arrays, ``.plot()``, ``.save(dir)`` and
 ``.to_dict()``; :func:`load_result` reads a saved result back.
 
 Conventions (as in the files): strain and rates are positive in the direction of the traction

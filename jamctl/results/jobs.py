@@ -1,7 +1,6 @@
-"""Result objects of the public API's jobs other than simulation (:mod:`jamctl.results` has
-those): the critical shear of a shape, and the jobs whose native output is a set of files (phase
-diagram, protocol design, export, work-precision study, calibration). Imported when one of them
-is made, so a simulation does not pay for defining them.
+"""Result objects of the jobs other than simulation (:mod:`.simulation` has those): the critical
+shear of a shape, and the jobs whose native output is a set of files (phase diagram, protocol
+design, closed-loop control, export, work-precision study, calibration).
 """
 
 from __future__ import annotations

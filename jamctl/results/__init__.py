@@ -1,0 +1,38 @@
+"""The result objects of the public API, one family: typed, with arrays, ``.plot()``,
+``.save(dir)`` and ``.to_dict()``.
+
+- :mod:`.simulation`: :class:`SimulationResult` and its :class:`CaseResult` per case, and
+  :func:`load_result`, which reads a saved simulation back;
+- :mod:`.jobs`: :class:`CriticalShear` (strain space) and the :class:`JobResult` of every job
+  whose native output is a set of files: :class:`PhaseDiagram`, :class:`CalibrationResult`,
+  :class:`ProtocolDesign`, :class:`ControlResult`, :class:`ExportResult`,
+  :class:`WorkPrecisionResult`.
+
+The jobs' classes are loaded when first used, so a simulation does not define them.
+"""
+
+from __future__ import annotations
+
+from jamctl.results.simulation import CaseResult, SimulationResult, load_result
+
+#: The classes of :mod:`.jobs`, loaded on first use.
+JOB_RESULTS = (
+    "CriticalShear",
+    "CalibrationResult",
+    "ControlResult",
+    "JobResult",
+    "ExportResult",
+    "WorkPrecisionResult",
+    "PhaseDiagram",
+    "ProtocolDesign",
+)
+
+__all__ = ["CaseResult", "SimulationResult", "load_result", *JOB_RESULTS]
+
+
+def __getattr__(name: str):
+    if name in JOB_RESULTS:
+        from jamctl.results import jobs
+
+        return getattr(jobs, name)
+    raise AttributeError(f"module 'jamctl.results' has no attribute {name!r}")

@@ -366,3 +366,35 @@ def test_a_start_option_the_start_ignores_is_refused(tmp_path, start, given, wha
                      f"{given}\n")  # fmt: skip
     with pytest.raises(jamctl.InputError, match=re.escape(what)):
         P.problem_from_scene(load_scene(scene))
+
+
+@pytest.mark.parametrize("method", ["collocation", "multiple-shooting"])
+def test_a_design_adds_its_constraints_by_kind_not_by_node(monkeypatch, method):
+    """Opti's ``subject_to`` costs 0.5-1.6 ms a call whatever its size: the transcription adds
+    the same few vector constraints however many intervals it has (one call per node and
+    collocation point once cost a control scene 5 s of its 17)."""
+    import casadi as ca
+
+    from jamctl.solvers.protocol import transcription
+
+    calls = []
+    subject_to = ca.Opti.subject_to
+    monkeypatch.setattr(
+        ca.Opti, "subject_to", lambda self, *a: calls.append(1) or subject_to(self, *a)
+    )
+
+    class Built(Exception):
+        pass
+
+    def stop(opti, expand=False):  # the NLP is built: count its rows, solve nothing
+        raise Built(opti.ng)
+
+    monkeypatch.setattr(transcription, "solve_ipopt", stop)
+    counts = {}
+    for K in (8, 16):
+        calls.clear()
+        with pytest.raises(Built) as built:
+            transcription.solve(problem(intervals=K, method=method))
+        counts[K] = (len(calls), built.value.args[0])
+    assert counts[8][0] == counts[16][0] <= 12, counts
+    assert counts[16][1] > counts[8][1]  # twice the rows, the same calls

@@ -472,3 +472,27 @@ def test_a_time_series_idas_cannot_follow_is_a_solver_failure(tmp_path):
     r = subprocess.run([sys.executable, "-m", "jamctl", "calibrate", str(p), "--out",
                         str(tmp_path / "o")], capture_output=True, text=True)  # fmt: skip
     assert r.returncode == 3 and len(r.stderr.strip().splitlines()) == 1, r.stderr
+
+
+def test_a_fit_without_degrees_of_freedom_says_why_it_has_no_intervals(tmp_path):
+    """One point, one free constant: no intervals because there is no degree of freedom (not
+    "unidentifiable"), and the status does not claim the fit passes through the data when a
+    bound holds it off."""
+    from jamctl.jobs.calibrate import no_interval
+
+    t, _ = baselines.reversal_curves(0.5, np.array([1.0]), TRUTH, coupling=False)
+    row = f"1.0,{float(t[0])!r},0.5,0.001"
+    (tmp_path / "curve.csv").write_text(f"gamma,tau_cr_ratio,rg,sigma\n{row}\n")
+    fixed = "lambda_k = 4.2\neta_c = 0.7"
+    free = jamctl.calibrate(scene(tmp_path, {"psi_c": [0.1, 0.85, 2.0]}, fixed), figure=False)
+    held = jamctl.calibrate(scene(tmp_path, {"psi_c": [0.1, 0.85, 0.9]}, fixed), figure=False)
+    for res in (free, held):
+        assert res["dof"] == 0 and res["parameters"]["psi_c"]["stderr"] is None
+        assert not res["identifiability"]["unidentifiable"]
+        assert no_interval(res.data, "psi_c") == "no degrees of freedom"
+        assert res["status"].startswith("no degrees of freedom (1 data point for 1 free")
+    assert free["parameters"]["psi_c"]["value"] == pytest.approx(TRUTH["psi_c"], rel=1e-6)
+    assert "bound" not in free["status"]
+    assert held["parameters"]["psi_c"]["bound_active"]
+    worst = float(held["status"].rsplit(" ", 1)[1])  # "... the largest weighted residual X"
+    assert "at a bound: psi_c" in held["status"] and worst > 1

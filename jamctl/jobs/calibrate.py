@@ -97,9 +97,16 @@ def run_calibration(
         plots.save(_plot(prob, vals, r, res), out / "fit.png")
     if not quiet:
         for name, p in res["parameters"].items():
-            se = "unidentifiable" if p["stderr"] is None else f"+- {p['stderr']:.3g}"
+            se = f"+- {p['stderr']:.3g}" if p["stderr"] is not None else no_interval(res, name)
             log.info(f"  {name} = {p['value']:.6g} {se}")
     return res
+
+
+def no_interval(stats: dict, name: str) -> str:
+    """Why a fitted parameter has no interval: it lies in an unidentifiable direction, or the
+    fit has no degrees of freedom (as many data as free parameters, or fewer)."""
+    weak = {k for c in stats["identifiability"]["unidentifiable"] for k in c["direction"]}
+    return "unidentifiable" if name in weak or stats["dof"] > 0 else "no degrees of freedom"
 
 
 def _write_residuals(path: Path, prob, vals, r) -> None:
@@ -224,7 +231,7 @@ def _plot(prob, vals, r, stats):
     for name, p in stats["parameters"].items():
         sym = plots.SYMBOLS.get(name, name.replace("_", r"\_"))
         if p["stderr"] is None:
-            lines.append(rf"${sym}$ = {p['value']:.4g} (unidentifiable)")
+            lines.append(rf"${sym}$ = {p['value']:.4g} ({no_interval(stats, name)})")
         else:
             lo, hi = p["ci95"]
             lines.append(rf"${sym}$ = {p['value']:.4g} $\pm$ {p['stderr']:.2g}, "

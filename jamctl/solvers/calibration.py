@@ -618,8 +618,13 @@ def statistics(prob: Problem, fit: Fit) -> dict:
                   f"(model {m['model']:.4g}, data {m['data']:g} ± {m['tolerance']:g}, "
                   f"{m['tolerances_off']:.1f} tolerances)"
                   + (f" and {len(far) - 1} more" if len(far) > 1 else ""))  # fmt: skip
-    elif dof <= 0:
-        status = "no degrees of freedom: the fit passes through the data; no intervals"
+    elif dof <= 0:  # the fit need not pass through the data: a bound may hold it off
+        status = (f"no degrees of freedom ({m} data point{'s' if m != 1 else ''} for {n} "
+                  f"free parameter{'s' if n != 1 else ''}): no intervals")  # fmt: skip
+        held = [name for name, p in params.items() if p["bound_active"]]
+        if held:
+            status += (f"; at a bound: {', '.join(held)}, the largest weighted residual "
+                       f"{np.max(np.abs(r)):.3g}")  # fmt: skip
     elif p_value is not None and p_value < LACK_OF_FIT_P:
         status = (f"lack of fit: the data contradict the model (chi^2 = {chi2:.4g} on {dof} "
                   f"dof, p = {p_value:.2g})")  # fmt: skip

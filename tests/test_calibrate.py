@@ -496,3 +496,16 @@ def test_a_fit_without_degrees_of_freedom_says_why_it_has_no_intervals(tmp_path)
     assert held["parameters"]["psi_c"]["bound_active"]
     worst = float(held["status"].rsplit(" ", 1)[1])  # "... the largest weighted residual X"
     assert "at a bound: psi_c" in held["status"] and worst > 1
+
+
+def test_a_parameter_at_its_bound_is_noted_beside_its_interval(tmp_path):
+    """The truth (psi_c = 1.05) beyond the upper bound 0.9: the fit stops there, and its
+    interval (of an interior optimum) comes with a note saying so."""
+    write_data(tmp_path, noise=1e-3)
+    fixed = "lambda_k = 4.2\neta_c = 0.7"
+    res = jamctl.calibrate(scene(tmp_path, {"psi_c": [0.1, 0.85, 0.9]}, fixed), figure=False)
+    p = res["parameters"]["psi_c"]
+    assert p["bound_active"] and p["value"] == pytest.approx(0.9) and p["stderr"] > 0
+    assert any(n.startswith("psi_c = 0.9 is at its bound") for n in res["notes"])
+    inside = jamctl.calibrate(scene(tmp_path, {"psi_c": [0.1, 0.85, 2.0]}, fixed), figure=False)
+    assert not any("at its bound" in n for n in inside["notes"])

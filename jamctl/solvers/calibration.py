@@ -592,13 +592,17 @@ def statistics(prob: Problem, fit: Fit) -> dict:
         if outside:
             flags.append(f"the 95 % interval of {name} leaves its bounds "
                          f"[{prob.lower[i]:g}, {prob.upper[i]:g}]")  # fmt: skip
+        at = th[i] <= prob.lower[i] or th[i] >= prob.upper[i]
+        if at and se is not None:
+            flags.append(f"{name} = {th[i]:g} is at its bound: its interval is that of an "
+                         "optimum inside the bounds, and the data may want it beyond")  # fmt: skip
         params[name] = {
             "value": float(th[i]),
             "stderr": se,
             "ci95": ci,
             "ci95_outside_bounds": bool(outside),
             "start": None,
-            "bound_active": bool(th[i] <= prob.lower[i] or th[i] >= prob.upper[i]),
+            "bound_active": bool(at),
         }
     corr = None
     if cov is not None:

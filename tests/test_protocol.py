@@ -398,3 +398,16 @@ def test_a_design_adds_its_constraints_by_kind_not_by_node(monkeypatch, method):
         counts[K] = (len(calls), built.value.args[0])
     assert counts[8][0] == counts[16][0] <= 12, counts
     assert counts[16][1] > counts[8][1]  # twice the rows, the same calls
+
+
+def test_a_zero_margin_has_no_just_safe_constant_and_writes_finite_numbers():
+    """At a margin of 0 the just-safe constant is the threshold itself, where the flow stops at
+    the threshold's peak: it never reaches the goal (its time was inf, and protocol.json could
+    not be written). It is left out; the design and the on-time constant remain."""
+    import math
+
+    scene = jamctl.load_scene("protocol_least_work", {"protocol.margin": 0.0})
+    design = jamctl.design_protocol(scene)
+    data = json.loads(design.files["protocol.json"])
+    assert "constant_just_safe" not in data["baselines"] and "constant_on_time" in data["baselines"]
+    assert data["verified"] and all(math.isfinite(v) for v in data["baselines"].values())

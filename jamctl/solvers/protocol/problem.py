@@ -354,11 +354,13 @@ def _objective_constant(prob: Problem, level: float, T: float) -> float:
 
 def baselines(prob: Problem, facts: dict) -> dict:
     """Constant tractions: the one that just avoids jamming (with the margin), and the one that
-    completes the reversal exactly at T (fixed-T problems; it may violate the margin)."""
+    completes the reversal exactly at T (fixed-T problems; it may violate the margin). With a
+    margin of 0 there is no just-safe constant: at the threshold itself the flow stops at the
+    threshold's peak and never reaches the goal."""
     out = {}
     lv = max(facts["level_needed"], prob.level_min)
-    if lv <= prob.level_max:
-        T = facts["t_to_goal"](lv)
+    T = facts["t_to_goal"](lv) if lv <= prob.level_max else np.inf
+    if np.isfinite(T):
         out["constant_just_safe"] = {
             "level": lv,
             "T": T,

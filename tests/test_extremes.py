@@ -278,3 +278,22 @@ def test_recovered_idas_failures_are_one_note_not_a_flood(tmp_path):
         rt = c["solver_retries"]
         assert rt["count"] >= 1 and "IDA_CONV_FAIL" in rt["why"] and f"{rt['count']} int" in note
         assert c["jammed"] and abs(c["gamma_jam"] - c["gamma_cr"]) <= 1e-4 * c["gamma_cr"]
+
+
+def test_a_jam_time_quadrature_that_fails_is_one_clean_line(tmp_path):
+    """beta = 0.01: the rate u^(1/beta) underflows near jamming and the strain-space
+    quadrature of the time to the margin fails. One line, exit 3, in the words of the other
+    solver failures (it carried CasADi's source path and a CasADi warning line before it)."""
+    import subprocess
+    import sys
+
+    out = tmp_path / "o"
+    r = subprocess.run(
+        [sys.executable, "-m", "jamctl", "run", "fig4_double_reversal", "--accuracy", "fast",
+         "--out", str(out), "--quiet", "--set", "beta=0.01"], capture_output=True, text=True,
+    )  # fmt: skip
+    err = r.stderr.strip().splitlines()
+    assert r.returncode == 3 and len(err) == 1, r.stderr
+    assert err[0].startswith("jamctl: solver failure: jamming: the time to the margin 1e-06")
+    assert err[0].endswith('failed: CVode returned "CV_FIRST_RHSFUNC_ERR".')
+    assert not out.exists()

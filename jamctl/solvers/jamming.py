@@ -41,10 +41,8 @@ from functools import cache
 import casadi as ca
 import numpy as np
 
-from jamctl import interrupt
 from jamctl.discretise.layer import inertia_from_excess
-from jamctl.errors import SolverError
-from jamctl.integrators import integrator
+from jamctl.integrators import failing_as, integrator
 from jamctl.model import equations as model
 from jamctl.model import strain
 
@@ -149,14 +147,9 @@ def held_reversal(
     if g_eps > 0:
         F = _time_in_strain(float(beta), tol)
         par = [g_eps, tau_abs, s, rg, mu_s, mu_1, H_over_d, 1.0 if coupling else 0.0, *shape]
-        try:
+        with failing_as(f"jamming: the time to the margin {eps:g} (strain-space quadrature, "
+                        f"rg={rg}, beta={beta:g}) failed"):  # fmt: skip
             L = float(np.array(F(x0=np.r_[np.asarray(a0, float), 0.0], p=par)["xf"])[-1, 0])
-        except RuntimeError as err:
-            interrupt.check(err)
-            raise SolverError(
-                f"jamming: the time to the margin {eps:g} (strain-space quadrature, rg={rg}, "
-                f"beta={beta:g}) failed: {str(err).splitlines()[-1][:160]}"
-            ) from None
         t_eps = float(np.expm1(L))
     return HeldReversal(level, until, True, float(g_cr), float(g_eps), t_eps)
 

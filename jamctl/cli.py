@@ -624,10 +624,28 @@ def _phase(args) -> int:
               "jams", file=sys.stderr)  # fmt: skip
         unc = res.data.get("uncertainty")
         if unc:
-            print(f"uncertainty: {unc['samples']} draws, {unc['truncated_mass']:.1%} of the mass "
-                  f"outside the admissible set cut off, {len(unc['failed_samples'])} failed",
-                  file=sys.stderr)  # fmt: skip
+            print(uncertainty_line(unc), file=sys.stderr)
     return 0
+
+
+#: Above this relative difference of the two bands' sd (and 3 standard errors of a sampled sd,
+#: 3 / sqrt(2 (n - 1)) for n draws), the summary says the linearised band does not describe
+#: the spread: it assumes a small, untruncated one.
+BANDS_DIFFER = 0.2
+
+
+def uncertainty_line(unc: dict) -> str:
+    """The phase diagram's uncertainty in one line: draws, truncated mass, failures, and
+    whether the linearised band agrees with the sampled one."""
+    n = unc["samples"]
+    line = (f"uncertainty: {n} draws, {unc['truncated_mass']:.1%} of the mass outside the "
+            f"admissible set cut off, {len(unc['failed_samples'])} failed")  # fmt: skip
+    diff = unc.get("max_rel_diff_sd_sampled_vs_linear")
+    if diff is not None and diff > max(BANDS_DIFFER, 3.0 / (2.0 * max(n - 1, 1)) ** 0.5):
+        line += (f"; the linearised band's sd differs from the sampled one by up to "
+                 f"{diff:.0%}: the spread is too wide (or too truncated) for it, read the "
+                 "sampled band")  # fmt: skip
+    return line
 
 
 @contextmanager

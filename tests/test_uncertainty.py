@@ -79,3 +79,30 @@ def test_a_spread_of_zero_or_a_foreign_table_is_refused_and_a_failed_draw_is_rep
     monkeypatch.setattr(buffers, "call", stalls)
     out = U.sample_chunk([([0.3, 0.6], U.base_vector(0.0, 0.38, True), ("psi_c",), [0.9])])
     assert out[0].startswith("failed: strain path: cvodes could not integrate the grid")
+
+
+@pytest.mark.parametrize(
+    "samples, diff, says",
+    [
+        (200, 0.05, False),
+        (200, 0.37, True),
+        (40, 0.30, False),
+        (40, 0.42, True),
+        (200, None, False),
+    ],
+)
+def test_the_summary_says_when_the_linearised_band_does_not_describe_the_spread(
+    samples, diff, says
+):
+    """The linearised band assumes a small, untruncated spread; where the sampled sd differs by
+    more than 20 % and 3 standard errors of a sampled sd (0.21 at 200 draws, 0.34 at 40), the
+    summary line says so (a 26 %-truncated spread differed by 37 %)."""
+    from jamctl.cli import uncertainty_line
+
+    unc = {"samples": samples, "truncated_mass": 0.257, "failed_samples": [],
+           "max_rel_diff_sd_sampled_vs_linear": diff}  # fmt: skip
+    line = uncertainty_line(unc)
+    assert line.startswith(f"uncertainty: {samples} draws, 25.7% of the mass outside")
+    assert ("read the sampled band" in line) == says
+    if says:
+        assert f"by up to {diff:.0%}" in line

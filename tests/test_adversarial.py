@@ -84,6 +84,12 @@ CASES = {
         [],
         "cases.label: 'a_b' names the same files as 'a/b'",
     ),
+    "one [cases] table where [[cases]] tables are meant": (
+        SIM.split("[loading]")[0].format(params="", solver="")
+        + "[cases]\nlabel = 'a'\npre = -1.2\nschedule = [[0.0, 1.2], [100.0, 1.2]]\n",
+        [],
+        "cases: must be an array of tables, one [[cases]] per case",
+    ),
     "a schedule of one instant": (
         SIM.split("[loading]")[0].format(params="", solver="")
         + "[[cases]]\nlabel = 'a'\npre = -1.2\nschedule = [[0.0, 1.2]]\n",

@@ -325,7 +325,10 @@ def _cases(path, raw, loading) -> list[Case]:
                     schedule=Schedule.reversals(float(v), [float(t) for t in times], float(t_end)),
                 )
             )
-    for k, c in enumerate(raw.get("cases", [])):
+    given = raw.get("cases", [])
+    if not isinstance(given, list):  # [cases] (one table) where [[cases]] (an array) is meant
+        raise _err(path, "cases", "must be an array of tables, one [[cases]] per case")
+    for k, c in enumerate(given):
         key = f"cases[{k}]"
         if not isinstance(c, dict):
             raise _err(path, key, "must be a table")

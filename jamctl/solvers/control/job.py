@@ -212,14 +212,16 @@ def draws(st: Setting, n: int) -> list[dict]:
 
 
 def plants_to_run(st: Setting, n: int, force: bool) -> list[dict]:
-    """The ``n`` plants' parameters (:func:`draws`), with the work bound checked, and each
-    draw's fastest reversal checked to take longer than one sample (a faster plant leaves the
-    loop nothing to control, and its runs shear it for hours): refused before any run."""
+    """The ``n`` plants (:func:`draws`), with the work bound checked, and each draw's fastest
+    reversal (level_max throughout, its own strain path) checked to take longer than one sample
+    (a faster plant leaves the loop nothing to control, and its runs shear it for hours):
+    refused before any run. Each is ``{"parameters", "goal_reachable"}``: whether that fastest
+    reversal reaches the goal by final_time at all."""
     from jamctl.io import bounds
 
     bounds.count(str(st.scene.path), "plants", n, MAX_PLANTS, "--plants", force)
-    out = draws(st, n)
-    for k, values in enumerate(out):
+    out = []
+    for k, values in enumerate(draws(st, n)):
         plant = st.plant.with_parameters(values, f"{st.scene.path}: plant draw {k}")
         fast = settings.plant_facts(st.scene, plant, st.control, st.cm.base.tau_s)["T_fastest"]
         if fast < st.control.sample:
@@ -230,6 +232,7 @@ def plants_to_run(st: Setting, n: int, force: bool) -> list[dict]:
                 f"{st.control.sample:g}; allowed: ranges whose plants all take longer than one "
                 "sample (e.g. a larger mu_1), or a shorter sample"
             )
+        out.append({"parameters": values, "goal_reachable": bool(fast <= st.control.final_time)})
     return out
 
 
@@ -240,7 +243,8 @@ def run_plants(st: Setting, plant_draws: list[dict], executor: str, workers, sch
     from jamctl.solvers.sweep import run_sweep
 
     n = len(plant_draws)
-    items = [(st.scene, k, d) for k, d in enumerate(plant_draws)]
+    items = [(st.scene, k, d["parameters"], d["goal_reachable"]) for k, d in
+             enumerate(plant_draws)]  # fmt: skip
     recs = run_sweep(_plants_chunk, items, executor, scheduler, workers, chunk=1,
                      label="plants", quiet=quiet)  # fmt: skip
     strategies = ["closed_loop", "nominal"] + (["robust"] if st.robust_plan is not None else [])
@@ -290,7 +294,7 @@ def _plants_chunk(items: list) -> list[dict]:
     """Module-level (picklable) work of one chunk of plants: the scene's setting is built once
     per process."""
     out = []
-    for scene, k, values in items:
+    for scene, k, values, reachable in items:
         key = (str(scene.path), repr(scene.control), repr(scene.plant),
                repr(scene.estimator), repr(dict(scene.parameters)))  # fmt: skip
         st = _SETTINGS.get(key)
@@ -299,7 +303,7 @@ def _plants_chunk(items: list) -> list[dict]:
         where = f"{scene.path}: plant draw {k}"
         plant = replace(st.plant.with_parameters(values, where), seed=st.plant.seed + 1 + k)
         cl = run_closed_loop(st, plant)["summary"]
-        rec = {"plant": k, "parameters": values, "goal_reachable": goal_reachable(st, plant),
+        rec = {"plant": k, "parameters": values, "goal_reachable": reachable,
                "closed_loop": {**_brief(cl), "fallbacks": cl["fallbacks"],
                                "rescues": cl["rescues"],
                                "A_p_max_error": cl["estimation_error"]["A_p_max_after_window"],
@@ -311,13 +315,6 @@ def _plants_chunk(items: list) -> list[dict]:
             rec["robust"] = _brief(run_open_loop(st, st.robust_plan, plant))
         out.append(rec)
     return out
-
-
-def goal_reachable(st: Setting, plant) -> bool:
-    """Whether the plant can reach the goal by final_time at all: its fastest reversal, at
-    level_max throughout (its own strain path, exact), is fast enough."""
-    facts = settings.plant_facts(st.scene, plant, st.control, st.cm.base.tau_s)
-    return bool(facts["T_fastest"] <= st.control.final_time)
 
 
 #: The closed loop's own columns of plants.csv, after the four every strategy has.

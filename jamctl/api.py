@@ -16,10 +16,11 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from jamctl import results
 from jamctl.errors import InputError
 from jamctl.letter import LETTER
 from jamctl.model import equations
-from jamctl.results import JOB_RESULTS, CaseResult, SimulationResult, load_result
+from jamctl.results import CaseResult, SimulationResult, load_result
 
 if TYPE_CHECKING:
     from jamctl.io.scene import Scene
@@ -36,11 +37,9 @@ if TYPE_CHECKING:
 
 def __getattr__(name: str):
     """The jobs' result classes are reachable here too (``jamctl.api.CriticalShear``), loaded
-    on first use (:mod:`jamctl.results`)."""
-    if name in JOB_RESULTS:
-        from jamctl.results import jobs
-
-        return getattr(jobs, name)
+    on first use by :mod:`jamctl.results`."""
+    if name in results.JOB_RESULTS:
+        return getattr(results, name)
     raise AttributeError(f"module 'jamctl.api' has no attribute {name!r}")
 
 

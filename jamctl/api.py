@@ -292,7 +292,7 @@ def phase_diagram(
     scheduler: str | None = None,
     workers: int | None = None,
     quiet: bool = True,
-    uncertainty: str | Path | None = None,
+    uncertainty: str | Path | Mapping | CalibrationResult | None = None,
     samples: int = 200,
     seed: int = 0,
     force: bool = False,
@@ -300,7 +300,8 @@ def phase_diagram(
 ) -> PhaseDiagram:
     """Jam/flow phase diagram over (r_g, level) and the pre-shear threshold (CSV, PNG, JSON).
     ``model_keys``: the Eq. (5) keys (``SHAPE_KEYS``). ``uncertainty``: a ``calibration.json``
-    or an ``[uncertainty]`` TOML file (or that table as a mapping, ``{"psi_c": [0.85, 0.02]}``):
+    or an ``[uncertainty]`` TOML file (or that table as a mapping, ``{"psi_c": [0.85, 0.02]}``,
+    or the ``CalibrationResult`` of a fit):
     the boundary's band, linearised and by ``samples``
     draws (``phase_uncertainty.csv``/``.png``; :mod:`jamctl.solvers.uncertainty`). One model
     for the whole output: with a ``calibration.json`` the boundary is drawn with the fit's model

@@ -13,7 +13,7 @@ import pytest
 
 import jamctl
 from jamctl.bench import baselines
-from jamctl.errors import InputError
+from jamctl.errors import InputError, NotFoundError
 from jamctl.io.data import problem_from_scene
 from jamctl.solvers import calibration as cal
 
@@ -62,6 +62,13 @@ def test_noise_free_recovery(tmp_path):
     assert "fit.png" not in quick.files and "calibration.json" in quick.files
     for k in TRUTH:
         assert quick["parameters"][k]["value"] == res["parameters"][k]["value"]
+    # tables and figures by name, with or without the suffix; no figure says why
+    assert quick.table("residuals")["residual"].tolist() == \
+        quick.table("residuals.csv")["residual"].tolist()  # fmt: skip
+    assert res.plot("fit").get_size_inches().tolist() == res.plot().get_size_inches().tolist()
+    with pytest.raises(NotFoundError, match=r"^calibrate result: no figure \(it was computed "
+                       r"with figure=False\)$"):  # fmt: skip
+        quick.plot()
 
 
 def coverage(tmp_path, seeds, noise=2e-3):
@@ -389,6 +396,30 @@ def test_data_from_python_and_inline_columns(tmp_path):
     assert res2["parameters"]["psi_c"]["value"] == pytest.approx(
         res["parameters"]["psi_c"]["value"], rel=1e-12
     )
+
+
+def test_a_sigma_column_inline_weighs_each_point(tmp_path):
+    """``sigma`` given as a column (from Python or inline in the scene) weighs each point; it
+    was read as the set's one sigma and refused as 'not a finite number'."""
+    g = np.linspace(0.0, 6.0, 40)
+    y, _ = baselines.reversal_curves(0.6, g, TRUTH, coupling=False)
+    free = {"psi_c": [0.1, 0.85, 2.0], "eta_c": [0.1, 0.746, 0.8]}
+    path = scene(tmp_path, free, "lambda_k = 4.2")
+    sig = np.linspace(0.01, 0.05, len(g))
+    d = {"kind": "critical_curve", "rg": 0.6, "gamma": g, "tau_cr_ratio": y, "sigma": sig}
+    res = jamctl.calibrate(path, data=[d], figure=False)
+    rows = res.table("residuals.csv")
+    r = rows["weighted_residual"] * sig - rows["residual"]
+    assert np.max(np.abs(r)) <= 1e-12 * max(1.0, np.max(np.abs(rows["residual"])))
+    one = jamctl.calibrate(path, data=[{**d, "sigma": 0.02}], figure=False)  # the set's sigma
+    assert np.allclose(one.table("residuals.csv")["weighted_residual"] * 0.02,
+                       one.table("residuals.csv")["residual"], rtol=0, atol=1e-12)  # fmt: skip
+    inline = ('[[data]]\nkind = "critical_curve"\nrg = 0.6\ngamma = '
+              f"{g.tolist()}\ntau_cr_ratio = {y.tolist()}\nsigma = {sig.tolist()}\n")  # fmt: skip
+    res2 = jamctl.calibrate(scene(tmp_path, free, "lambda_k = 4.2", data=inline), figure=False)
+    assert res2.values == res.values
+    with pytest.raises(InputError, match=r"sigma: allowed: positive numbers"):
+        jamctl.calibrate(path, data=[{**d, "sigma": np.zeros(len(g))}], figure=False)
 
 
 @pytest.mark.parametrize(

@@ -55,6 +55,26 @@ def test_calibration_json_as_input(tmp_path):
         U.load(tmp_path / "x.toml")
 
 
+def test_a_calibration_result_object_is_its_calibration_json(tmp_path):
+    """From Python the fit itself is accepted where its calibration.json is: the same means,
+    covariance and model; anything else is refused in one short line."""
+    from jamctl.results.jobs import CalibrationResult
+
+    doc = {"parameters": {"psi_c": {"value": 0.9, "stderr": 0.01},
+                          "eta_c": {"value": 0.7, "stderr": 0.02}},
+           "correlation": [[1.0, -0.3], [-0.3, 1.0]],
+           "provenance": {"model": {"mu_s": 0.4, "normal_stress_coupling": False,
+                                    "eq5_constants": {"lambda_k": 5.5}}}}  # fmt: skip
+    (tmp_path / "c.json").write_text(json.dumps(doc))
+    a, b = U.load(CalibrationResult("calibrate", doc, {})), U.load(tmp_path / "c.json")
+    assert a.names == b.names and a.model == b.model == doc["provenance"]["model"]
+    np.testing.assert_array_equal(a.mean, b.mean)
+    np.testing.assert_array_equal(a.cov, b.cov)
+    msg = r"^phase_diagram: uncertainty: \[0, 0, .{0,30}\.\.\. is not allowed; allowed: "
+    with pytest.raises(InputError, match=msg + ".* or a CalibrationResult$"):
+        U.load([0] * 1000)
+
+
 def test_a_spread_of_zero_or_a_foreign_table_is_refused_and_a_failed_draw_is_reported(
     tmp_path, monkeypatch
 ):

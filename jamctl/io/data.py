@@ -205,7 +205,7 @@ def _data_set(scene, k: int, d: dict) -> tuple[list[Series], list[Target]]:
     path, cols = _columns(scene, key, d, ("gamma", ycol), ("rg", "sigma"))
     if np.any(cols[ycol] <= 0):
         raise InputError(f"{path}: {ycol}: allowed: ratios > 0 (tau_cr and A_p are positive)")
-    sig_set = d.get("sigma")
+    sig_set = None if "sigma" in cols else d.get("sigma")  # a column, or the set's one sigma
     if sig_set is not None:
         sig_set = v.number(f"{key}.sigma", sig_set, v.POSITIVE, where)
     n = len(cols["gamma"])

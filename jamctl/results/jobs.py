@@ -135,6 +135,11 @@ def _reversal(rg: float, mu_s: float, coupling: bool, tol: float, shape: tuple):
     return Reversal(rg, mu_s, coupling, tol=tol, shape=shape)
 
 
+def _png(name: str | None) -> str | None:
+    """A figure's file name: ``"protocol"`` is ``"protocol.png"``."""
+    return name if name is None or name.endswith(".png") else f"{name}.png"
+
+
 # ---- jobs that write files ---------------------------------------------------------------------
 @dataclass(frozen=True, eq=False)
 class JobResult:
@@ -168,10 +173,13 @@ class JobResult:
         return Path(out)
 
     def table(self, name: str) -> dict[str, np.ndarray]:
-        """A CSV file of the job as columns (numbers as float arrays, empty cells as NaN)."""
+        """A CSV file of the job (``name`` with or without ``.csv``) as columns (numbers as float
+        arrays, empty cells as NaN)."""
         import csv
         import io
 
+        if f"{name}.csv" in self.files:
+            name = f"{name}.csv"  # "residuals" for residuals.csv
         if name not in self.files or not name.endswith(".csv"):  # JSON: ``data``; PNG: plot()
             csvs = [n for n in self.files if n.endswith(".csv")]
             raise NotFoundError(f"no table {name!r}; tables: {', '.join(csvs)}")
@@ -186,13 +194,17 @@ class JobResult:
         return cols
 
     def plot(self, name: str | None = None):
-        """The job's figure ``name`` (default: the first PNG) as a ``Figure``."""
+        """The job's figure ``name`` (with or without ``.png``; default: the first PNG) as a
+        ``Figure``."""
         import io
 
         from matplotlib.image import imread
 
         pngs = [n for n in self.files if n.endswith(".png")]
-        name = name or pngs[0]
+        if not pngs:
+            why = " (it was computed with figure=False)" if self.kind == "calibrate" else ""
+            raise NotFoundError(f"{self.kind} result: no figure{why}")
+        name = _png(name) or pngs[0]
         if name not in self.files:
             raise NotFoundError(f"no figure {name!r}; figures: {', '.join(pngs)}")
         img = imread(io.BytesIO(self.files[name]), format="png")
@@ -297,6 +309,7 @@ class PhaseDiagram(JobResult):
 
         m = self.data["provenance"]["model"]
         who = plots.parameter_title(scene_keys(m), flow=False)
+        name = _png(name)
         if name in (None, "phase_diagram.png"):
             return plots.phase_map(self.rg, self.levels, self.gamma_cr, self.tau_cr_max_ratio,
                                    m["normal_stress_coupling"], who)  # fmt: skip
@@ -330,6 +343,7 @@ class ProtocolDesign(JobResult):
     def plot(self, name: str | None = None):
         """Schedule, simulated shear rate and ``tau_cr/|tau_b|`` against the margin bound (a robust
         design: its stored figure, the schedules and every scenario's margin)."""
+        name = _png(name)
         if name not in (None, "protocol.png") or "nominal" in self.data:
             return super().plot(name or "protocol.png")
         d, r = self.data, self.response
@@ -386,6 +400,7 @@ class ControlResult(JobResult):
 
     def plot(self, name: str | None = None):
         """Traction, shear rate, A_p and margin over the samples (``control.png``)."""
+        name = _png(name)
         if name not in (None, "control.png"):
             return super().plot(name)
         from jamctl.provenance import scene_keys

@@ -46,14 +46,20 @@ class Uncertainty:
 def load(path: str | Path | Mapping, caller: str = "phase_diagram") -> Uncertainty:
     """Means and covariance from a ``calibration.json`` or an ``[uncertainty]`` TOML file, or
     from Python a mapping as that table (``{"psi_c": [0.85, 0.02]}``; errors then name the
-    ``caller``)."""
+    ``caller``) or the ``CalibrationResult`` of a fit."""
+    if getattr(path, "kind", None) == "calibrate" and isinstance(getattr(path, "data", 0), dict):
+        where = f"{caller}: uncertainty (a CalibrationResult)"
+        names, mean, cov, model = _from_calibration(where, json.dumps(path.data))
+        return Uncertainty(names, mean, cov, "uncertainty (a CalibrationResult)", model)
     if isinstance(path, Mapping):
         names, mean, cov = _from_table(caller, dict(path))
         return Uncertainty(names, mean, cov, "uncertainty (a mapping)", None)
     if not isinstance(path, (str, os.PathLike)) or not str(path).strip():
-        raise InputError(f"{caller}: uncertainty: {path!r} is not allowed; allowed: the path of a "
-                         "calibration.json or an [uncertainty] TOML file, or a mapping "
-                         "{name: [mean, sd]}")  # fmt: skip
+        raise InputError(
+            f"{caller}: uncertainty: {_short(path)} is not allowed; "
+            "allowed: the path of a calibration.json or an [uncertainty] TOML file, a mapping "
+            "{name: [mean, sd]} or a CalibrationResult"
+        )
     path = Path(path)
     if not path.is_file():
         what = "not a regular file" if path.exists() else "no such uncertainty file"
@@ -82,6 +88,12 @@ def load(path: str | Path | Mapping, caller: str = "phase_diagram") -> Uncertain
     return Uncertainty(names, mean, cov, str(path), model)
 
 
+def _short(value, width: int = 40) -> str:
+    """``repr(value)``, cut to ``width`` characters for an error message."""
+    r = repr(value)
+    return r if len(r) <= width else r[: width - 3] + "..."
+
+
 def _from_table(where: str, tab) -> tuple[tuple, np.ndarray, np.ndarray]:
     """Names, means and (diagonal) covariance of an ``[uncertainty]`` table of ``name = [mean,
     sd]``, each checked (``where``: the file, or the API call for a mapping)."""
@@ -100,7 +112,8 @@ def _from_table(where: str, tab) -> tuple[tuple, np.ndarray, np.ndarray]:
     return names, np.array(mean), np.diag(np.square(sd))
 
 
-def _from_calibration(path: Path, text: str) -> tuple[tuple, np.ndarray, np.ndarray, dict | None]:
+def _from_calibration(path: Path | str, text: str
+                      ) -> tuple[tuple, np.ndarray, np.ndarray, dict | None]:  # fmt: skip
     """Names, means, covariance and model of a ``calibration.json``, each field checked: finite
     values, finite stderr >= 0, a symmetric positive semi-definite correlation with unit
     diagonal; the model is its provenance block's (None in files written before it existed)."""

@@ -74,3 +74,23 @@ def test_time_to_answer_bench_times_equal_or_better_accuracy(tmp_path):
             assert peer_ok or e["scipy_dop853_rtol"] == startup.PEER_RTOLS[-1], (key, rt, e)
         cold = res[key]["jamctl_reltol_1e-8_cold_cache"]  # a first run, empty disk cache
         assert cold["jamctl_api_s"] > 0 and cold["ratio_pair_quartiles"][0] > 0
+
+
+def test_the_letter_readings_stay_admissible_at_every_plotted_shape():
+    """``jamctl bench letter`` evaluates each reading, fitted at r_g = 0.6, at r_g up to 0.9;
+    with eta_c bounded by 0.76 the 3-constant fit with the coupling ended on that bound, where
+    eta > 1 at r_g = 0.9, and the whole bench stopped on the admissibility error."""
+    import numpy as np
+
+    from jamctl.bench import letter
+    from jamctl.model import admissible
+    from jamctl.model import equations as model
+
+    hi = letter.BOUNDS["eta_c"][1]
+    shape = lambda eta_c: model.shape_vector({"eta_c": eta_c})  # noqa: E731
+    assert all(admissible.violation(rg, shape(hi)) is None for rg in letter.PLOTTED)
+    assert admissible.violation(max(letter.PLOTTED), shape(hi * 1.001)) is not None
+    fit = letter.fit_reading(True, "letter", ("lambda_k", "psi_c", "eta_c"))
+    assert fit["status"].startswith("converged")
+    ev = letter.evaluate(np.array(fit["q"]), True)  # raised InputError (eta = 1.00016)
+    assert ev["argmax_rg"] in letter.PLOTTED

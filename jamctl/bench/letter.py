@@ -28,7 +28,11 @@ TOL = 0.005  # half a unit of the Letter's last printed digit
 PLOTTED = (0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9)
 FREE_SETS = ((), ("psi_c",), ("lambda_k",), ("eta_c",), ("psi_c", "eta_c"),
              ("lambda_k", "psi_c", "eta_c"))  # fmt: skip
-BOUNDS = {"psi_c": (0.05, 5.0), "lambda_k": (0.5, 30.0), "eta_c": (0.05, 0.76)}
+#: The fits' bounds. eta_c's upper one is the largest admissible at every plotted shape
+#: (eta = eta_c atan(eta_k |r_g|) < 1 at r_g = 0.9: eta_c < 0.75988), less 1e-4 of it, so
+#: that a reading fitted at r_g = 0.6 can be evaluated at all of them.
+ETA_C_MAX = (1 - 1e-4) / float(np.arctan(model.SHAPE_CONSTANTS["eta_k"] * max(PLOTTED)))
+BOUNDS = {"psi_c": (0.05, 5.0), "lambda_k": (0.5, 30.0), "eta_c": (0.05, ETA_C_MAX)}
 
 
 def targets() -> list[cal.Target]:

@@ -194,3 +194,36 @@ def test_out_names_that_cannot_be_made_are_refused_before_the_run(tmp_path, caps
         err = capsys.readouterr().err
         assert says in err and len(err.strip().splitlines()) == 1, err
     assert not (tmp_path / "nowhere").exists() and not (tmp_path / "new").exists()
+
+
+def test_every_saved_job_reads_back_as_its_result_class(tmp_path):
+    """load_result reads any directory jamctl wrote: each job's result class, its JSON as
+    ``data``, every file byte for byte; a file changed since is refused."""
+    import json
+
+    jobs = {
+        "phase_diagram": (jamctl.phase_diagram(points=3, level_points=2, gamma0_points=1),
+                          "PhaseDiagram", "phase_diagram.json"),
+        "calibrate": (jamctl.calibrate("letter_fit"), "CalibrationResult", "calibration.json"),
+        "export": (jamctl.export("fig5_no_jam", formats="casadi"), "ExportResult",
+                   "manifest.json"),
+        "critical": (jamctl.run_scene("fig2_fig3_critical_shear"), "JobResult", "summary.json"),
+    }  # fmt: skip
+    for kind, (res, cls, main) in jobs.items():
+        res.save(tmp_path / kind)
+        back = jamctl.load_result(tmp_path / kind)
+        assert type(back).__name__ == cls and back.kind == kind
+        assert back.files == res.files
+        assert back.data == json.loads(res.files[main])
+    fit = jamctl.load_result(tmp_path / "calibrate")
+    assert fit.values == jobs["calibrate"][0].values and fit.plot("fit") is not None
+    assert jamctl.load_result(tmp_path / "phase_diagram").rg.tolist() == \
+        jobs["phase_diagram"][0].rg.tolist()  # fmt: skip
+    f = jamctl.load_result(tmp_path / "export").function("tau_cr")
+    assert f.name() == "tau_cr"
+    (tmp_path / "calibrate" / "residuals.csv").write_text("set\nx\n")
+    with pytest.raises(InputError, match="do not match the marker"):
+        jamctl.load_result(tmp_path / "calibrate")
+    (tmp_path / "phase_diagram" / "phase_map.csv").unlink()
+    with pytest.raises(InputError, match="do not match the marker"):  # a file missing
+        jamctl.load_result(tmp_path / "phase_diagram")

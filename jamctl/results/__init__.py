@@ -2,7 +2,7 @@
 ``.save(dir)`` and ``.to_dict()``.
 
 - :mod:`.simulation`: :class:`SimulationResult` and its :class:`CaseResult` per case, and
-  :func:`load_result`, which reads a saved simulation back;
+  :func:`load_result`, which reads any saved result back;
 - :mod:`.jobs`: :class:`CriticalShear` (strain space) and the :class:`JobResult` of every job
   whose native output is a set of files: :class:`PhaseDiagram`, :class:`CalibrationResult`,
   :class:`ProtocolDesign`, :class:`ControlResult`, :class:`ExportResult`,
@@ -26,6 +26,17 @@ JOB_RESULTS = (
     "PhaseDiagram",
     "ProtocolDesign",
 )
+
+#: What a saved job directory is read back as (:func:`load_result`), by the job its marker
+#: names: the result class and the JSON file that is its ``data``.
+SAVED_JOBS = {
+    "phase_diagram": ("PhaseDiagram", "phase_diagram.json"),
+    "calibrate": ("CalibrationResult", "calibration.json"),
+    "protocol": ("ProtocolDesign", "protocol.json"),
+    "control": ("ControlResult", "control.json"),
+    "export": ("ExportResult", "manifest.json"),
+    "critical": ("JobResult", "summary.json"),
+}
 
 __all__ = ["CaseResult", "SimulationResult", "load_result", *JOB_RESULTS]
 

@@ -451,3 +451,34 @@ class CalibrationResult(JobResult):
             path = Path(d) / "fitted.toml"
             path.write_bytes(self.files["fitted.toml"])
             return load_scene(path)
+
+
+# ---- reading a saved job back ------------------------------------------------------------------
+def load_job(path: Path, kind: str) -> JobResult:
+    """The result of job ``kind`` (a key of :data:`jamctl.results.SAVED_JOBS`) from the
+    directory ``path`` it was saved to: the files its marker lists, each checked against the
+    marker's digest."""
+    import json
+
+    from jamctl.io.output import MARKER, read_consistent
+    from jamctl.results import SAVED_JOBS
+
+    cls, main = SAVED_JOBS[kind]
+    marker = json.loads((path / MARKER).read_text())
+    names = sorted(marker.get("sha512") or (p.name for p in path.iterdir() if p.is_file()
+                                             and p.name != MARKER))  # fmt: skip
+    files = read_consistent(path, [n for n in names if n != MARKER])
+    if files.get(main) is None:
+        raise InputError(f"{path / main}: file: not found; allowed: a complete result directory")
+    try:
+        data = json.loads(files[main].decode("utf-8"), parse_constant=_no_constant)
+    except (UnicodeDecodeError, ValueError):
+        raise InputError(f"{path / main}: file: not valid JSON (jamctl writes no NaN or "
+                         "Infinity)") from None  # fmt: skip
+    if not isinstance(data, dict):
+        raise InputError(f"{path / main}: file: not the {kind} result jamctl writes")
+    return globals()[cls](kind=kind, data=data, files=files)
+
+
+def _no_constant(name: str):
+    raise ValueError(f"{name} is not JSON")

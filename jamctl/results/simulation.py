@@ -13,7 +13,7 @@ from __future__ import annotations
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -21,6 +21,9 @@ from jamctl.errors import InputError, NotFoundError
 from jamctl.io import plots
 from jamctl.io.output import file_label, staged_output, write_csv, write_json
 from jamctl.model.equations import matrices, vectors
+
+if TYPE_CHECKING:
+    from jamctl.results.jobs import JobResult
 
 #: timeseries.csv columns (A_ij: the layer-mean orientation tensor).
 TIMESERIES = (
@@ -300,16 +303,24 @@ def _no_constant(name: str):
     raise ValueError(f"{name} is not JSON")
 
 
-def load_result(path: str | Path) -> SimulationResult:
-    """Read a result directory written by ``SimulationResult.save`` (or ``jamctl run``)."""
+def load_result(path: str | Path) -> SimulationResult | JobResult:
+    """Read back a result directory jamctl wrote (``.save(dir)`` or a command's ``--out``): a
+    simulation as a :class:`SimulationResult`; a phase diagram, fit, protocol design, closed
+    loop or export as its job's result class (:mod:`jamctl.results.jobs`), by the job its
+    marker names. Every file is checked against the marker's digest."""
     from jamctl.io.output import read_consistent
 
     path = Path(path)
+    kind = _saved_job(path)
+    if kind is not None:
+        from jamctl.results.jobs import load_job
+
+        return load_job(path, kind)
     summary_file = path / "summary.json"
     if not summary_file.is_file():
         raise InputError(
-            f"{path}: summary.json: not found; allowed: a directory written by "
-            "jamctl run or SimulationResult.save"
+            f"{path}: summary.json: not found; allowed: a directory jamctl wrote (jamctl run, "
+            "phase-diagram, calibrate, protocol, control or export, or a result's .save)"
         )
     files = read_consistent(path, ["summary.json", "timeseries.csv", "fields.csv"])
     try:
@@ -345,6 +356,19 @@ def load_result(path: str | Path) -> SimulationResult:
         )
     except (ValueError, KeyError, IndexError, TypeError) as e:
         raise InputError(f"{path}: files: not a consistent jamctl result ({e!r:.120})") from None
+
+
+def _saved_job(path: Path) -> str | None:
+    """The job other than a simulation whose marker ``path`` holds (None: a simulation, or no
+    readable marker)."""
+    from jamctl.io.output import MARKER
+    from jamctl.results import SAVED_JOBS
+
+    try:
+        kind = json.loads((path / MARKER).read_text()).get("written_by")
+    except (OSError, ValueError, AttributeError):
+        return None
+    return kind if kind in SAVED_JOBS else None
 
 
 def _cases(path, summary, files, head, rows) -> list[CaseResult]:

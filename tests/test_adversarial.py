@@ -104,6 +104,25 @@ CASES = {
         [],
         'initial.A: given with state = "steady", which ignores it',
     ),
+    "a band's disorder without a band": (
+        sim().replace("[solver]", "[initial]\nband_disorder = 0.5\n[solver]"),
+        [],
+        "initial.band_disorder: given with band_width = 0 (no band), which ignores it",
+    ),  # it ran the uniform layer, silently
+    "a band's shape without a band, in a control plant": (
+        (PROBLEMS / "control_layered.toml").read_text().replace("band_width", "# band_width"),
+        [],
+        "initial.band_disorder: given with band_width = 0 (no band), which ignores it",
+    ),
+    "a tensor of trace 1 + 1e-7": (
+        sim().replace(
+            "[solver]",
+            "[initial]\nstate = 'tensor'\nA = [[0.5, 0, 0], [0, 0.3, 0], [0, 0, 0.2000001]]\n"
+            "[solver]",
+        ),
+        [],
+        "initial.A: trace 1.0000001; allowed: trace 1 (to 1e-9)",
+    ),  # it said "trace 1; allowed: trace 1"
     "an orientation curve with a steady-state column": (
         (PROBLEMS / "letter_fit.toml").read_text().split("[[data]]")[0]
         + "[[data]]\nkind = 'orientation_curve'\nrg = 0.6\ngamma = [0.1, 1.0, 2.0, 3.0]\n"

@@ -244,7 +244,8 @@ def _tensor(key, val, where):
     if np.max(np.abs(A - A.T)) > 1e-12:
         raise v.InputError(f"{where}: {key}: not symmetric; allowed: a symmetric tensor")
     if abs(np.trace(A) - 1) > 1e-9:
-        raise v.InputError(f"{where}: {key}: trace {np.trace(A):g}; allowed: trace 1")
+        raise v.InputError(f"{where}: {key}: trace {np.trace(A):.12g}; allowed: trace 1 "
+                           "(to 1e-9)")  # fmt: skip
     if np.min(np.linalg.eigvalsh(A)) < -1e-12:
         raise v.InputError(
             f"{where}: {key}: not positive semi-definite; allowed: an orientation tensor"
@@ -272,6 +273,11 @@ class InitialState(Settings):
         if self.state != "tensor" and self.A is not None:
             raise v.InputError(f'{where}: initial.A: given with state = "{self.state}", which '
                                'ignores it; allowed: with state = "tensor"')  # fmt: skip
+        shaped = [k for k, none in (("band_disorder", 0.0), ("band_rg", None), ("band_center", 0.0))
+                  if getattr(self, k) != none]  # fmt: skip
+        if self.band_width == 0 and shaped:
+            raise v.InputError(f"{where}: initial.{shaped[0]}: given with band_width = 0 (no "
+                               "band), which ignores it; allowed: with band_width > 0")  # fmt: skip
 
 
 def _final_time(key, val, where):

@@ -362,6 +362,18 @@ def test_a_spread_with_a_plant_faster_than_one_sample_is_refused_before_any_run(
         job.plants_to_run(st, 2, False)
 
 
+def test_set_reaches_a_nested_table_such_as_the_plants_spread(write_scene):
+    """``--set plant.spread.rg=[0.5, 0.6]`` sets the spread (it was refused as an unknown
+    table); a key below a value that is not a table is refused, naming it."""
+    path = small(write_scene)
+    st = setting.read(load_scene(path, [("plant.spread.rg", [0.5, 0.6])]))
+    assert st.plant.spread == {"rg": (0.5, 0.6)}
+    with pytest.raises(jamctl.errors.InputError, match=r"plant.noise: must be a table"):
+        load_scene(path, [("plant.noise.x", 1.0)])
+    with pytest.raises(jamctl.errors.InputError, match=r"--set plant..rg: unknown table"):
+        load_scene(path, [("plant..rg", 0.5)])
+
+
 def test_codegen_without_a_compiler_says_so(write_scene, monkeypatch):
     monkeypatch.setattr(job, "compiler", lambda: None)
     with pytest.raises(jamctl.errors.InputError, match="no C compiler"):

@@ -216,17 +216,20 @@ def load_scene(path: str | Path, overrides: list[tuple[str, Any]] | None = (),
         table, dot, sub = key.partition(".")
         if not dot:
             plain.append((key, value))
-        elif table in SET_TABLES and sub and "." not in sub:
+        elif table in SET_TABLES and sub and all(sub.split(".")):
             owner = next((k for k, ts in KIND_TABLES.items() if table in ts), None)
             if owner is not None and owner != kind:
                 raise SceneError(
                     f'{path}: {label} {key}: applies to kind = "{owner}" scenes only; this scene '
                     f'is kind = "{kind}" (an option the scene ignores is refused)'
                 )
-            tab = raw.setdefault(table, {})
-            if not isinstance(tab, dict):
-                raise _err(path, table, "must be a table")
-            tab[sub] = value
+            *inner, last = [table, *sub.split(".")]  # a nested table too: plant.spread.rg
+            tab = raw
+            for k, name in enumerate(inner):
+                tab = tab.setdefault(name, {})
+                if not isinstance(tab, dict):
+                    raise _err(path, ".".join(inner[: k + 1]), "must be a table")
+            tab[last] = value
         else:
             raise SceneError(
                 f"{path}: {label} {key}: unknown table; allowed: {', '.join(sorted(SET_TABLES))}"

@@ -540,6 +540,7 @@ def _critical(args) -> int:
                else "p = sigma_n (normal_stress_coupling = false)")  # fmt: skip
     print(f"# tau_cr/tau_cr^s after a reversal; pressure: {reading}; gamma_cr: strain where the "
           "level is reached")  # fmt: skip
+    print(_model_line(recs[0]["provenance"]))
     print(f"{'rg':>7} {'tau_max':>9} {'g_max':>8} {'tau_min':>9} {'g_min':>8}  gamma_cr")
     for r in recs:
         f = lambda x: "     n/a" if x is None else f"{x:8.5f}"
@@ -547,10 +548,23 @@ def _critical(args) -> int:
             f"{k}: {'not reached' if x is None else f'{x:.5f}'}" for k, x in r["gamma_cr"].items()
         )
         print(
-            f"{r['rg']:7.3f} {f(r['tau_cr_max_ratio'])} {f(r['gamma_at_max'])} "
+            f"{r['rg']:>7.6g} {f(r['tau_cr_max_ratio'])} {f(r['gamma_at_max'])} "
             f"{f(r['tau_cr_min_ratio'])} {f(r['gamma_at_min'])}  {gc}"
         )
     return 0
+
+
+def _model_line(prov: dict) -> str:
+    """A comment line of what produced a table: every model constant and the solver settings
+    (a ``provenance`` block), and the versions."""
+    m, sol = prov["model"], prov["solver"]
+    direct = [f"{k} = {x:g} (given)" for k, x in m["eq5_given_directly"].items() if x is not None]
+    consts = [f"mu_s = {m['mu_s']:g}", *(f"{k} = {x:g}" for k, x in m["eq5_constants"].items()),
+              *direct, f"rate_magnitude = {m['rate_magnitude']}"]  # fmt: skip
+    how = ", ".join(f"{k} = {x:g}" if isinstance(x, float) else f"{k} = {x}" for k, x in
+                    sol.items())  # fmt: skip
+    who = ", ".join(f"{k} {x}" for k, x in prov["produced_by"].items())
+    return f"# model: {', '.join(consts)}; solver: {how}; {who}"
 
 
 def _add_executor(p, what: str) -> None:

@@ -39,6 +39,24 @@ def test_simulation_and_critical_outputs_carry_their_model():
     assert crit.record["provenance"]["solver"]["tol"] == 1e-12
 
 
+def test_the_critical_table_names_every_constant_and_shape_it_ran():
+    """``jamctl critical`` without --json: the table's comment names every model constant (an
+    override among them), the solver settings and the versions; r_g as given (1e-20 and
+    0.6055 were printed 0.000 and 0.606)."""
+    r = subprocess.run([sys.executable, "-m", "jamctl", "critical", "--rg", "0.6055,1e-20",
+                        "--set", "psi_c=0.7", "--set", "eta=0.5", "--tol", "1e-10"],
+                       capture_output=True, text=True)  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    lines = r.stdout.splitlines()
+    model = lines[1]
+    for word in ("mu_s = 0.38", "lambda_k = 5.5", "psi_c = 0.7", "psi_k = 4", "eta_c = 0.746",
+                 "eta_k = 4.266", "eta = 0.5 (given)", "rate_magnitude = letter",
+                 "tol = 1e-10", "method = newton", f"jamctl {jamctl.__version__}",
+                 f"casadi {casadi.__version__}"):  # fmt: skip
+        assert word in model, (word, model)
+    assert [ln.split()[0] for ln in lines[3:]] == ["0.6055", "1e-20"]
+
+
 def test_phase_diagram_records_every_constant_it_used(tmp_path):
     """--set psi_c=0.7 changes the boundary, so the output must say so (it recorded only mu_s
     and the coupling)."""

@@ -309,6 +309,10 @@ PROTOCOL_CASES = {
     "goal_strain negative": ({"goal_strain": "-1.0"}, "protocol.goal_strain"),
     "level_max nan": ({"level_max": "nan"}, "protocol.level_max"),
     "intervals float": ({"intervals": "40.5"}, "protocol.intervals"),
+    "two goals": (  # goal_strain was silently replaced by the orientation goal
+        {"goal_strain": "5.0", "goal_orientation_tol": "1e-3"},
+        "protocol.goal_strain: given with goal_orientation_tol, which replaces it",
+    ),
 }
 
 

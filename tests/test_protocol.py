@@ -233,6 +233,12 @@ def test_start_from_the_jammed_state_of_an_earlier_run(tmp_path, write_scene):
     bad = text.replace('start_case = "1.1"', 'start_case = "9.9"')
     with pytest.raises(Exception, match="start_case"):
         P.problem_from_scene(load_scene(write_scene(bad, "bad.toml")))
+    # a run of another model jams elsewhere: refused for every key that decides it (the
+    # coupling and psi_c were accepted, and the protocol started from a foreign state)
+    for k, val in (("normal_stress_coupling", False), ("psi_c", 0.7), ("rg", 0.5)):
+        with pytest.raises(jamctl.InputError, match=rf"that run has {k} = .*, this scene {k} = "
+                           f"{val}; allowed: a run of the same model"):  # fmt: skip
+            P.problem_from_scene(load_scene(write_scene(text, "other.toml"), [(k, val)]))
 
 
 @pytest.mark.parametrize("name", ["protocol_least_work", "protocol_least_time", "protocol_unjam"])

@@ -80,6 +80,9 @@ def problem_from_scene(scene: Scene, method: str | None = None) -> Problem:
         if k in (scene.protocol or {}) and spec["start"] != start:
             raise SceneError(f'{key(k)}: applies with start = "{start}" only; this scene has '
                              f'start = "{spec["start"]}", which ignores it')  # fmt: skip
+    if "goal_strain" in (scene.protocol or {}) and spec["goal_orientation_tol"] is not None:
+        raise SceneError(f"{key('goal_strain')}: given with goal_orientation_tol, which replaces "
+                         "it; allowed: one of the two")  # fmt: skip
     T, ls = spec.T, spec.level_start
     P = scene.parameters
     rg, mu_s, coupling = P["rg"], P["mu_s"], P["normal_stress_coupling"]
@@ -204,16 +207,24 @@ def _state_from_run(scene: Scene, spec: ProtocolSettings, key) -> tuple[np.ndarr
             f"{key('start_run')}: the protocol is planar; the jammed state has "
             "out-of-plane components"
         )
-    if summ.get("parameters", {}).get("rg") != scene.parameters["rg"]:
-        raise SceneError(
-            f"{key('start_run')}: that run has rg = "
-            f"{summ.get('parameters', {}).get('rg')}, this scene rg = "
-            f"{scene.parameters['rg']}"
-        )
+    for k in RUN_MODEL_KEYS:  # the jammed orientation is that of the run's model
+        if k in summ["parameters"] and summ["parameters"][k] != scene.parameters[k]:
+            raise SceneError(
+                f"{key('start_run')}: that run has {k} = {summ['parameters'].get(k)}, this "
+                f"scene {k} = {scene.parameters[k]}; allowed: a run of the same model (the "
+                f"keys that decide where it jams: {', '.join(RUN_MODEL_KEYS)})"
+            )
     from jamctl.io import validate as v
 
     level = v.number("tau_b_ratio", case.get("tau_b_ratio"), v.POSITIVE, str(path))
     return np.array([A[0, 0], A[1, 1], A[0, 1]]), float(level)
+
+
+#: The parameters that decide where a reversal jams (the orientation path and tau_cr of
+#: Eq. 7): a protocol started from an earlier run's jam must share them (mu_1, beta and
+#: H_over_d set only how fast it gets there).
+RUN_MODEL_KEYS = ("rg", "mu_s", "normal_stress_coupling", "lambda_k", "psi_c", "psi_k",
+                  "eta_c", "eta_k", "lam", "psi", "eta", "rate_magnitude")  # fmt: skip
 
 
 def _goal_strain(spec, rg, mu_s, coupling, a0, s, key, shape) -> float:

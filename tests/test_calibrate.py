@@ -398,6 +398,33 @@ def test_data_from_python_and_inline_columns(tmp_path):
     )
 
 
+def test_columns_inline_are_the_csv_file_and_targets_say_how_to_write_a_level(tmp_path):
+    """A data set's columns inline (rg and sigma among them) fit as the same CSV file does
+    (an rg list was refused as 'not a finite number'); an unquoted ``gamma_cr.1.1`` (TOML's
+    nested tables) and a level <= 1 (reached at the reversal whatever the parameters) are
+    refused in words."""
+    import csv
+
+    write_data(tmp_path, noise=0.002, seed=3, n=12)
+    with open(tmp_path / "curve.csv") as f:
+        rows = list(csv.DictReader(f))
+    cols = {c: [float(r[c]) for r in rows] for c in rows[0]}
+    free = {"psi_c": [0.1, 0.85, 2.0], "eta_c": [0.1, 0.746, 0.8]}
+    from_file = jamctl.calibrate(scene(tmp_path, free, "lambda_k = 4.2"), figure=False)
+    inline = '[[data]]\nkind = "critical_curve"\n' + "".join(f"{c} = {x}\n" for c, x in
+                                                           cols.items())  # fmt: skip
+    same = jamctl.calibrate(scene(tmp_path, free, "lambda_k = 4.2", data=inline), figure=False)
+    assert same.values == from_file.values
+    bad = {"gamma_cr.1.1 = [0.62, 0.005]": r'data\[0\].gamma_cr: a dotted key, which TOML reads '
+           r'as nested tables; allowed: the key quoted, e.g. "gamma_cr.1.1"',
+           '"gamma_cr.0.9" = [0.1, 0.005]': r"gamma_cr.0.9 \(level\): 0.9 is out of range; "
+           "allowed: a finite number > 1"}  # fmt: skip
+    for line, msg in bad.items():
+        data = f'[[data]]\nkind = "targets"\nrg = 0.6\ntau_cr_max_ratio = [1.19, 0.005]\n{line}\n'
+        with pytest.raises(InputError, match=msg):
+            jamctl.calibrate(scene(tmp_path, free, data=data))
+
+
 def test_a_sigma_column_inline_weighs_each_point(tmp_path):
     """``sigma`` given as a column (from Python or inline in the scene) weighs each point; it
     was read as the set's one sigma and refused as 'not a finite number'."""

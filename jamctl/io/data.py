@@ -181,8 +181,10 @@ def _data_set(scene, k: int, d: dict) -> tuple[list[Series], list[Target]]:
     where, key = str(scene.path), f"data[{k}]"
     kind = v.choice(f"{key}.kind", d.get("kind"), DATA_KINDS, where)
     rg_default = d.get("rg")
-    if rg_default is not None:
+    if rg_default is not None and (kind == "targets" or np.isscalar(rg_default)):
         rg_default = v.number(f"{key}.rg", rg_default, v.OPEN_UNIT, where)
+    elif rg_default is not None:  # a column of shapes, inline (checked with the columns)
+        rg_default = None
     if kind == "targets":
         return [], _targets(where, key, d, rg_default)
     ycol = CURVES[kind]
@@ -351,9 +353,15 @@ def _targets(where: str, key: str, d: dict, rg) -> list[Target]:
         if name in ("kind", "rg", "label"):
             continue
         what, level = name, None
+        if name == "gamma_cr" and isinstance(val, dict):  # TOML read gamma_cr.1.1 as tables
+            raise InputError(f'{where}: {key}.gamma_cr: a dotted key, which TOML reads as nested '
+                             'tables; allowed: the key quoted, e.g. "gamma_cr.1.1" = [0.62, '
+                             "0.005]")  # fmt: skip
         if name.startswith("gamma_cr."):
             what = "gamma_cr"
-            level = v.number(f"{key}.{name} (level)", _level(where, key, name), v.POSITIVE, where)
+            # a level <= 1 is reached at the reversal itself, whatever the parameters
+            level = v.number(f"{key}.{name} (level)", _level(where, key, name),
+                             v.Range(1, None, True), where)  # fmt: skip
         elif name not in ("tau_cr_max_ratio", "tau_cr_min_ratio"):
             raise InputError(
                 f"{where}: {key}.{name}: unknown target; allowed: tau_cr_max_ratio, "

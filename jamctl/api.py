@@ -65,13 +65,37 @@ __all__ = [
 def load_scene(path: str | Path, overrides: dict[str, Any] | None = None, **keys: Any) -> Scene:
     """Read and validate a scene file, with overrides as ``--set``: keywords for
     ``[parameters]``/``[solver]`` keys (``rg=0.5, accuracy="fast"``) and ``overrides`` for
-    any table's key by its dotted name (``{"protocol.level_max": 1.15}``)."""
+    any table's key by its dotted name (``{"protocol.level_max": 1.15}``) or as a nested
+    mapping (``{"plant": {"noise": 0.02}}``). Values as in a scene file; from Python also
+    tuples, NumPy arrays and NumPy scalars."""
     from jamctl.io.scene import load_scene as load_scene_file
 
     if overrides is not None and not isinstance(overrides, Mapping):
         raise InputError(f"load_scene: overrides: {type(overrides).__name__} is not allowed; "
                          'allowed: a mapping of dotted keys ({"loading.t_end": 600})')  # fmt: skip
-    return load_scene_file(path, [*(overrides or {}).items(), *keys.items()], label="keyword")
+    items = [*_dotted(overrides or {}), *keys.items()]
+    return load_scene_file(path, [(k, _plain(x)) for k, x in items], label="keyword")
+
+
+def _dotted(overrides: Mapping, prefix: str = "") -> list[tuple[str, Any]]:
+    """``{"plant": {"noise": 0.02}}`` as ``[("plant.noise", 0.02)]`` (dotted keys as given)."""
+    out = []
+    for k, x in overrides.items():
+        key = f"{prefix}{k}"
+        out += _dotted(x, f"{key}.") if isinstance(x, Mapping) and x else [(key, x)]
+    return out
+
+
+def _plain(value: Any) -> Any:
+    """A value from Python as TOML would give it: tuples and NumPy arrays as lists, NumPy
+    scalars as Python numbers."""
+    if isinstance(value, np.ndarray):
+        return _plain(value.tolist())
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, (list, tuple)):
+        return [_plain(x) for x in value]
+    return value
 
 
 def simulate(

@@ -238,6 +238,30 @@ def test_numpy_scalars_no_levels_and_what_is_not_a_scene():
             jamctl.critical_shear(0.6).plot(bad)
 
 
+def test_values_from_numpy_and_nested_overrides_are_those_of_a_scene_file(tmp_path):
+    """From Python, tuples, NumPy arrays and NumPy scalars are values as TOML gives them (a
+    levels array was refused, a NumPy integer count reached the JSON writer as a TypeError),
+    and a nested mapping is its dotted keys."""
+    from jamctl.solvers.control import setting
+
+    assert [c.label for c in jamctl.load_scene("fig5_no_jam", {"loading.levels": np.array(
+        [1.2, 1.3])}).cases] == ["1.2", "1.3"]  # fmt: skip
+    ranges = [(0.5, 0.6), np.array([0.5, 0.6]), [np.float64(0.5), 0.6]]
+    scenes = [jamctl.load_scene("control_mismatch", {"plant.spread.rg": r}) for r in ranges]
+    nested = jamctl.load_scene("control_mismatch", {"plant": {"spread": {"rg": [0.5, 0.6]},
+                                                              "noise": 0.02}})  # fmt: skip
+    for sc in [*scenes, nested]:  # the plant table as the file would give it
+        assert sc.plant["spread"]["rg"] == [0.5, 0.6] and type(sc.plant["spread"]["rg"][0]) is float
+    assert nested.plant["noise"] == 0.02
+    assert setting.read(scenes[0]).plant.spread["rg"] == (0.5, 0.6)  # (a tuple was refused)
+    pd = jamctl.phase_diagram(points=np.int64(3), level_points=np.int32(2),
+                              gamma0_points=np.int64(1), level_max=np.float32(1.25))  # fmt: skip
+    again = jamctl.phase_diagram(points=3, level_points=2, gamma0_points=1,
+                                 level_max=float(np.float32(1.25)))  # fmt: skip
+    assert pd.rg.tolist() == again.rg.tolist() and pd.data == again.data
+    assert pd.save(tmp_path / "pd").is_dir()
+
+
 def test_api_arguments_of_the_wrong_kind_are_input_errors(tmp_path):
     """rg=None or a set (an internal TypeError once), a keyword override named as a keyword
     (not as the CLI's --set), an uncertainty path that is a directory named as such."""

@@ -134,20 +134,22 @@ def out_dir(key: str, v: Any) -> str:
 
 
 def phase_arguments(**a) -> dict:
-    """The phase-diagram settings (flags or keywords), checked together."""
-    number("rg_min", a["rg_min"], OPEN_UNIT)
-    number("rg_max", a["rg_max"], Range(a["rg_min"], 1, True, True))
-    number("points", a["points"], Range(2, None, integer=True))
-    number("level_min", a["level_min"], POSITIVE)
-    number("level_max", a["level_max"], Range(a["level_min"], None, lo_open=True))
-    number("level_points", a["level_points"], Range(2, None, integer=True))
-    number("gamma0_points", a["gamma0_points"], COUNT)
-    number("gamma0_max", a["gamma0_max"], NON_NEGATIVE)
+    """The phase-diagram settings (flags or keywords), checked together and returned as
+    Python numbers (a NumPy integer reached the JSON writer)."""
+    a = dict(a)
+    a["rg_min"] = number("rg_min", a["rg_min"], OPEN_UNIT)
+    a["rg_max"] = number("rg_max", a["rg_max"], Range(a["rg_min"], 1, True, True))
+    a["points"] = number("points", a["points"], Range(2, None, integer=True))
+    a["level_min"] = number("level_min", a["level_min"], POSITIVE)
+    a["level_max"] = number("level_max", a["level_max"], Range(a["level_min"], None, lo_open=True))
+    a["level_points"] = number("level_points", a["level_points"], Range(2, None, integer=True))
+    a["gamma0_points"] = number("gamma0_points", a["gamma0_points"], COUNT)
+    a["gamma0_max"] = number("gamma0_max", a["gamma0_max"], NON_NEGATIVE)
     if a["gamma0_max"] == 0 and a["gamma0_points"] > 1:  # every row would be gamma_0 = 0 again
         raise InputError(f"gamma0_max: 0 is not allowed with {a['gamma0_points']} pre-shear "
                          "points (each would be 0); allowed: a number > 0 (the grid's end), or "
                          "one pre-shear point (0 alone)")  # fmt: skip
-    number("mu_s", a["mu_s"], POSITIVE)
+    a["mu_s"] = number("mu_s", a["mu_s"], POSITIVE)
     if a["workers"] is not None:
-        number("workers", a["workers"], COUNT)
+        a["workers"] = number("workers", a["workers"], COUNT)
     return a

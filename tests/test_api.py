@@ -260,6 +260,8 @@ def test_values_from_numpy_and_nested_overrides_are_those_of_a_scene_file(tmp_pa
                                  level_max=float(np.float32(1.25)))  # fmt: skip
     assert pd.rg.tolist() == again.rg.tolist() and pd.data == again.data
     assert pd.save(tmp_path / "pd").is_dir()
+    coupled = jamctl.critical_shear(0.6, normal_stress_coupling=np.bool_(False))
+    assert coupled.record == jamctl.critical_shear(0.6, normal_stress_coupling=False).record
 
 
 def test_api_arguments_of_the_wrong_kind_are_input_errors(tmp_path):

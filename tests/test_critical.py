@@ -137,6 +137,22 @@ def test_executors_give_identical_results():
     assert serial == procs
 
 
+def _worker_dies(chunk):
+    import os
+
+    os._exit(3)  # as a worker killed by the system
+
+
+def test_a_worker_process_that_dies_is_an_executor_error():
+    """A dead worker (killed, out of memory, or a main module it cannot import again, as a
+    script read from stdin) was concurrent.futures' BrokenProcessPool, not a jamctl error."""
+    with pytest.raises(ExecutorError, match=r"^phase: --executor processes: a worker process "
+                       "ended abruptly .*; allowed: a script run from a file, or --executor "
+                       "serial$"):  # fmt: skip
+        run_sweep(_worker_dies, _items(), "processes", workers=2, chunk=2, label="phase",
+                  quiet=True)  # fmt: skip
+
+
 def test_dask_local_cluster_on_loopback_matches_serial():
     distributed = pytest.importorskip("dask.distributed")
     serial = run_sweep(preshear_chunk, _items(), "serial", chunk=2, quiet=True)

@@ -79,9 +79,10 @@ def number(key: str, v: Any, rng: Range = ANY, where: str | None = None) -> floa
 
 
 def boolean(key: str, v: Any, where: str | None = None) -> bool:
-    if not isinstance(v, bool):
+    """``True`` or ``False`` (a NumPy boolean as Python's)."""
+    if not isinstance(v, (bool, np.bool_)):
         raise _fail(where, key, f"{v!r} is not allowed; allowed: true or false")
-    return v
+    return bool(v)
 
 
 def choice(key: str, v: Any, allowed, where: str | None = None):

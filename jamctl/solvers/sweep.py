@@ -83,13 +83,23 @@ def run_sweep(
 
         _quiet_resource_tracker()
         size = min(workers or cores(), max(len(chunks), 1))  # no idle processes to start
-        with ProcessPoolExecutor(max_workers=size, mp_context=get_context("spawn")) as pool:
-            # the pool's worker pids (CPython keeps them in ``_processes``, keyed by pid)
-            with interrupt.children(lambda: list((pool._processes or {}).keys())):
-                futs = {pool.submit(func, c): k for k, c in enumerate(chunks)}
-                for f in as_completed(futs):
-                    out[futs[f]] = f.result()
-                    bar.update()
+        from concurrent.futures.process import BrokenProcessPool
+
+        try:
+            with ProcessPoolExecutor(max_workers=size, mp_context=get_context("spawn")) as pool:
+                # the pool's worker pids (CPython keeps them in ``_processes``, keyed by pid)
+                with interrupt.children(lambda: list((pool._processes or {}).keys())):
+                    futs = {pool.submit(func, c): k for k, c in enumerate(chunks)}
+                    for f in as_completed(futs):
+                        out[futs[f]] = f.result()
+                        bar.update()
+        except BrokenProcessPool:
+            bar.close()
+            raise ExecutorError(
+                f"{label}: --executor processes: a worker process ended abruptly (killed, out "
+                "of memory, or unable to import the main module again, as a script read from "
+                "stdin is); allowed: a script run from a file, or --executor serial"
+            ) from None
     else:
         out = _run_dask(func, chunks, scheduler, workers, bar)
     bar.close()

@@ -54,6 +54,8 @@ def _kill(pids: Callable[[], list[int]]) -> None:
     except Exception:  # a pool half torn down: nothing left to list
         return
     for pid in listed:
+        if pid is None:  # a worker being restarted (a Dask nanny's) has no process yet
+            continue
         with suppress(OSError):
             os.kill(pid, signal.SIGKILL)
 

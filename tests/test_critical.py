@@ -153,6 +153,21 @@ def test_a_worker_process_that_dies_is_an_executor_error():
                   quiet=True)  # fmt: skip
 
 
+def test_a_dask_worker_that_dies_is_an_executor_error():
+    """Dask retries a chunk whose worker died, then raises KilledWorker; and while its nanny
+    restarts a worker, the worker has no pid, which the cleanup tried to kill (a TypeError that
+    hid the error)."""
+    dask = pytest.importorskip("dask")
+    pytest.importorskip("dask.distributed")
+    from jamctl import interrupt
+
+    interrupt._kill(lambda: [None])  # no TypeError
+    with dask.config.set({"distributed.scheduler.allowed-failures": 0}):  # fail at once
+        with pytest.raises(ExecutorError, match=r"^--executor dask: every worker that ran a "
+                           "chunk died"):  # fmt: skip
+            run_sweep(_worker_dies, _items()[:2], "dask", workers=1, chunk=2, quiet=True)
+
+
 def test_dask_local_cluster_on_loopback_matches_serial():
     distributed = pytest.importorskip("dask.distributed")
     serial = run_sweep(preshear_chunk, _items(), "serial", chunk=2, quiet=True)

@@ -108,7 +108,7 @@ def run_sweep(
 
 def _run_dask(func, chunks, scheduler, workers, bar):
     try:
-        from dask.distributed import Client, LocalCluster
+        from dask.distributed import Client, KilledWorker, LocalCluster
         from dask.distributed import as_completed as dask_completed
     except ImportError:
         raise ExecutorError("--executor dask needs Dask: pip install 'jamctl[dask]'") from None
@@ -148,6 +148,13 @@ def _run_dask(func, chunks, scheduler, workers, bar):
                 out[index[f.key]] = f.result()
                 bar.update()
         return out
+    except KilledWorker:
+        bar.close()
+        raise ExecutorError(
+            "--executor dask: every worker that ran a chunk died (killed or out of memory; "
+            "Dask retried it on others); allowed: workers with the memory a chunk needs, or "
+            "--executor serial"
+        ) from None
     finally:
         client.close()
         if cluster is not None:

@@ -227,3 +227,27 @@ def test_every_saved_job_reads_back_as_its_result_class(tmp_path):
     (tmp_path / "phase_diagram" / "phase_map.csv").unlink()
     with pytest.raises(InputError, match="do not match the marker"):  # a file missing
         jamctl.load_result(tmp_path / "phase_diagram")
+
+
+def test_a_fifo_in_a_result_directory_is_refused_not_read(tmp_path):
+    """load_result opened every file to read it: a FIFO in place of timeseries.csv (or of the
+    marker) blocked the reader forever. It is refused in one line (a FIFO marker is no marker)."""
+    import os
+    import subprocess
+    import sys
+
+    res = jamctl.simulate(jamctl.load_scene(PROBLEMS / "fig5_no_jam.toml", accuracy="fast",
+                                            overrides={"loading.t_end": 50.0}))  # fmt: skip
+    res.save(tmp_path / "a")
+    (tmp_path / "a" / "timeseries.csv").unlink()
+    os.mkfifo(tmp_path / "a" / "timeseries.csv")
+    res.save(tmp_path / "b")
+    (tmp_path / "b" / MARKER).unlink()
+    os.mkfifo(tmp_path / "b" / MARKER)
+    code = ("import sys, jamctl\ntry:\n    jamctl.load_result(sys.argv[1])\nexcept "
+            "jamctl.InputError as e:\n    print(e)\nelse:\n    print('loaded')\n")  # fmt: skip
+    out = [subprocess.run([sys.executable, "-c", code, str(tmp_path / d)], capture_output=True,
+                          text=True, timeout=120).stdout.strip() for d in "ab"]  # fmt: skip
+    assert out[0].endswith("timeseries.csv: file: not a regular file; allowed: the files jamctl "
+                           "wrote"), out  # fmt: skip
+    assert out[1] == "loaded"

@@ -262,6 +262,26 @@ def write_marker(stage: Path, job: str) -> None:
     )
 
 
+def read_regular(path: Path) -> bytes | None:
+    """The bytes of ``path``, a regular file (None if there is none); a FIFO, device or
+    directory there is refused rather than read (a FIFO would block the reader forever)."""
+    import stat
+
+    try:
+        fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK | getattr(os, "O_CLOEXEC", 0))
+    except FileNotFoundError:
+        return None
+    except OSError as e:
+        raise InputError(f"{path}: file: cannot be read ({e.strerror})") from None
+    try:
+        if not stat.S_ISREG(os.fstat(fd).st_mode):
+            raise InputError(f"{path}: file: not a regular file; allowed: the files jamctl wrote")
+        with os.fdopen(fd, "rb", closefd=False) as fh:
+            return fh.read()
+    finally:
+        os.close(fd)
+
+
 def read_consistent(path: Path, names: list[str], attempts: int = 5) -> dict[str, bytes]:
     """The bytes of files ``names`` of result directory ``path``, all from one run: checked
     against the marker's digests (read again if a writer replaced the directory meanwhile).
@@ -269,18 +289,11 @@ def read_consistent(path: Path, names: list[str], attempts: int = 5) -> dict[str
     they are."""
     for _ in range(attempts):
         try:
-            marker = json.loads((path / MARKER).read_text())
-        except (OSError, ValueError):
+            marker = json.loads(read_regular(path / MARKER) or b"{}")
+        except ValueError:
             marker = {}
         sums = marker.get("sha512", {}) if isinstance(marker, dict) else {}
-        data = {}
-        for n in names:
-            try:
-                data[n] = (path / n).read_bytes()
-            except FileNotFoundError:
-                data[n] = None
-            except OSError as e:
-                raise InputError(f"{path / n}: file: cannot be read ({e.strerror})") from None
+        data = {n: read_regular(path / n) for n in names}
         if all(n not in sums or (b is not None and _sha(b).hexdigest() == sums[n])
                for n, b in data.items()):  # fmt: skip
             return data

@@ -460,11 +460,11 @@ def load_job(path: Path, kind: str) -> JobResult:
     marker's digest."""
     import json
 
-    from jamctl.io.output import MARKER, read_consistent
+    from jamctl.io.output import MARKER, read_consistent, read_regular
     from jamctl.results import SAVED_JOBS
 
     cls, main = SAVED_JOBS[kind]
-    marker = json.loads((path / MARKER).read_text())
+    marker = json.loads(read_regular(path / MARKER))
     names = sorted(marker.get("sha512") or (p.name for p in path.iterdir() if p.is_file()
                                              and p.name != MARKER))  # fmt: skip
     files = read_consistent(path, [n for n in names if n != MARKER])

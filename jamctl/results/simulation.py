@@ -361,12 +361,12 @@ def load_result(path: str | Path) -> SimulationResult | JobResult:
 def _saved_job(path: Path) -> str | None:
     """The job other than a simulation whose marker ``path`` holds (None: a simulation, or no
     readable marker)."""
-    from jamctl.io.output import MARKER
+    from jamctl.io.output import MARKER, read_regular
     from jamctl.results import SAVED_JOBS
 
     try:
-        kind = json.loads((path / MARKER).read_text()).get("written_by")
-    except (OSError, ValueError, AttributeError):
+        kind = json.loads(read_regular(path / MARKER) or b"{}").get("written_by")
+    except (ValueError, AttributeError):
         return None
     return kind if kind in SAVED_JOBS else None
 

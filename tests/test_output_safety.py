@@ -251,3 +251,10 @@ def test_a_fifo_in_a_result_directory_is_refused_not_read(tmp_path):
     assert out[0].endswith("timeseries.csv: file: not a regular file; allowed: the files jamctl "
                            "wrote"), out  # fmt: skip
     assert out[1] == "loaded"
+    # --out a directory whose marker is a FIFO: the check of who wrote it blocked too
+    (tmp_path / "c").mkdir()
+    os.mkfifo(tmp_path / "c" / MARKER)
+    r = subprocess.run([sys.executable, "-m", "jamctl", "run", str(PROBLEMS / "fig5_no_jam.toml"),
+                        "--out", str(tmp_path / "c"), "--accuracy", "fast"],
+                       capture_output=True, text=True, timeout=120)  # fmt: skip
+    assert r.returncode == 2 and "is a non-empty directory that jamctl did not write" in r.stderr

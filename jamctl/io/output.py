@@ -88,7 +88,7 @@ def foreign_entries(out: Path) -> list[str] | None:
     result of jamctl's (no readable marker), else the names its marker does not list (files
     someone added since: replacing the directory would delete them)."""
     try:
-        listed = json.loads((out / MARKER).read_text())["sha512"]
+        listed = json.loads(read_regular(out / MARKER))["sha512"]  # a FIFO blocked here
         if not isinstance(listed, dict):
             return None
     except (OSError, ValueError, KeyError, TypeError):

@@ -462,6 +462,7 @@ def load_job(path: Path, kind: str) -> JobResult:
 
     from jamctl.io.output import MARKER, read_consistent, read_regular
     from jamctl.results import SAVED_JOBS
+    from jamctl.results.simulation import _no_constant
 
     cls, main = SAVED_JOBS[kind]
     marker = json.loads(read_regular(path / MARKER))
@@ -478,7 +479,3 @@ def load_job(path: Path, kind: str) -> JobResult:
     if not isinstance(data, dict):
         raise InputError(f"{path / main}: file: not the {kind} result jamctl writes")
     return globals()[cls](kind=kind, data=data, files=files)
-
-
-def _no_constant(name: str):
-    raise ValueError(f"{name} is not JSON")

@@ -365,6 +365,18 @@ def test_scene_deeply_nested(tmp_path, capsys):
     )
 
 
+@pytest.mark.parametrize("setting", ["psi_c=1e-300", "psi_k=1e300"])
+def test_no_steady_state_is_one_line_without_casadi_warnings(setting):
+    """psi ~ 0 (no relaxation towards isotropy): Newton's iterates turn NaN and the steady state
+    does not exist. CasADi's rootfinder printed a WARNING line per evaluation (to the process's
+    stderr, past Python) before jamctl's one-line solver failure."""
+    r = subprocess.run([sys.executable, "-m", "jamctl", "critical", "--rg", "0.6", "--set",
+                        setting], capture_output=True, text=True, timeout=300)  # fmt: skip
+    lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
+    assert r.returncode == 3 and len(lines) == 1, r.stderr
+    assert lines[0].startswith("jamctl: solver failure: steady state: Newton did not converge")
+
+
 def test_scene_not_utf8(tmp_path, capsys):
     (tmp_path / "b.toml").write_bytes(b'description = "\xff\xfe"\n')
     _check(

@@ -347,8 +347,11 @@ def _steady_rootfinder(tol: float):
         "steady_state",
         "newton",
         G,
-        {"abstol": tol, "abstolStep": tol, "max_iter": 60, "error_on_fail": False},
-    )
+        # NaN/Inf in a Newton iterate (psi ~ 0: no steady state) is reported by the caller as
+        # one line; CasADi's own warnings would add a line per evaluation
+        {"abstol": tol, "abstolStep": tol, "max_iter": 60, "error_on_fail": False,
+         "show_eval_warnings": False},
+    )  # fmt: skip
 
 
 def steady_state(

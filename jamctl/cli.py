@@ -685,7 +685,8 @@ def _protocol_status(res: dict) -> int:
     if not res["verified"]:
         if "scenarios" in res:  # robust: one line naming the scenarios that failed
             bad = [s for s in res["scenarios"] if not s["verified"]]
-            what = ", ".join(f"{s['label']} (min margin {s['min_margin']:.4g}, jammed "
+            what = ", ".join(f"{s['label']} (min margin {s['min_margin']:.4g}, gamma "
+                             f"{s['gamma_reached']:.5g} of {s['gamma_goal']:.5g}, jammed "
                              f"{s['jammed']})" for s in bad[:4])  # fmt: skip
             more = f" and {len(bad) - 4} more" if len(bad) > 4 else ""
             print(f"jamctl: check failed: the robust schedule FAILED verification on "
@@ -694,7 +695,9 @@ def _protocol_status(res: dict) -> int:
             return 4
         print(
             f"jamctl: check failed: the designed schedule FAILED verification (min margin "
-            f"{res['min_margin']:.4g}, jammed {res['jammed_in_verification']})",
+            f"{res['min_margin']:.4g} of the {res['margin']:g} required, gamma "
+            f"{res['gamma_reached']:.5g} of the goal {res['gamma_goal']:.5g}, jammed "
+            f"{res['jammed_in_verification']})",
             file=sys.stderr,
         )
         return 4

@@ -309,6 +309,14 @@ PROTOCOL_CASES = {
     "goal_strain negative": ({"goal_strain": "-1.0"}, "protocol.goal_strain"),
     "level_max nan": ({"level_max": "nan"}, "protocol.level_max"),
     "intervals float": ({"intervals": "40.5"}, "protocol.intervals"),
+    "T_max with a fixed time": (  # ignored
+        {"T_max": "100.0"},
+        'protocol.T_max: applies with final_time = "free" only',
+    ),
+    "a verification that checks nothing": (  # verify_slack = 1e300 verified anything
+        {"verify_slack": "0.5"},
+        "protocol.verify_slack: 0.5 is out of range; allowed: a finite number in [0, 0.1]",
+    ),
     "two goals": (  # goal_strain was silently replaced by the orientation goal
         {"goal_strain": "5.0", "goal_orientation_tol": "1e-3"},
         "protocol.goal_strain: given with goal_orientation_tol, which replaces it",

@@ -417,3 +417,22 @@ def test_a_zero_margin_has_no_just_safe_constant_and_writes_finite_numbers():
     data = json.loads(design.files["protocol.json"])
     assert "constant_just_safe" not in data["baselines"] and "constant_on_time" in data["baselines"]
     assert data["verified"] and all(math.isfinite(v) for v in data["baselines"].values())
+
+
+def test_a_failed_verification_says_what_failed(capsys):
+    """The verdict named the margin and the jam but not the goal, so a schedule that fell
+    short of the strain (collocation degree 2 on 12 intervals: 4.971 of 5) read as failing
+    for no reason."""
+    from jamctl.cli import _protocol_status
+
+    res = {"solver": {"status": "Solve_Succeeded"}, "verified": False, "min_margin": 0.0929,
+           "margin": 0.02, "gamma_reached": 4.971, "gamma_goal": 5.0,
+           "jammed_in_verification": False}  # fmt: skip
+    assert _protocol_status(res) == 4
+    assert ("(min margin 0.0929 of the 0.02 required, gamma 4.971 of the goal 5, jammed False)"
+            in capsys.readouterr().err)  # fmt: skip
+    scen = [{"label": "rg=0.5", "verified": False, "min_margin": 0.01, "gamma_reached": 5.0,
+             "gamma_goal": 5.0, "jammed": True}, {"label": "rg=0.6", "verified": True}]  # fmt: skip
+    assert _protocol_status({**res, "scenarios": scen}) == 4
+    err = capsys.readouterr().err
+    assert "on 1 of 2 scenarios: rg=0.5 (min margin 0.01, gamma 5 of 5, jammed True)" in err

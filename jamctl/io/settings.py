@@ -338,7 +338,9 @@ class ProtocolSettings(Settings):
         "rk4", SHOOTING, "multiple shooting's interval integrator: RK4 steps or adaptive CVODES"
     )
     shooting_steps: int = _spec(4, v.Range(1, 64, integer=True), "RK4 steps per interval")
-    verify_slack: float = _spec(1e-3, v.NON_NEGATIVE, "tolerance of the verification")
+    verify_slack: float = _spec(  # beyond 0.1 the verification would check next to nothing
+        1e-3, v.Range(0, 0.1), "tolerance of the verification (margin absolute, goal relative)"
+    )
     level_start: float | None = _spec(None, _optional_number, "fixed level at t_hat = 0+")
     start_run: str | None = _spec(None, _optional_text, "summary.json of an earlier run")
     start_case: str | None = _spec(None, _optional_text, "case label in that summary")

@@ -80,6 +80,9 @@ def problem_from_scene(scene: Scene, method: str | None = None) -> Problem:
         if k in (scene.protocol or {}) and spec["start"] != start:
             raise SceneError(f'{key(k)}: applies with start = "{start}" only; this scene has '
                              f'start = "{spec["start"]}", which ignores it')  # fmt: skip
+    if "T_max" in (scene.protocol or {}) and spec.T is not None:
+        raise SceneError(f'{key("T_max")}: applies with final_time = "free" only; this scene '
+                         f"has final_time = {spec.T:g}, which ignores it")  # fmt: skip
     if "goal_strain" in (scene.protocol or {}) and spec["goal_orientation_tol"] is not None:
         raise SceneError(f"{key('goal_strain')}: given with goal_orientation_tol, which replaces "
                          "it; allowed: one of the two")  # fmt: skip

@@ -575,3 +575,17 @@ def test_fallbacks_are_reported_with_their_samples_and_reason(capsys):
     assert (
         "no solution at 2 of 6 samples (t_hat = 0, 30; ipopt: Infeasible_Problem_Detected)" in err
     )
+
+
+@pytest.mark.slow
+def test_failed_plans_print_no_casadi_warnings(tmp_path):
+    """With a model error of 0.5 per sample the back-off asks for more than level_max at every
+    sample and IPOPT ends every rescue at its iteration limit; CasADi then computed the unused
+    multipliers of the parameters at a NaN point and printed "Failed to calculate multipliers"
+    (6 times in this run, ~4 min) before jamctl's one-line report of the fallbacks."""
+    r = subprocess.run([sys.executable, "-m", "jamctl", "control", "control_mismatch", "--out",
+                        str(tmp_path / "o"), "--quiet", "--set", "estimator.process_noise=0.5"],
+                       capture_output=True, text=True, timeout=1200)  # fmt: skip
+    lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
+    assert r.returncode == 0 and len(lines) == 1, r.stderr
+    assert "the controller's OCP had no solution at 60 of 60 samples" in lines[0]

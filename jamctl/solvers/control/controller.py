@@ -43,7 +43,7 @@ def solver_options(extra: dict | None = None) -> dict:
     code's moves, rescued on a sample where the interpreted SQP was not, differed by 1e-8
     where both are otherwise equal to 5e-10)."""
     return {**IPOPT_OPTIONS, "ipopt.max_iter": 500, "ipopt.mu_init": 1e-4, "ipopt.tol": 1e-10,
-            "ipopt.bound_relax_factor": 0.0, **(extra or {})}  # fmt: skip
+            "ipopt.bound_relax_factor": 0.0, "calc_lam_p": False, **(extra or {})}  # fmt: skip
 
 
 #: CasADi's SQP (``sqpmethod``, exact Hessian, line search) with its active-set QP solver
@@ -65,6 +65,9 @@ SQP_OPTIONS = {
     "print_status": False,
     "print_time": False,
     "error_on_fail": False,
+    # lam_p (the parameters' multipliers) is not used; computing it after a failed plan
+    # evaluated the gradient at a NaN point and printed "Failed to calculate multipliers"
+    "calc_lam_p": False,
 }
 
 

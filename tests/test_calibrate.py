@@ -567,3 +567,18 @@ def test_a_parameter_at_its_bound_is_noted_beside_its_interval(tmp_path):
     assert any(n.startswith("psi_c = 0.9 is at its bound") for n in res["notes"])
     inside = jamctl.calibrate(scene(tmp_path, {"psi_c": [0.1, 0.85, 2.0]}, fixed), figure=False)
     assert not any("at its bound" in n for n in inside["notes"])
+
+
+def test_parameters_at_extreme_scales_fail_in_one_line_without_lapack_output(tmp_path):
+    """mu_s free in [1e-300, 1e-100] (p = sigma_n: mu_s cancels, and its derivative at 1e-200
+    overflows J^T J): LAPACK printed 'On entry to DLASCL parameter number 4 had an illegal
+    value' eight times and numpy's LinAlgError reached the user as an internal error."""
+    bounds = "calibrate.free.mu_s=[1e-300, 1e-200, 1e-100]"
+    r = subprocess.run([sys.executable, "-m", "jamctl", "calibrate", "letter_fit", "--out",
+                        str(tmp_path / "o"), "--set", bounds],
+                       capture_output=True, text=True, timeout=300)  # fmt: skip
+    assert r.returncode == 3, r.stderr
+    assert r.stdout == ""
+    lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1 and "the residuals' Jacobian is not finite (or J^T J overflows) at " \
+        "lambda_k = " in lines[0], r.stderr  # fmt: skip

@@ -472,7 +472,21 @@ def _gauss_newton_decrease(A: np.ndarray, g: np.ndarray) -> float:
 
 
 def levenberg_marquardt(prob: Problem, start, max_iter: int = 100) -> Fit:
-    """Bounded Levenberg-Marquardt from ``start`` (steps projected on the bounds)."""
+    """Bounded Levenberg-Marquardt from ``start`` (steps projected on the bounds). A Jacobian
+    with a non-finite entry, or a linear solve that fails on it, is a :class:`SolverError`."""
+    try:
+        return _levenberg_marquardt(prob, start, max_iter)
+    except np.linalg.LinAlgError as err:  # e.g. an SVD of a Jacobian at 1e-300 scales
+        raise SolverError(f"calibrate: the Gauss-Newton step failed ({err}) at "
+                          f"{_at(prob, start)}; allowed: bounds on the parameters' own scale"
+                          ) from None  # fmt: skip
+
+
+def _at(prob: Problem, theta) -> str:
+    return ", ".join(f"{n} = {x:.4g}" for n, x in zip(prob.free, np.ravel(theta)))
+
+
+def _levenberg_marquardt(prob: Problem, start, max_iter: int) -> Fit:
     lo, hi = prob.lower, prob.upper
     th = np.clip(np.asarray(start, float), lo, hi)
     r, J, _ = residuals(prob, th)
@@ -486,8 +500,14 @@ def levenberg_marquardt(prob: Problem, start, max_iter: int = 100) -> Fit:
             "of the model's ratios (of order one)"
         )
     for it in range(1, max_iter + 1):
-        g = J.T @ r
-        A = J.T @ J
+        with np.errstate(over="ignore", invalid="ignore"):
+            g = J.T @ r
+            A = J.T @ J
+        if not (np.isfinite(A).all() and np.isfinite(g).all()):  # LAPACK would print, then fail
+            raise SolverError(
+                f"calibrate: the residuals' Jacobian is not finite (or J^T J overflows) at "
+                f"{_at(prob, th)}; allowed: bounds on the parameters' own scale"
+            )
         d = np.diag(A).copy()
         d[d <= 0] = 1.0
         # projected gradient small: converged (a bound-active parameter has g pushing outward)
@@ -560,6 +580,11 @@ def statistics(prob: Problem, fit: Fit) -> dict:
     from jamctl.solvers.distributions import chi2_survival, t_quantile
 
     J, r, th = fit.J, fit.r, fit.theta
+    if not np.isfinite(J).all():  # the SVD below would fail, after LAPACK printed
+        raise SolverError(
+            f"calibrate: the residuals' Jacobian is not finite at the optimum "
+            f"{_at(prob, th)}; allowed: bounds on the parameters' own scale"
+        )
     m, n = J.shape
     dof = m - n
     chi2 = float(r @ r)

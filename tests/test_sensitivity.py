@@ -104,3 +104,37 @@ def test_held_jam_sensitivities():
         fd = [(8 * (v[1][i] - v[-1][i]) - (v[2][i] - v[-2][i])) / (12 * h) for i in (0, 1)]
         assert sg[name] == pytest.approx(fd[0], rel=1e-7), name
         assert st[name] == pytest.approx(fd[1], rel=5e-5), name
+
+
+@pytest.mark.parametrize("flat", [{"eta_c": 0.0}, {"lam": 0.0}])
+def test_a_flat_threshold_has_null_derivatives_not_infinite_ones(flat):
+    """eta = 0 (tau_cr does not see A) or lambda = 0: tau_cr/tau_cr^s is flat after the
+    reversal, the implicit-function theorem divides by a zero curvature, and the infinite or
+    NaN derivatives ended the CLI in the JSON writer's ValueError (exit 70)."""
+    import json
+    import math
+    import subprocess
+    import sys
+
+    c = jamctl.critical_shear(0.6, levels=(1.1,), sensitivities=True, **flat)
+    sens = c.record["sensitivities"]
+    for key, d in sens.items():
+        if key != "notes":
+            assert all(v is None or math.isfinite(v) for v in d.values()), (key, d)
+    assert sens["notes"]["gamma_at_min"] == "d2(tau_cr/tau_cr^s)/dgamma2 is 0 there: no derivative"
+    key, val = next(iter(flat.items()))
+    r = subprocess.run([sys.executable, "-m", "jamctl", "critical", "--rg", "0.6", "--levels",
+                        "1.1", "--json", "--sensitivities", "--set", f"{key}={val}"],
+                       capture_output=True, text=True, timeout=300)  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    assert json.loads(r.stdout)[0]["sensitivities"]["gamma_at_min"]["rg"] is None
+
+
+def test_a_path_that_cannot_be_differentiated_is_a_solver_failure():
+    """psi ~ 0 at r_g = 0.01: CasADi's graph of the path failed inside ('Evaluation failed'),
+    a RuntimeError that reached the user as an internal error."""
+    from jamctl.errors import SolverError
+
+    with pytest.raises(SolverError, match="sensitivities at rg = 0.01, gamma = 0: the strain "
+                       "path or its derivatives could not be computed"):  # fmt: skip
+        jamctl.critical_shear(0.01, levels=(1.1,), sensitivities=True, psi_c=1e-300)

@@ -13,13 +13,16 @@ With ``f(gamma, theta) = tau_cr(A(gamma; theta); theta) / tau_cr^s(theta)`` and 
 
 Where a derivative does not exist it is null with a reason: a maximum at the reversal itself
 (gamma* = 0: the maximum is the jump, it moves with the parameters but gamma* stays 0), a level
-that is never reached or reached at once (gamma_cr null or 0).
+that is never reached or reached at once (gamma_cr null or 0), and a vanishing denominator
+(a flat tau_cr, e.g. eta = 0 or lambda = 0).
 """
 
 from __future__ import annotations
 
 import numpy as np
 
+from jamctl import interrupt
+from jamctl.errors import SolverError
 from jamctl.io.validate import level_key
 from jamctl.model import equations as model
 from jamctl.model import strain
@@ -52,9 +55,22 @@ def critical_sensitivities(record: dict, q, levels) -> dict:
     F, JF = cal._point_function(), cal._point_jacobian()
 
     def partials(g):
-        f = np.array(F(q, guess, g)).ravel()
-        Jq, Jg = (np.array(M) for M in JF(q, guess, g))
+        try:
+            f = np.array(F(q, guess, g)).ravel()
+            Jq, Jg = (np.array(M) for M in JF(q, guess, g))
+        except RuntimeError as err:  # CVODES or the rootfinder inside the graph failed
+            interrupt.check(err)
+            raise SolverError(f"sensitivities at rg = {rg:g}, gamma = {g:.6g}: the strain path "
+                              "or its derivatives could not be computed") from None  # fmt: skip
         return f, Jq[:, idx], Jg.ravel()
+
+    def implicit(key, num, den, why):
+        """``-num/den`` by parameter, or null with a note where ``den`` vanishes (a flat
+        tau_cr, e.g. eta = 0: the extremum's place or the crossing does not move smoothly)."""
+        if den != 0 and np.isfinite(den) and np.isfinite(num).all():
+            return dict(zip(names, map(float, -num / den)))
+        notes[key] = f"{why} is 0 there: no derivative"
+        return dict.fromkeys(names)
 
     out, notes = {}, {}
     for key, gkey in (("tau_cr_max_ratio", "gamma_at_max"), ("tau_cr_min_ratio", "gamma_at_min")):
@@ -64,7 +80,7 @@ def critical_sensitivities(record: dict, q, levels) -> dict:
         f, Jq, Jg = partials(g)
         out[key] = dict(zip(names, map(float, Jq[0])))  # envelope (or the jump at gamma = 0)
         if g > 0:
-            out[gkey] = dict(zip(names, map(float, -Jq[1] / Jg[1])))
+            out[gkey] = implicit(gkey, Jq[1], Jg[1], "d2(tau_cr/tau_cr^s)/dgamma2")
         else:
             out[gkey] = dict.fromkeys(names)
             notes[gkey] = "the maximum is the jump at the reversal (gamma = 0): no derivative"
@@ -78,7 +94,7 @@ def critical_sensitivities(record: dict, q, levels) -> dict:
             ) + ": no derivative"
             continue
         f, Jq, Jg = partials(g)
-        out[key] = dict(zip(names, map(float, -Jq[0] / Jg[0])))
+        out[key] = implicit(key, Jq[0], Jg[0], "d(tau_cr/tau_cr^s)/dgamma")
     out["notes"] = notes
     return out
 

@@ -350,6 +350,8 @@ def phase_diagram(
             mu_s, normal_stress_coupling, model_keys = _calibrated_model(
                 unc, mu_s, normal_stress_coupling, model_keys
             )
+        else:
+            mu_s, model_keys = _spread_means(unc, mu_s, model_keys)
     mu_s = 0.38 if mu_s is None else mu_s
     normal_stress_coupling = True if normal_stress_coupling is None else normal_stress_coupling
     a = v.phase_arguments(
@@ -449,6 +451,26 @@ def _calibrated_model(unc, mu_s, coupling, model_keys: dict):
             )
     keys = {k: v for k, v in theirs.items() if k not in ("mu_s",) and k in SHAPE_KEYS}
     return theirs_mu, m["normal_stress_coupling"], keys
+
+
+def _spread_means(unc, mu_s, model_keys: dict):
+    """``(mu_s, Eq. 5 keys)`` with an ``[uncertainty]`` table's means as the parameters' values
+    (the boundary was drawn with the printed constants, the band around the means), refusing a
+    given value that differs (one model per output)."""
+    keys = dict(model_keys)
+    for name, mean in zip(unc.names, unc.mean.tolist()):
+        mine = mu_s if name == "mu_s" else keys.get(name)
+        if mine is not None and mine != mean:
+            raise InputError(
+                f"phase_diagram: {name}: {mine!r} contradicts the uncertainty's mean {mean!r} "
+                f"({unc.source}); allowed: the mean (or leave it unset), so that boundary and "
+                "band come from one model"
+            )
+        if name == "mu_s":
+            mu_s = mean
+        else:
+            keys[name] = mean
+    return mu_s, keys
 
 
 def design_protocol(

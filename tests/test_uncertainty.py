@@ -126,3 +126,22 @@ def test_the_summary_says_when_the_linearised_band_does_not_describe_the_spread(
     assert ("read the sampled band" in line) == says
     if says:
         assert f"by up to {diff:.0%}" in line
+
+
+def test_a_spread_away_from_the_defaults_draws_boundary_and_band_from_its_means():
+    """An [uncertainty] table's means are the parameters' values: the boundary was drawn with
+    the printed constants (eta_c 0.746: peak 1.24) while the band sat around the means (eta_c
+    1e-8: 1.0000), two models in one output. A value given beside it must equal the mean."""
+    import jamctl
+
+    grid = {"points": 3, "level_points": 2, "gamma0_points": 1, "samples": 10}
+    pd = jamctl.phase_diagram(uncertainty={"psi_c": [0.7, 0.02]}, **grid)
+    # the band's nominal column by the batch solver, the boundary by continuation: both at the
+X
+    np.testing.assert_allclose(pd.band["tau_cr_max_ratio"], pd.tau_cr_max_ratio, rtol=1e-9)
+    assert pd.data["provenance"]["model"]["eq5_constants"]["psi_c"] == 0.7
+    same = jamctl.phase_diagram(psi_c=0.7, **{k: v for k, v in grid.items() if k != "samples"})
+    assert same.tau_cr_max_ratio.tolist() == pd.tau_cr_max_ratio.tolist()
+    with pytest.raises(InputError, match=r"^phase_diagram: psi_c: 0.8 contradicts the "
+                       r"uncertainty's mean 0.7 \(uncertainty \(a mapping\)\)"):  # fmt: skip
+        jamctl.phase_diagram(uncertainty={"psi_c": [0.7, 0.02]}, psi_c=0.8, **grid)

@@ -137,7 +137,7 @@ def test_a_spread_away_from_the_defaults_draws_boundary_and_band_from_its_means(
     grid = {"points": 3, "level_points": 2, "gamma0_points": 1, "samples": 10}
     pd = jamctl.phase_diagram(uncertainty={"psi_c": [0.7, 0.02]}, **grid)
     # the band's nominal column by the batch solver, the boundary by continuation: both at the
-X
+    # strain solves' tolerance (1e-12), so equal far inside 1e-9 (2.4e-2 apart before)
     np.testing.assert_allclose(pd.band["tau_cr_max_ratio"], pd.tau_cr_max_ratio, rtol=1e-9)
     assert pd.data["provenance"]["model"]["eq5_constants"]["psi_c"] == 0.7
     same = jamctl.phase_diagram(psi_c=0.7, **{k: v for k, v in grid.items() if k != "samples"})

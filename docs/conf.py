@@ -36,5 +36,8 @@ napoleon_numpy_docstring = True
 nb_execution_mode = "force"
 nb_execution_timeout = 300
 nb_execution_raise_on_error = True
+# each executed page runs in a temporary directory: the files it writes (out/...) never land in
+# the source tree
+nb_execution_in_temp = True
 nb_execution_show_tb = True
 suppress_warnings = ["mystnb.unknown_mime_type"]

@@ -371,7 +371,15 @@ def phase_diagram(
         v.boolean("normal_stress_coupling", normal_stress_coupling),
         shape=shape_vector("phase_diagram", **model_keys),
     )
-    admissible.check_range(a["rg_min"], a["rg_max"], st.shape, "phase_diagram")
+    try:
+        admissible.check_range(a["rg_min"], a["rg_max"], st.shape, "phase_diagram")
+    except InputError as err:
+        if unc is None or unc.model is not None:
+            raise
+        # the spread's means are the model: say that they are what is inadmissible
+        raise InputError(f"{unc.source}: parameters: the mean is outside the admissible set "
+                         f"({str(err).removeprefix('phase_diagram: ')}); allowed: admissible "
+                         "means") from None  # fmt: skip
     v.choice("executor", executor, ("serial", "processes", "dask"))
     return _job(
         "phase_diagram",

@@ -678,6 +678,13 @@ def _as_flags(*names: str, api: str | None = None, flags: str = ""):
         raise
 
 
+def _reached(s: dict) -> str:
+    """``"gamma 4.971 of 5, "`` of a scenario's verification (empty where it is not given)."""
+    if s.get("gamma_reached") is None or s.get("gamma_goal") is None:
+        return ""
+    return f"gamma {s['gamma_reached']:.5g} of {s['gamma_goal']:.5g}, "
+
+
 def _protocol_status(res: dict) -> int:
     if res["solver"]["status"] != "Solve_Succeeded":
         print(f"jamctl: solver failure: IPOPT {res['solver']['status']}", file=sys.stderr)
@@ -685,9 +692,8 @@ def _protocol_status(res: dict) -> int:
     if not res["verified"]:
         if "scenarios" in res:  # robust: one line naming the scenarios that failed
             bad = [s for s in res["scenarios"] if not s["verified"]]
-            what = ", ".join(f"{s['label']} (min margin {s['min_margin']:.4g}, gamma "
-                             f"{s['gamma_reached']:.5g} of {s['gamma_goal']:.5g}, jammed "
-                             f"{s['jammed']})" for s in bad[:4])  # fmt: skip
+            what = ", ".join(f"{s['label']} (min margin {s['min_margin']:.4g}, {_reached(s)}"
+                             f"jammed {s['jammed']})" for s in bad[:4])  # fmt: skip
             more = f" and {len(bad) - 4} more" if len(bad) > 4 else ""
             print(f"jamctl: check failed: the robust schedule FAILED verification on "
                   f"{len(bad)} of {len(res['scenarios'])} scenarios: {what}{more}",

@@ -109,6 +109,13 @@ CASES = {
         [],
         "initial.band_disorder: given with band_width = 0 (no band), which ignores it",
     ),  # it ran the uniform layer, silently
+    "a band narrower than the grid": (  # 1e-8 at 16 cells: every cell weight 0, no band ran
+        sim(params="cells = 16").replace(
+            "[solver]", "[initial]\nband_width = 1e-8\nband_disorder = 0.5\n[solver]"
+        ),
+        [],
+        "initial.band_width: 1e-08 is narrower than the grid resolves (no cell centre within it",
+    ),
     "a band's shape without a band, in a control plant": (
         (PROBLEMS / "control_layered.toml").read_text().replace("band_width", "# band_width"),
         [],

@@ -37,7 +37,15 @@ def _band_profile(scene: Scene, y: np.ndarray) -> np.ndarray:
     I = scene.initial
     if I["band_width"] == 0:
         return np.zeros_like(y)
-    return np.exp(-(((y - I["band_center"]) / I["band_width"]) ** 2))
+    with np.errstate(over="ignore", under="ignore"):  # a narrow band: exp(-inf) = 0
+        w = np.exp(-(((y - I["band_center"]) / I["band_width"]) ** 2))
+    if w.max() < np.exp(-1) * (1 - 1e-9):  # no cell centre within one half-width of the band's
+        raise SceneError(  # centre: the grid does not see the band (a weight of 0 at 1e-8)
+            f"{scene.path}: initial.band_width: {I['band_width']:g} is narrower than the grid "
+            f"resolves (no cell centre within it; the largest cell weight is {w.max():.2g} with "
+            f"cells = {len(y)}); allowed: half a cell ({1 / len(y):.3g}) or more, or more cells"
+        )
+    return w
 
 
 def is_uniform(scene: Scene) -> bool:

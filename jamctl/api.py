@@ -336,7 +336,7 @@ def phase_diagram(
     from jamctl.model import admissible
     from jamctl.solvers.phase import Settings
 
-    unc = None
+    unc, own_keys = None, None
     if uncertainty is not None:
         from jamctl.io import bounds
         from jamctl.solvers.uncertainty import load
@@ -351,6 +351,7 @@ def phase_diagram(
                 unc, mu_s, normal_stress_coupling, model_keys
             )
         else:
+            own_keys = dict(model_keys)  # the keywords given, before the spread's means
             mu_s, model_keys = _spread_means(unc, mu_s, model_keys)
     mu_s = 0.38 if mu_s is None else mu_s
     normal_stress_coupling = True if normal_stress_coupling is None else normal_stress_coupling
@@ -371,15 +372,12 @@ def phase_diagram(
         v.boolean("normal_stress_coupling", normal_stress_coupling),
         shape=shape_vector("phase_diagram", **model_keys),
     )
-    try:
-        admissible.check_range(a["rg_min"], a["rg_max"], st.shape, "phase_diagram")
-    except InputError as err:
-        if unc is None or unc.model is not None:
-            raise
-        # the spread's means are the model: say that they are what is inadmissible
-        raise InputError(f"{unc.source}: parameters: the mean is outside the admissible set "
-                         f"({str(err).removeprefix('phase_diagram: ')}); allowed: admissible "
-                         "means") from None  # fmt: skip
+    where = "phase_diagram"
+    if own_keys is not None:  # the keywords alone first: what fails after is the spread's means
+        own = shape_vector("phase_diagram", **own_keys)
+        admissible.check_range(a["rg_min"], a["rg_max"], own, where)
+        where = f"{unc.source}: parameters: the mean is outside the admissible set"
+    admissible.check_range(a["rg_min"], a["rg_max"], st.shape, where)
     v.choice("executor", executor, ("serial", "processes", "dask"))
     return _job(
         "phase_diagram",

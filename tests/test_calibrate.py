@@ -435,12 +435,19 @@ def test_a_sigma_column_inline_weighs_each_point(tmp_path):
     sig = np.linspace(0.01, 0.05, len(g))
     d = {"kind": "critical_curve", "rg": 0.6, "gamma": g, "tau_cr_ratio": y, "sigma": sig}
     res = jamctl.calibrate(path, data=[d], figure=False)
+    # each point is weighted by its own sigma: weighted = residual / sigma, one division of the
+    # numbers the CSV holds (written at full precision), so equal to its rounding; rtol 1e-9
+    # is far above that and far below the 2.6 % between neighbouring sigmas
     rows = res.table("residuals.csv")
-    r = rows["weighted_residual"] * sig - rows["residual"]
-    assert np.max(np.abs(r)) <= 1e-12 * max(1.0, np.max(np.abs(rows["residual"])))
+    np.testing.assert_allclose(rows["weighted_residual"] * sig, rows["residual"], rtol=1e-9,
+                               atol=0)  # fmt: skip
     one = jamctl.calibrate(path, data=[{**d, "sigma": 0.02}], figure=False)  # the set's sigma
-    assert np.allclose(one.table("residuals.csv")["weighted_residual"] * 0.02,
-                       one.table("residuals.csv")["residual"], rtol=0, atol=1e-12)  # fmt: skip
+    np.testing.assert_allclose(
+        one.table("residuals.csv")["weighted_residual"] * 0.02,
+        one.table("residuals.csv")["residual"],
+        rtol=1e-9,
+        atol=0,
+    )
     inline = ('[[data]]\nkind = "critical_curve"\nrg = 0.6\ngamma = '
               f"{g.tolist()}\ntau_cr_ratio = {y.tolist()}\nsigma = {sig.tolist()}\n")  # fmt: skip
     res2 = jamctl.calibrate(scene(tmp_path, free, "lambda_k = 4.2", data=inline), figure=False)

@@ -258,3 +258,82 @@ def test_a_fifo_in_a_result_directory_is_refused_not_read(tmp_path):
                         "--out", str(tmp_path / "c"), "--accuracy", "fast"],
                        capture_output=True, text=True, timeout=120)  # fmt: skip
     assert r.returncode == 2 and "is a non-empty directory that jamctl did not write" in r.stderr
+
+
+def _alter(folder, name, change) -> None:
+    """Change the file ``name`` of a result directory and rewrite the marker's digest to match
+    (as a user who edits both would)."""
+    import json
+
+    from jamctl.digest import sha512
+
+    path = folder / name
+    path.write_text(change(path.read_text()))
+    marker = json.loads((folder / MARKER).read_text())
+    marker["sha512"][name] = sha512(path.read_bytes()).hexdigest()
+    (folder / MARKER).write_text(json.dumps(marker))
+
+
+def test_a_result_altered_with_its_marker_is_an_input_error_naming_the_directory(tmp_path):
+    """The marker's digests can be rewritten: content that is not what jamctl writes (a key
+    removed, text for a number, a table's column gone) is then an InputError naming the
+    directory, at load or when the figure is drawn, never a KeyError or TypeError from inside;
+    a wrong argument stays the caller's TypeError, and a result computed in the process is not
+    guarded (an error there is jamctl's own)."""
+    import json
+
+    sim = jamctl.simulate(jamctl.load_scene(PROBLEMS / "fig5_no_jam.toml", accuracy="fast",
+                                            overrides={"loading.t_end": 50.0}))  # fmt: skip
+    pd = jamctl.phase_diagram(points=3, level_points=2, gamma0_points=1)
+
+    def without(*keys):  # the JSON text without the entry at ``keys``
+        def change(text):
+            obj = json.loads(text)
+            inner = obj
+            for k in keys[:-1]:
+                inner = inner[k]
+            del inner[keys[-1]]
+            return json.dumps(obj)
+
+        return change
+
+    sim.save(tmp_path / "a")  # a case's summary without "jammed": refused at load
+    _alter(tmp_path / "a", "summary.json", without("cases", 0, "jammed"))
+    with pytest.raises(InputError, match=rf"^{tmp_path / 'a'}: jammed: missing; allowed: the "
+                                         r"files as jamctl wrote them \(unaltered\)$"):  # fmt: skip
+        jamctl.load_result(tmp_path / "a")
+
+    sim.save(tmp_path / "b")  # text for r_g: loads, but its figure cannot be titled
+    _alter(tmp_path / "b", "summary.json",
+           lambda t: json.dumps({**json.loads(t), "parameters": {"rg": "x"}}))  # fmt: skip
+    back = jamctl.load_result(tmp_path / "b")
+    with pytest.raises(InputError, match=rf"^{tmp_path / 'b'}: .*allowed: the files as jamctl"):
+        back.plot()
+    with pytest.raises(TypeError):  # the caller's mistake, not the file's
+        back.plot(nme="rate_strain.png")
+
+    pd.save(tmp_path / "c")  # the phase boundary's table cut to its header: refused at load
+    _alter(tmp_path / "c", "phase_boundary.csv", lambda t: t.splitlines()[0] + "\n")
+    with pytest.raises(InputError, match=rf"^{tmp_path / 'c'}: "):
+        jamctl.load_result(tmp_path / "c")
+    pd.save(tmp_path / "d")  # the map's gamma_cr column gone: named
+    _alter(tmp_path / "d", "phase_map.csv",
+           lambda t: "".join(r.rsplit(",", 1)[0] + "\n" for r in t.splitlines()))  # fmt: skip
+    with pytest.raises(InputError, match=rf"^{tmp_path / 'd'}: gamma_cr: missing"):
+        jamctl.load_result(tmp_path / "d")
+
+    ex = jamctl.export("fig5_no_jam", formats="casadi")  # a function, a figure not as written
+    ex.save(tmp_path / "e")
+    for name in ("tau_cr.casadi", "dae_jacobian_sparsity.png"):
+        (tmp_path / "e" / name).write_bytes(b"garbage")
+        _alter(tmp_path / "e", name, lambda t: t)
+    back = jamctl.load_result(tmp_path / "e")
+    with pytest.raises(InputError, match=rf"^{tmp_path / 'e' / 'tau_cr.casadi'}: not a CasADi"):
+        back.function("tau_cr")
+    with pytest.raises(InputError, match=rf"^{tmp_path / 'e'}/dae_jacobian_sparsity.png: not a"):
+        back.plot()
+
+    sim.summary["parameters"]["rg"] = "x"  # computed here: jamctl's own error, unconverted
+    with pytest.raises(ValueError) as err:
+        sim.plot()
+    assert not isinstance(err.value, InputError)

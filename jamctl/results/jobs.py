@@ -16,6 +16,7 @@ import numpy as np
 from jamctl.errors import InputError, NotFoundError
 from jamctl.io import plots
 from jamctl.model import equations
+from jamctl.results.readback import file_path, read_back_safe
 
 
 # ---- strain space ------------------------------------------------------------------------------
@@ -141,6 +142,7 @@ def _png(name: str | None) -> str | None:
 
 
 # ---- jobs that write files ---------------------------------------------------------------------
+@read_back_safe
 @dataclass(frozen=True, eq=False)
 class JobResult:
     """The result of a job whose native output is a set of files (phase diagram, protocol,
@@ -207,7 +209,11 @@ class JobResult:
         name = _png(name) or pngs[0]
         if name not in self.files:
             raise NotFoundError(f"no figure {name!r}; figures: {', '.join(pngs)}")
-        img = imread(io.BytesIO(self.files[name]), format="png")
+        try:
+            img = imread(io.BytesIO(self.files[name]), format="png")
+        except (OSError, SyntaxError, ValueError):  # Pillow's errors for a file not a PNG
+            raise InputError(f"{file_path(self, name)}: not a PNG image; allowed: the figure as "
+                             "jamctl drew it") from None  # fmt: skip
         h, w = img.shape[:2]
         fig, ax = plots.subplots(figsize=(w / plots.DPI, h / plots.DPI))
         ax.imshow(img)
@@ -215,6 +221,7 @@ class JobResult:
         return fig
 
 
+@read_back_safe
 @dataclass(frozen=True, eq=False)
 class ExportResult(JobResult):
     """The exported functions (``data`` is ``manifest.json``): names, parameter orders, the
@@ -243,9 +250,14 @@ class ExportResult(JobResult):
         with tempfile.TemporaryDirectory() as d:  # CasADi loads its binary format from files
             path = Path(d) / key
             path.write_bytes(self.files[key])
-            return ca.Function.load(str(path))
+            try:
+                return ca.Function.load(str(path))
+            except RuntimeError:  # only a read-back file can be other than CasADi wrote it
+                raise InputError(f"{file_path(self, key)}: not a CasADi Function file; allowed: "
+                                 "the file as jamctl exported it") from None  # fmt: skip
 
 
+@read_back_safe
 @dataclass(frozen=True, eq=False)
 class WorkPrecisionResult(JobResult):
     """The work-precision study (``data`` is its summary.json): the runs as a table, the
@@ -262,6 +274,7 @@ class WorkPrecisionResult(JobResult):
         return dict(self.data["ratios_at_equal_error"])
 
 
+@read_back_safe
 @dataclass(frozen=True, eq=False)
 class PhaseDiagram(JobResult):
     """Jam/flow over (r_g, level) and the pre-shear threshold, with their arrays."""
@@ -318,6 +331,7 @@ class PhaseDiagram(JobResult):
         return super().plot(name)
 
 
+@read_back_safe
 @dataclass(frozen=True, eq=False)
 class ProtocolDesign(JobResult):
     """A designed and verified traction schedule, with its simulated response."""
@@ -364,6 +378,7 @@ class ProtocolDesign(JobResult):
         )
 
 
+@read_back_safe
 @dataclass(frozen=True, eq=False)
 class ControlResult(JobResult):
     """A closed loop (``control.json`` as ``data``): one row per sample in :attr:`steps`,
@@ -414,6 +429,7 @@ class ControlResult(JobResult):
         )
 
 
+@read_back_safe
 @dataclass(frozen=True, eq=False)
 class CalibrationResult(JobResult):
     """A fit of the model to data: ``calibration.json`` as ``data``, and its pieces by name."""
@@ -462,6 +478,7 @@ def load_job(path: Path, kind: str) -> JobResult:
 
     from jamctl.io.output import MARKER, read_consistent, read_regular
     from jamctl.results import SAVED_JOBS
+    from jamctl.results.readback import guard
     from jamctl.results.simulation import _no_constant
 
     cls, main = SAVED_JOBS[kind]
@@ -478,4 +495,4 @@ def load_job(path: Path, kind: str) -> JobResult:
                          "Infinity)") from None  # fmt: skip
     if not isinstance(data, dict):
         raise InputError(f"{path / main}: file: not the {kind} result jamctl writes")
-    return globals()[cls](kind=kind, data=data, files=files)
+    return guard(globals()[cls](kind=kind, data=data, files=files), path)

@@ -21,6 +21,7 @@ from jamctl.errors import InputError, NotFoundError
 from jamctl.io import plots
 from jamctl.io.output import file_label, staged_output, write_csv, write_json
 from jamctl.model.equations import matrices, vectors
+from jamctl.results.readback import guard, read_back_safe
 
 if TYPE_CHECKING:
     from jamctl.results.jobs import JobResult
@@ -45,6 +46,7 @@ TIMESERIES = (
 _A_COLUMNS = TIMESERIES[8:]  # the full reduction's components, in its order
 
 
+@read_back_safe
 @dataclass(frozen=True, eq=False)
 class CaseResult:
     """One loading case of a simulation: recorded arrays (one row per output time; both sides of
@@ -157,6 +159,7 @@ class CaseResult:
             raise InputError(f"case {self.label}: no fields: the run used the homogeneous model")
 
 
+@read_back_safe
 @dataclass(frozen=True, eq=False)
 class SimulationResult:
     """All cases of a simulate scene; ``result["1.1"]`` is a :class:`CaseResult`."""
@@ -345,7 +348,7 @@ def load_result(path: str | Path) -> SimulationResult | JobResult:
         raise InputError(f"{path / 'timeseries.csv'}: header: allowed: {', '.join(TIMESERIES)}")
     try:
         cases = _cases(path, summary, files, head, rows)
-        return SimulationResult(
+        result = SimulationResult(
             scene=summary["scene"],
             description=summary["description"],
             model=summary["model"],
@@ -356,6 +359,7 @@ def load_result(path: str | Path) -> SimulationResult | JobResult:
         )
     except (ValueError, KeyError, IndexError, TypeError) as e:
         raise InputError(f"{path}: files: not a consistent jamctl result ({e!r:.120})") from None
+    return guard(result, path)
 
 
 def _saved_job(path: Path) -> str | None:

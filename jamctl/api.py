@@ -117,6 +117,9 @@ def simulate(
     from jamctl.jobs.simulate import SUMMARY_KEYS, simulate_scene, steady_info
     from jamctl.solvers.jamming import jam_criterion
 
+    if progress is not None and not callable(progress):
+        raise InputError(f"simulate: progress: {progress!r} is not allowed; allowed: a function "
+                         "progress(label, t_hat), or None")  # fmt: skip
     scene = _as_scene(scene)
     if scene.kind != "simulate":
         raise InputError(
@@ -337,15 +340,15 @@ def phase_diagram(
     from jamctl.solvers.phase import Settings
 
     unc, own_keys = None, None
+    samples = v.number("samples", samples, v.Range(10, 100000, integer=True))
+    seed = v.number("seed", seed, v.Range(0, 2**31, integer=True))
     if uncertainty is not None:
         from jamctl.io import bounds
         from jamctl.solvers.uncertainty import load
 
-        samples = v.number("samples", samples, v.Range(10, 100000, integer=True))
         bounds.count("phase_diagram", "samples", samples, 5000, "samples (--samples)",
                      v.boolean("force", force))  # fmt: skip
         unc = load(uncertainty)
-        seed = v.number("seed", seed, v.Range(0, 2**31, integer=True))
         if unc.model is not None:
             mu_s, normal_stress_coupling, model_keys = _calibrated_model(
                 unc, mu_s, normal_stress_coupling, model_keys
@@ -397,8 +400,8 @@ def phase_diagram(
             a["workers"],
             quiet,
             unc,
-            int(samples),
-            int(seed),
+            samples,
+            seed,
         ),
         "PhaseDiagram",
     )
@@ -566,7 +569,8 @@ def calibrate(
     if scene.kind != "calibrate":
         raise InputError(f'{scene.path}: kind: {scene.kind!r}; calibrate needs kind = "calibrate"')
     if data is not None:
-        if isinstance(data, Mapping) or not all(isinstance(d, Mapping) for d in data):
+        listed = isinstance(data, Sequence) and not isinstance(data, (str, bytes))
+        if not listed or not all(isinstance(d, Mapping) for d in data):
             raise InputError("calibrate: data: allowed: a list of mappings (one per data set)")
         scene = dataclasses.replace(scene, data=[dict(d) for d in data])
     v.choice("executor", executor, ("serial", "processes", "dask"))

@@ -301,6 +301,39 @@ def test_uncertainty_from_python_is_the_table_of_the_file(tmp_path):
         np.testing.assert_array_equal(a[k], b[k])
 
 
+@pytest.mark.parametrize("call, says", [
+    (lambda: jamctl.phase_diagram(samples="x"), "samples: 'x' is not an integer"),
+    (lambda: jamctl.phase_diagram(seed=None), "seed: None is not an integer"),
+    (lambda: jamctl.phase_diagram(level_max=10**400),
+     "level_max: an integer of 401 digits is not allowed; allowed: a finite number > 1"),
+    (lambda: jamctl.simulate("fig5_no_jam", orientation="x"),
+     "orientation: 'x' is not allowed; allowed: auto, planar, full"),
+    (lambda: jamctl.simulate("fig5_no_jam", progress="x"),
+     "simulate: progress: 'x' is not allowed; allowed: a function progress(label, t_hat)"),
+    (lambda: jamctl.export("fig5_no_jam", model=float("nan")),
+     "model: nan is not allowed; allowed: auto, homogeneous, layered"),
+    (lambda: jamctl.calibrate("letter_fit", data=-1),
+     "calibrate: data: allowed: a list of mappings"),
+    (lambda: jamctl.load_result(None), "load_result: path: None is not allowed"),
+])  # fmt: skip
+def test_keywords_of_the_wrong_kind_are_input_errors(call, says):
+    """A keyword's value of the wrong kind was a KeyError, TypeError, ValueError or NumPy's
+    UFuncTypeError from inside (samples and seed were checked only with an uncertainty; an
+    orientation or model not among the choices reached a lookup or the JSON writer)."""
+    with pytest.raises(jamctl.InputError) as err:
+        call()
+    assert str(err.value).startswith(says) or f": {says}" in str(err.value), err.value
+
+
+def test_a_huge_integer_where_a_number_is_allowed_is_a_float():
+    """10**30 as level_max stayed a Python int, and NumPy's grid of it an array of objects."""
+    from jamctl.io import validate as v
+
+    assert v.number("level_max", 10**30, v.POSITIVE) == 1e30
+    assert isinstance(v.number("level_max", 10**30, v.POSITIVE), float)
+    assert isinstance(v.number("points", 3, v.Range(2, None, integer=True)), int)
+
+
 def test_missing_levels_and_entries_are_not_found_errors():
     """gamma_cr[a level not computed] and job_result["no such key"] were bare KeyErrors."""
     cs = jamctl.critical_shear(0.6, levels=[1.1])

@@ -66,15 +66,21 @@ def _fail(where: str | None, key: str, msg: str) -> InputError:
 
 def number(key: str, v: Any, rng: Range = ANY, where: str | None = None) -> float | int:
     """A finite number (an ``int`` if ``rng.integer``) inside ``rng``; returns it (NumPy
-    scalars as Python's ``int`` or ``float``)."""
+    scalars as Python's ``int`` or ``float``; an ``int`` given where any number is allowed as
+    a ``float``: a huge one made NumPy arrays of objects)."""
     ok = isinstance(v, numbers.Integral) if rng.integer else isinstance(v, numbers.Real)
     if isinstance(v, (bool, np.bool_)) or not ok:
         raise _fail(where, key, f"{v!r} is not {rng.words()}")
-    v = int(v) if isinstance(v, numbers.Integral) else float(v)
+    shown = int(v) if isinstance(v, numbers.Integral) else float(v)  # as messages write it
+    try:
+        v = int(v) if rng.integer else float(v)
+    except OverflowError:  # an int beyond the largest float
+        raise _fail(where, key, f"an integer of {len(str(abs(shown)))} digits is not allowed; "
+                                f"allowed: {rng.words()}") from None  # fmt: skip
     if not math.isfinite(v):
-        raise _fail(where, key, f"{v!r} is not allowed; allowed: {rng.words()}")
+        raise _fail(where, key, f"{shown!r} is not allowed; allowed: {rng.words()}")
     if not rng.contains(v):
-        raise _fail(where, key, f"{v!r} is out of range; allowed: {rng.words()}")
+        raise _fail(where, key, f"{shown!r} is out of range; allowed: {rng.words()}")
     return v
 
 

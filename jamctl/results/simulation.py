@@ -311,8 +311,13 @@ def load_result(path: str | Path) -> SimulationResult | JobResult:
     simulation as a :class:`SimulationResult`; a phase diagram, fit, protocol design, closed
     loop or export as its job's result class (:mod:`jamctl.results.jobs`), by the job its
     marker names. Every file is checked against the marker's digest."""
+    import os
+
     from jamctl.io.output import read_consistent
 
+    if not isinstance(path, (str, os.PathLike)):
+        raise InputError(f"load_result: path: {path!r} is not allowed; allowed: the path of a "
+                         "result directory")  # fmt: skip
     path = Path(path)
     kind = _saved_job(path)
     if kind is not None:

@@ -334,6 +334,7 @@ def phase_diagram(
     for the whole output: with a ``calibration.json`` the boundary is drawn with the fit's model
     (its pressure reading, mu_s and Eq. (5) constants, fitted ones at their values), and a
     keyword that contradicts it is refused; unset, ``mu_s`` is 0.38 and the coupling on."""
+    from jamctl.io import bounds
     from jamctl.io import validate as v
     from jamctl.jobs.critical import phase_diagram as job
     from jamctl.model import admissible
@@ -343,7 +344,6 @@ def phase_diagram(
     samples = v.number("samples", samples, v.Range(10, 100000, integer=True))
     seed = v.number("seed", seed, v.Range(0, 2**31, integer=True))
     if uncertainty is not None:
-        from jamctl.io import bounds
         from jamctl.solvers.uncertainty import load
 
         bounds.count("phase_diagram", "samples", samples, 5000, "samples (--samples)",
@@ -369,6 +369,14 @@ def phase_diagram(
         gamma0_points=gamma0_points,
         mu_s=mu_s,
         workers=workers,
+    )
+    bounds.phase_solves(
+        a["points"],
+        a["level_points"],
+        a["gamma0_points"],
+        "phase_diagram",
+        "points, level_points or gamma0_points",
+        v.boolean("force", force),
     )
     st = Settings(
         a["mu_s"],

@@ -602,15 +602,8 @@ def _phase(args) -> int:
     args.samples = 200 if args.samples is None else args.samples
     args.seed = 0 if args.seed is None else args.seed
     mu_s, coupling, shape = _strain_settings(args.set)
-    solves = args.points * max(args.level_points, 1) + args.points * max(args.gamma0_points, 1)
-    bounds.count(
-        "phase-diagram",
-        "solves (points x level-points + points x gamma0-points)",
-        solves,
-        1e5,
-        "--points, --level-points or --gamma0-points",
-        args.force,
-    )
+    bounds.phase_solves(args.points, args.level_points, args.gamma0_points, "phase-diagram",
+                        "--points, --level-points or --gamma0-points", args.force)  # fmt: skip
     keys = ("rg_min", "rg_max", "points", "level_min", "level_max", "level_points",
             "gamma0_max", "gamma0_points")  # fmt: skip
     grid = {k: getattr(args, k) for k in keys}

@@ -87,3 +87,13 @@ def count(where: str, what: str, n: float, limit: float, keys: str, force: bool 
     """Bound a number of solves/repeats (sweeps, benchmarks)."""
     if not force and n > limit:
         raise _refuse(where, f"{what} = {n:.3g} (at most {limit:.3g})", keys)
+
+
+def phase_solves(
+    points: int, level_points: int, gamma0_points: int, where: str, keys: str, force: bool = False
+) -> None:
+    """Bound a phase diagram's solves (points x level points + points x pre-shear points)."""
+    solves = points * max(level_points, 1) + points * max(gamma0_points, 1)
+    count(
+        where, "solves (points x level-points + points x gamma0-points)", solves, 1e5, keys, force
+    )

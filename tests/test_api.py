@@ -317,7 +317,7 @@ def test_uncertainty_from_python_is_the_table_of_the_file(tmp_path):
     (lambda: jamctl.load_result(None), "load_result: path: None is not allowed"),
     (lambda: jamctl.phase_diagram(points=10**30),  # bounded on the CLI only: NumPy's error
      "phase_diagram: work bound: solves (points x level-points + points x gamma0-points) = "
-     "1.8e+31 (at most 1e+05); change points, level_points or gamma0_points, or pass --force"),
+     "4.8e+31 (at most 1e+05); change points, level_points or gamma0_points, or pass --force"),
 ])  # fmt: skip
 def test_keywords_of_the_wrong_kind_are_input_errors(call, says):
     """A keyword's value of the wrong kind was a KeyError, TypeError, ValueError or NumPy's

@@ -315,6 +315,8 @@ def test_uncertainty_from_python_is_the_table_of_the_file(tmp_path):
     (lambda: jamctl.calibrate("letter_fit", data=-1),
      "calibrate: data: allowed: a list of mappings"),
     (lambda: jamctl.load_result(None), "load_result: path: None is not allowed"),
+    (lambda: jamctl.critical_shear(0.5).curve("x"),
+     "curve: gamma: allowed: a strain or a list of strains, finite, >= 0"),
     (lambda: jamctl.phase_diagram(points=10**30),  # bounded on the CLI only: NumPy's error
      "phase_diagram: work bound: solves (points x level-points + points x gamma0-points) = "
      "4.8e+31 (at most 1e+05); change points, level_points or gamma0_points, or pass --force"),

@@ -62,9 +62,12 @@ class CriticalShear:
 
     def curve(self, gamma: Sequence[float] | np.ndarray) -> np.ndarray:
         """``tau_cr / tau_cr^s`` at the strains ``gamma`` (>= 0), integrated by CVODES."""
-        g = np.atleast_1d(np.asarray(gamma, float))
-        if np.any(~np.isfinite(g)) or np.any(g < 0):
-            raise InputError("curve: gamma: allowed: finite strains >= 0")
+        try:
+            g = np.atleast_1d(np.asarray(gamma, float))
+        except (TypeError, ValueError):
+            g = np.array([np.nan])  # not numbers: refused below
+        if g.ndim != 1 or np.any(~np.isfinite(g)) or np.any(g < 0):
+            raise InputError("curve: gamma: allowed: a strain or a list of strains, finite, >= 0")
         R = self._reversal
         out = np.empty_like(g)
         order = np.argsort(g)
@@ -80,8 +83,8 @@ class CriticalShear:
         strain grid (one CVODES path with dense output)."""
         from jamctl.io import validate as v
 
-        v.number("gamma_end", gamma_end, v.POSITIVE)
-        v.number("points", points, v.Range(2, 10**6, integer=True))
+        gamma_end = v.number("gamma_end", gamma_end, v.POSITIVE)
+        points = v.number("points", points, v.Range(2, 10**6, integer=True))
         gam, tau, ap, _ = self._reversal.curves(gamma_end, points)
         return np.asarray(gam), np.asarray(tau), np.asarray(ap)
 
@@ -89,7 +92,7 @@ class CriticalShear:
         """Fig. 2-like: ``tau_cr / tau_cr^s`` against strain, with the levels and extrema."""
         from jamctl.io import validate as v
 
-        v.number("gamma_end", gamma_end, v.POSITIVE)
+        gamma_end = v.number("gamma_end", gamma_end, v.POSITIVE)
         gam = np.linspace(0.0, gamma_end, 400)
         fig, ax = plots.subplots(figsize=(7, 4.5))
         ax.plot(gam, self.curve(gam), color="C0", label=rf"$r_g$ = {self.rg:g}")

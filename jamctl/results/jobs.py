@@ -255,7 +255,7 @@ class ExportResult(JobResult):
             path.write_bytes(self.files[key])
             try:
                 return ca.Function.load(str(path))
-            except RuntimeError:  # only a read-back file can be other than CasADi wrote it
+            except RuntimeError:  # only a read-back file can differ from what CasADi wrote
                 raise InputError(f"{file_path(self, key)}: not a CasADi Function file; allowed: "
                                  "the file as jamctl exported it") from None  # fmt: skip
 

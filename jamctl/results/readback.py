@@ -3,8 +3,8 @@ user could have edited. Their digests are checked against the directory's marker
 can be rewritten, and a directory written before markers held digests is read unchecked. So a
 read-back result is checked by reading it: every property once at load, and every method while
 it runs. Content that does not have the shape jamctl writes (a missing key, text where a number
-belongs, a short row) is an :class:`~jamctl.errors.InputError` naming the file, never a
-``KeyError`` or ``TypeError`` from deep inside.
+belongs, a short row) is an :class:`~jamctl.errors.InputError` naming the directory (the
+file where it is known), never a ``KeyError`` or ``TypeError`` from deep inside.
 
 A result computed in the same process is not guarded: an error there is jamctl's own.
 """
@@ -19,13 +19,13 @@ from jamctl.errors import InputError, JamctlError
 
 #: What malformed content raises when it is read (numpy's errors derive from these).
 DATA_ERRORS = (KeyError, IndexError, TypeError, ValueError, AttributeError, ArithmeticError)
-#: The attribute a read-back result holds: the path of the file it was read from.
+#: The attribute a read-back result holds: the directory it was read from.
 SOURCE = "_source"
 
 
 def altered(source: Path, err: Exception) -> InputError:
-    """The one-line error of a read-back result whose ``source`` file is not as jamctl wrote
-    it; ``err`` is what reading it raised."""
+    """The one-line error of a result read back from the directory ``source`` whose files are
+    not as jamctl wrote them; ``err`` is what reading them raised."""
     if isinstance(err, KeyError) and err.args:
         what = f"{err.args[0]}: missing"
     else:

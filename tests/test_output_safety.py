@@ -229,6 +229,33 @@ def test_every_saved_job_reads_back_as_its_result_class(tmp_path):
         jamctl.load_result(tmp_path / "phase_diagram")
 
 
+def test_a_benchmark_directory_reads_back(tmp_path):
+    """jamctl bench wrote directories load_result refused ("summary.json: not found ... a
+    directory jamctl wrote"): the work-precision study comes back as its WorkPrecisionResult,
+    any other benchmark as a JobResult of its one JSON file."""
+    import json
+    import subprocess
+    import sys
+
+    r = subprocess.run([sys.executable, "-m", "jamctl", "bench", "critical", "--shapes", "2",
+                        "--repeats", "1", "--out", str(tmp_path / "b"), "--quiet"],
+                       capture_output=True, text=True, timeout=300)  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    back = jamctl.load_result(tmp_path / "b")
+    assert type(back).__name__ == "JobResult" and back.kind == "bench"
+    assert back.data == json.loads((tmp_path / "b" / "bench_critical.json").read_text())
+    from jamctl.results import WorkPrecisionResult
+
+    study = {"ratios_at_equal_error": {"x": 2.0}}  # a saved study's shape, not a run of it
+    csv = b"study,method,knob,quantity,value,error,time_s\na,idas,1e-8,gamma,1.0,1e-9,0.1\n"
+    WorkPrecisionResult(kind="bench", data=study, files={
+        "summary.json": json.dumps(study).encode(), "work_precision.csv": csv,
+    }).save(tmp_path / "w")  # fmt: skip
+    back = jamctl.load_result(tmp_path / "w")
+    assert type(back) is WorkPrecisionResult and back.ratios_at_equal_error == {"x": 2.0}
+    assert back.runs["value"].tolist() == [1.0]
+
+
 def test_a_fifo_in_a_result_directory_is_refused_not_read(tmp_path):
     """load_result opened every file to read it: a FIFO in place of timeseries.csv (or of the
     marker) blocked the reader forever. It is refused in one line (a FIFO marker is no marker)."""

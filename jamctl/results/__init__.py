@@ -36,6 +36,8 @@ SAVED_JOBS = {
     "control": ("ControlResult", "control.json"),
     "export": ("ExportResult", "manifest.json"),
     "critical": ("JobResult", "summary.json"),
+    # the work-precision study; any other benchmark is read as a JobResult of its one JSON file
+    "bench": ("WorkPrecisionResult", "summary.json"),
 }
 
 __all__ = ["CaseResult", "SimulationResult", "load_result", *JOB_RESULTS]

@@ -489,6 +489,9 @@ def load_job(path: Path, kind: str) -> JobResult:
     names = sorted(marker.get("sha512") or (p.name for p in path.iterdir() if p.is_file()
                                              and p.name != MARKER))  # fmt: skip
     files = read_consistent(path, [n for n in names if n != MARKER])
+    jsons = [n for n in files if n.endswith(".json")]
+    if kind == "bench" and main not in files and len(jsons) == 1:  # not the work-precision study
+        cls, main = "JobResult", jsons[0]
     if files.get(main) is None:
         raise InputError(f"{path / main}: file: not found; allowed: a complete result directory")
     try:

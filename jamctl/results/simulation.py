@@ -309,7 +309,8 @@ def _no_constant(name: str):
 def load_result(path: str | Path) -> SimulationResult | JobResult:
     """Read back a result directory jamctl wrote (``.save(dir)`` or a command's ``--out``): a
     simulation as a :class:`SimulationResult`; a phase diagram, fit, protocol design, closed
-    loop or export as its job's result class (:mod:`jamctl.results.jobs`), by the job its
+    loop, export or benchmark as its job's result class (:mod:`jamctl.results.jobs`; a
+    benchmark other than the work-precision study as a ``JobResult`` of its JSON), by the job its
     marker names. Every file is checked against the marker's digest."""
     import os
 
@@ -328,7 +329,7 @@ def load_result(path: str | Path) -> SimulationResult | JobResult:
     if not summary_file.is_file():
         raise InputError(
             f"{path}: summary.json: not found; allowed: a directory jamctl wrote (jamctl run, "
-            "phase-diagram, calibrate, protocol, control or export, or a result's .save)"
+            "phase-diagram, calibrate, protocol, control, export or bench, or a result's .save)"
         )
     files = read_consistent(path, ["summary.json", "timeseries.csv", "fields.csv"])
     try:

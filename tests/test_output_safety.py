@@ -308,10 +308,14 @@ def test_a_result_altered_with_its_marker_is_an_input_error_naming_the_directory
     a wrong argument stays the caller's TypeError, and a result computed in the process is not
     guarded (an error there is jamctl's own)."""
     import json
+    import re
 
     sim = jamctl.simulate(jamctl.load_scene(PROBLEMS / "fig5_no_jam.toml", accuracy="fast",
                                             overrides={"loading.t_end": 50.0}))  # fmt: skip
     pd = jamctl.phase_diagram(points=3, level_points=2, gamma0_points=1)
+
+    def at(name):  # a path of tmp_path as a regular expression matches it
+        return re.escape(str(tmp_path / name))
 
     def without(*keys):  # the JSON text without the entry at ``keys``
         def change(text):
@@ -326,7 +330,7 @@ def test_a_result_altered_with_its_marker_is_an_input_error_naming_the_directory
 
     sim.save(tmp_path / "a")  # a case's summary without "jammed": refused at load
     _alter(tmp_path / "a", "summary.json", without("cases", 0, "jammed"))
-    with pytest.raises(InputError, match=rf"^{tmp_path / 'a'}: jammed: missing; allowed: the "
+    with pytest.raises(InputError, match=rf"^{at('a')}: jammed: missing; allowed: the "
                                          r"files as jamctl wrote them \(unaltered\)$"):  # fmt: skip
         jamctl.load_result(tmp_path / "a")
 
@@ -334,19 +338,19 @@ def test_a_result_altered_with_its_marker_is_an_input_error_naming_the_directory
     _alter(tmp_path / "b", "summary.json",
            lambda t: json.dumps({**json.loads(t), "parameters": {"rg": "x"}}))  # fmt: skip
     back = jamctl.load_result(tmp_path / "b")
-    with pytest.raises(InputError, match=rf"^{tmp_path / 'b'}: .*allowed: the files as jamctl"):
+    with pytest.raises(InputError, match=rf"^{at('b')}: .*allowed: the files as jamctl"):
         back.plot()
     with pytest.raises(TypeError):  # the caller's mistake, not the file's
         back.plot(nme="rate_strain.png")
 
     pd.save(tmp_path / "c")  # the phase boundary's table cut to its header: refused at load
     _alter(tmp_path / "c", "phase_boundary.csv", lambda t: t.splitlines()[0] + "\n")
-    with pytest.raises(InputError, match=rf"^{tmp_path / 'c'}: "):
+    with pytest.raises(InputError, match=rf"^{at('c')}: "):
         jamctl.load_result(tmp_path / "c")
     pd.save(tmp_path / "d")  # the map's gamma_cr column gone: named
     _alter(tmp_path / "d", "phase_map.csv",
            lambda t: "".join(r.rsplit(",", 1)[0] + "\n" for r in t.splitlines()))  # fmt: skip
-    with pytest.raises(InputError, match=rf"^{tmp_path / 'd'}: gamma_cr: missing"):
+    with pytest.raises(InputError, match=rf"^{at('d')}: gamma_cr: missing"):
         jamctl.load_result(tmp_path / "d")
 
     ex = jamctl.export("fig5_no_jam", formats="casadi")  # a function, a figure not as written
@@ -355,9 +359,9 @@ def test_a_result_altered_with_its_marker_is_an_input_error_naming_the_directory
         (tmp_path / "e" / name).write_bytes(b"garbage")
         _alter(tmp_path / "e", name, lambda t: t)
     back = jamctl.load_result(tmp_path / "e")
-    with pytest.raises(InputError, match=rf"^{tmp_path / 'e' / 'tau_cr.casadi'}: not a CasADi"):
+    with pytest.raises(InputError, match=rf"^{at('e/tau_cr.casadi')}: not a CasADi"):
         back.function("tau_cr")
-    with pytest.raises(InputError, match=rf"^{tmp_path / 'e'}/dae_jacobian_sparsity.png: not a"):
+    with pytest.raises(InputError, match=rf"^{at('e/dae_jacobian_sparsity.png')}: not a"):
         back.plot()
 
     sim.summary["parameters"]["rg"] = "x"  # computed here: jamctl's own error, unconverted

@@ -89,12 +89,13 @@ def choose(
     scene: Scene, force_model: str | None = None, force_orientation: str | None = None
 ) -> Choice:
     """The least exact model for the scene, or the forced one (refused if it is not exact)."""
+    from jamctl.io.settings import MODELS, ORIENTATIONS
     from jamctl.io.validate import choice
 
     if force_model is not None:
-        choice("model", force_model, ("auto", "homogeneous", "layered"))
+        choice("model", force_model, MODELS)
     if force_orientation is not None:
-        choice("orientation", force_orientation, ("auto", "planar", "full"))
+        choice("orientation", force_orientation, ORIENTATIONS)
     uniform = is_uniform(scene)
     want_model = force_model or scene.solver["model"]
     if want_model == "auto":

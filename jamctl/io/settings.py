@@ -193,6 +193,11 @@ def check_direct(given: Mapping[str, Any], where: str | None) -> None:
 MARGIN_PER_RELTOL = 10.0
 
 
+#: The spatial models and orientation reductions a scene or a keyword may ask for.
+MODELS = ("auto", "homogeneous", "layered")
+ORIENTATIONS = ("auto", "planar", "full")
+
+
 @dataclass(frozen=True)
 class SolverSettings(Settings):
     """``[solver]``: reductions, tolerances and output of the solvers."""
@@ -201,8 +206,8 @@ class SolverSettings(Settings):
     accuracy: str = _spec(
         "default", ("fast", "default", "precise"), "preset of the tolerances, grid and cells"
     )
-    model: str = _spec("auto", ("auto", "homogeneous", "layered"), "spatial model")
-    orientation: str = _spec("auto", ("auto", "planar", "full"), "orientation unknowns")
+    model: str = _spec("auto", MODELS, "spatial model")
+    orientation: str = _spec("auto", ORIENTATIONS, "orientation unknowns")
     reltol: float = _spec(1e-8, v.Range(0, 1, True, True), "IDAS relative tolerance")
     abstol: float = _spec(1e-10, v.Range(0, 1, True, True), "IDAS absolute tolerance")
     output_dt: float = _spec(2.0, v.POSITIVE, "t_hat between recorded points")

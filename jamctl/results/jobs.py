@@ -155,6 +155,10 @@ class JobResult:
     data: dict
     files: dict[str, bytes] = field(repr=False)
 
+    def __init_subclass__(cls, **kw):  # every result class follows the read-back rule
+        super().__init_subclass__(**kw)
+        read_back_safe(cls)
+
     def __getitem__(self, key: str):
         try:
             return self.data[key]
@@ -224,7 +228,6 @@ class JobResult:
         return fig
 
 
-@read_back_safe
 @dataclass(frozen=True, eq=False)
 class ExportResult(JobResult):
     """The exported functions (``data`` is ``manifest.json``): names, parameter orders, the
@@ -260,7 +263,6 @@ class ExportResult(JobResult):
                                  "the file as jamctl exported it") from None  # fmt: skip
 
 
-@read_back_safe
 @dataclass(frozen=True, eq=False)
 class WorkPrecisionResult(JobResult):
     """The work-precision study (``data`` is its summary.json): the runs as a table, the
@@ -277,7 +279,6 @@ class WorkPrecisionResult(JobResult):
         return dict(self.data["ratios_at_equal_error"])
 
 
-@read_back_safe
 @dataclass(frozen=True, eq=False)
 class PhaseDiagram(JobResult):
     """Jam/flow over (r_g, level) and the pre-shear threshold, with their arrays."""
@@ -334,7 +335,6 @@ class PhaseDiagram(JobResult):
         return super().plot(name)
 
 
-@read_back_safe
 @dataclass(frozen=True, eq=False)
 class ProtocolDesign(JobResult):
     """A designed and verified traction schedule, with its simulated response."""
@@ -381,7 +381,6 @@ class ProtocolDesign(JobResult):
         )
 
 
-@read_back_safe
 @dataclass(frozen=True, eq=False)
 class ControlResult(JobResult):
     """A closed loop (``control.json`` as ``data``): one row per sample in :attr:`steps`,
@@ -432,7 +431,6 @@ class ControlResult(JobResult):
         )
 
 
-@read_back_safe
 @dataclass(frozen=True, eq=False)
 class CalibrationResult(JobResult):
     """A fit of the model to data: ``calibration.json`` as ``data``, and its pieces by name."""
@@ -489,9 +487,9 @@ def load_job(path: Path, kind: str) -> JobResult:
     names = sorted(marker.get("sha512") or (p.name for p in path.iterdir() if p.is_file()
                                              and p.name != MARKER))  # fmt: skip
     files = read_consistent(path, [n for n in names if n != MARKER])
-    jsons = [n for n in files if n.endswith(".json")]
-    if kind == "bench" and main not in files and len(jsons) == 1:  # not the work-precision study
-        cls, main = "JobResult", jsons[0]
+    if kind == "bench" and main not in files:  # a benchmark other than the work-precision study
+        jsons = [n for n in files if n.endswith(".json")]
+        cls, main = ("JobResult", jsons[0]) if len(jsons) == 1 else (cls, main)
     if files.get(main) is None:
         raise InputError(f"{path / main}: file: not found; allowed: a complete result directory")
     try:

@@ -21,7 +21,7 @@ from jamctl.errors import InputError, NotFoundError
 from jamctl.io import plots
 from jamctl.io.output import file_label, staged_output, write_csv, write_json
 from jamctl.model.equations import matrices, vectors
-from jamctl.results.readback import guard, read_back_safe
+from jamctl.results.readback import altered, guard, read_back_safe
 
 if TYPE_CHECKING:
     from jamctl.results.jobs import JobResult
@@ -364,7 +364,7 @@ def load_result(path: str | Path) -> SimulationResult | JobResult:
             summary=summary,
         )
     except (ValueError, KeyError, IndexError, TypeError) as e:
-        raise InputError(f"{path}: files: not a consistent jamctl result ({e!r:.120})") from None
+        raise altered(path, e) from None
     return guard(result, path)
 
 
